@@ -1,0 +1,1 @@
+"""Host-side drive protocols (CANopen CiA 402)."""
