@@ -1,0 +1,68 @@
+"""Optional real-time settings of the loop process: SCHED_FIFO, mlockall, CPU affinity.
+
+Each helper returns ``(ok, message)`` instead of raising (as realtime_tools does): a setting that
+is not permitted is reported with a clear message and the loop runs without it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+
+_MCL_CURRENT = 1
+_MCL_FUTURE = 2
+
+
+def set_fifo_priority(priority: int) -> tuple[bool, str]:
+    """Run this process under ``SCHED_FIFO`` at ``priority`` (1..99)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return False, (
+            f"SCHED_FIFO priority {priority} not permitted (needs root or CAP_SYS_NICE / "
+            "an rtprio limit in /etc/security/limits.conf); running with normal scheduling"
+        )
+    except (OSError, AttributeError) as exc:
+        return False, f"SCHED_FIFO priority {priority} not available: {exc}"
+    return True, f"SCHED_FIFO priority {priority}"
+
+
+def lock_memory() -> tuple[bool, str]:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page faults in the loop."""
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name, use_errno=True)
+        rc = libc.mlockall(_MCL_CURRENT | _MCL_FUTURE)
+    except (OSError, AttributeError) as exc:
+        return False, f"mlockall not available: {exc}"
+    if rc != 0:
+        err = ctypes.get_errno()
+        return False, (
+            f"mlockall failed: {os.strerror(err)} (raise the memlock limit, ulimit -l); "
+            "running with pageable memory"
+        )
+    return True, "memory locked (mlockall)"
+
+
+def pin_cpu(cpu: int) -> tuple[bool, str]:
+    """Pin this process to one CPU."""
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, ValueError) as exc:
+        return False, f"CPU affinity {cpu} not set: {exc}"
+    return True, f"pinned to CPU {cpu}"
+
+
+def apply_realtime(
+    priority: int | None, mlockall: bool, cpu: int | None
+) -> list[tuple[bool, str]]:
+    """Apply the configured settings in turn; one ``(ok, message)`` per requested setting."""
+    results = []
+    if cpu is not None:
+        results.append(pin_cpu(cpu))
+    if mlockall:
+        results.append(lock_memory())
+    if priority is not None:
+        results.append(set_fifo_priority(priority))
+    return results

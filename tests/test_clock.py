@@ -1,0 +1,52 @@
+"""The two clocks and the real-time helpers."""
+
+from __future__ import annotations
+
+import time
+
+from psmc_hil.clock import RealTimeClock, SimulatedClock, sleep_plan
+from psmc_hil.rtos import apply_realtime, pin_cpu
+
+
+class _Medium:
+    def __init__(self) -> None:
+        self.t = 0
+        self.calls: list[int] = []
+
+    def now_ns(self) -> int:
+        return self.t
+
+    def advance_to(self, t_ns: int) -> None:
+        self.calls.append(t_ns)
+        self.t = t_ns
+
+
+def test_simulated_clock_advances_the_medium_and_never_goes_back() -> None:
+    medium = _Medium()
+    clock = SimulatedClock(medium)
+    assert clock.sleep_until(1_000_000) == 1_000_000
+    assert clock.sleep_until(500_000) == 1_000_000
+    assert medium.calls == [1_000_000]
+    assert clock.kind == "simulated"
+
+
+def test_sleep_plan() -> None:
+    assert sleep_plan(0, 1_000_000, 200_000) == 800_000
+    assert sleep_plan(900_000, 1_000_000, 200_000) == 0
+    assert sleep_plan(2_000_000, 1_000_000, 0) == 0
+
+
+def test_realtime_clock_never_wakes_early() -> None:
+    for spin in (True, False):
+        clock = RealTimeClock(margin_ns=300_000, spin=spin)
+        deadline = time.monotonic_ns() + 2_000_000
+        assert clock.sleep_until(deadline) >= deadline
+        assert clock.now_ns() >= deadline
+
+
+def test_realtime_helpers_report_instead_of_raising() -> None:
+    ok, message = pin_cpu(10_000)
+    assert not ok and "CPU affinity 10000" in message
+    assert apply_realtime(None, False, None) == []
+    results = apply_realtime(None, False, 0)
+    assert len(results) == 1 and isinstance(results[0][1], str)
