@@ -1,0 +1,302 @@
+"""Medium: frame timing, arbitration, delivery, lockstep clock, timers, load statistics."""
+
+from __future__ import annotations
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.medium import (
+    Medium,
+    arbitration_key,
+    crc15,
+    exact_frame_bits,
+    stuff_bit_count,
+    unstuffed_bits,
+    worst_frame_bits,
+)
+from virtual_bus.port import Port
+
+
+def std(can_id: int, data: bytes = b"") -> can.Message:
+    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
+
+
+# -- an independent, bit-by-bit reference of ISO 11898-1 framing -------------------------------
+
+def reference_bits(can_id: int, extended: bool, remote: bool, data: bytes) -> int:
+    def field(value: int, width: int) -> list[int]:
+        return [(value >> (width - 1 - i)) & 1 for i in range(width)]
+
+    bits = [0]
+    if extended:
+        bits += [*field(can_id >> 18, 11), 1, 1, *field(can_id & 0x3FFFF, 18)]
+        bits += [1 if remote else 0, 0, 0]
+    else:
+        bits += [*field(can_id, 11), 1 if remote else 0, 0, 0]
+    bits += field(len(data), 4)
+    if not remote:
+        for byte in data:
+            bits += field(byte, 8)
+    crc = 0
+    for bit in bits:
+        nxt = bit ^ ((crc >> 14) & 1)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= 0x4599
+    bits += field(crc, 15)
+    stuffed = 0
+    run_value, run = None, 0
+    for bit in bits:
+        if bit == run_value:
+            run += 1
+        else:
+            run_value, run = bit, 1
+        if run == 5:
+            stuffed += 1
+            run_value, run = 1 - bit, 1
+    return len(bits) + stuffed + 13
+
+
+def test_all_zero_frame_hand_computed() -> None:
+    # id 0, dlc 0: SOF..DLC are 19 zeros and the CRC of zeros is 0: 34 zeros, one stuff bit
+    # after every 5 (6 in all), + 13 trailer bits (CRC delim, ACK 2, EOF 7, IFS 3) = 53.
+    assert crc15(0, 19) == 0
+    assert stuff_bit_count("0" * 34) == 6
+    assert exact_frame_bits(0, False, False, 0, b"") == 53
+
+
+def test_stuffing_counts_stuff_bits_towards_next_run() -> None:
+    # 00000 -> stuff 1, then 1111 makes five ones with the stuff bit -> another stuff.
+    assert stuff_bit_count("000001111") == 2
+    assert stuff_bit_count("0000") == 0
+    assert stuff_bit_count("0101010101") == 0
+    assert stuff_bit_count("1111111111") == 2
+
+
+def test_worst_case_formula() -> None:
+    for n in range(9):
+        assert worst_frame_bits(False, False, n) == 55 + 10 * n
+        assert worst_frame_bits(True, False, n) == 80 + 10 * n
+    assert worst_frame_bits(False, True, 8) == 55
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.booleans(), st.booleans(), st.binary(max_size=8), st.integers(0, 0x1FFFFFFF))
+def test_exact_bits_match_reference(extended: bool, remote: bool, data: bytes, raw: int) -> None:
+    can_id = raw if extended else raw & 0x7FF
+    payload = b"" if remote else data
+    bits = exact_frame_bits(can_id, extended, remote, len(data), payload)
+    if remote:
+        # the DLC field still carries the requested length
+        assert bits == reference_bits(can_id, extended, True, bytes(len(data)))
+    else:
+        assert bits == reference_bits(can_id, extended, False, data)
+    assert bits <= worst_frame_bits(extended, remote, len(payload))
+    assert bits >= (67 if extended else 47) + 8 * len(payload)
+
+
+def test_unstuffed_layout_standard() -> None:
+    bits, count = unstuffed_bits(0x7FF, False, False, 1, b"\xff")
+    assert count == 19 + 8
+    assert format(bits, f"0{count}b") == "0" + "1" * 11 + "000" + "0001" + "1" * 8
+
+
+def test_arbitration_key_order() -> None:
+    assert arbitration_key(0x100, False, False) < arbitration_key(0x101, False, False)
+    assert arbitration_key(0x100, False, False) < arbitration_key(0x100, False, True)
+    assert arbitration_key(0x100, False, True) < arbitration_key(0x100 << 18, True, False)
+    assert arbitration_key(0x0FF << 18 | 0x3FFFF, True, True) < arbitration_key(0x100, False, False)
+
+
+def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
+    medium = Medium(timing="worst")
+    got: list[can.Message] = []
+    Port(medium, got.append, name="rx")
+    a, b, c = (Port(medium, name=n) for n in "abc")
+    a.send(std(0x300))
+    b.send(std(0x100))
+    c.send(can.Message(arbitration_id=0x080 << 18, is_extended_id=True))
+    c.send(std(0x080))
+    medium.advance_to(1_000_000)
+    assert [(m.arbitration_id, m.is_extended_id) for m in got] == [
+        (0x080, False), (0x080 << 18, True), (0x100, False), (0x300, False)]
+    got.clear()
+    a.send(std(0x300))          # starts at once on an idle bus
+    medium.advance_to(medium.now_ns() + 10_000)
+    b.send(std(0x100))          # arrives while 0x300 occupies the bus: waits
+    medium.advance_to(medium.now_ns() + 1_000_000)
+    assert [m.arbitration_id for m in got] == [0x300, 0x100]
+
+
+def test_fifo_for_equal_ids_and_end_of_frame_timestamps() -> None:
+    medium = Medium(timing="worst")
+    got: list[can.Message] = []
+    Port(medium, got.append)
+    tx = Port(medium)
+    for i in range(3):
+        tx.send(std(0x200, bytes([i, 0])))
+    medium.advance_to(1_000_000)
+    assert [m.data[0] for m in got] == [0, 1, 2]
+    frame_s = (55 + 20) * 1e-6
+    assert [m.timestamp for m in got] == pytest.approx([frame_s, 2 * frame_s, 3 * frame_s])
+    assert all(m.is_rx and m.channel == "" for m in got)
+
+
+def test_sender_may_reuse_its_message() -> None:
+    medium = Medium()
+    got: list[can.Message] = []
+    Port(medium, got.append)
+    tx = Port(medium)
+    msg = std(0x181, b"\x01")
+    tx.send(msg)
+    msg.data[0] = 99
+    medium.advance_to(1_000_000)
+    assert got[0].data == bytearray(b"\x01")
+
+
+def test_receivers_share_one_copy_and_own_frames_only_if_asked() -> None:
+    medium = Medium()
+    a: list[can.Message] = []
+    b: list[can.Message] = []
+    own: list[can.Message] = []
+    Port(medium, a.append)
+    Port(medium, b.append)
+    tx = Port(medium, own.append, receive_own=True)
+    quiet: list[can.Message] = []
+    tx2 = Port(medium, quiet.append)
+    tx.send(std(0x10))
+    tx2.send(std(0x11))
+    medium.advance_to(1_000_000)
+    assert a[0] is b[0]
+    assert [m.arbitration_id for m in own] == [0x10, 0x11]
+    assert own[0].is_rx is False and own[1].is_rx is True
+    assert [m.arbitration_id for m in quiet] == [0x10]
+
+
+def test_reply_chain_and_recv_never_passes_a_timer() -> None:
+    medium = Medium(timing="worst")
+    host = Port(medium, name="host")
+    fired: list[int] = []
+
+    def reply(msg: can.Message) -> None:
+        device.send(std(0x580, bytes(msg.data)))
+
+    device = Port(medium, reply, name="device")
+    host.send(std(0x600, b"\x40"))
+    reply_msg = host.recv(timeout=0)          # request + reply complete in frame events only
+    assert reply_msg is not None and reply_msg.arbitration_id == 0x580
+    assert medium.now_ns() == 2 * 65_000
+    medium.schedule(medium.now_ns() + 10_000, lambda: fired.append(medium.now_ns()))
+    host.send(std(0x600, b"\x41"))
+    assert host.recv(timeout=0) is None       # the timer comes first: recv stops before it
+    assert fired == [] and medium.now_ns() == 2 * 65_000
+    medium.advance_to(medium.now_ns() + 10_000)
+    assert fired == [2 * 65_000 + 10_000]
+    assert host.recv(timeout=0) is not None
+
+
+def test_timers_in_time_then_schedule_order() -> None:
+    medium = Medium()
+    port = Port(medium)
+    order: list[str] = []
+    port.schedule(2000, lambda: order.append("b"))
+    port.schedule(1000, lambda: order.append("a"))
+    port.schedule(2000, lambda: order.append("c"))
+    cancelled = port.schedule(1500, lambda: order.append("x"))
+    cancelled.cancel()
+    medium.advance_to(1999)
+    assert order == ["a"]
+    medium.advance_to(2000)
+    assert order == ["a", "b", "c"]
+    assert port.now_ns() == 2000
+    medium.advance_to(10)      # never goes back
+    assert medium.now_ns() == 2000
+
+
+def test_device_callback_error_is_counted_not_fatal() -> None:
+    medium = Medium()
+    got: list[can.Message] = []
+
+    def broken(msg: can.Message) -> None:
+        raise RuntimeError("device bug")
+
+    Port(medium, broken)
+    Port(medium, got.append)
+    Port(medium).send(std(0x1))
+    medium.advance_to(1_000_000)
+    assert medium.callback_errors == 1 and len(got) == 1
+
+
+def test_load_statistics_per_second() -> None:
+    medium = Medium(timing="worst")
+    tx = Port(medium)
+    frame_ns = (55 + 80) * 1000
+    t = 0
+    for _ in range(100):            # 100 frames of 8 bytes in the first second
+        tx.send(std(0x181, bytes(8)))
+        t += 1_000_000
+        medium.advance_to(t)
+    medium.advance_to(1_999_950_000)
+    tx.send(std(0x181, bytes(8)))   # straddles the 2 s boundary
+    medium.advance_to(3_500_000_000)
+    report = medium.load_report()
+    assert report.frames == 101 and report.error_frames == 0
+    assert report.busy_ns == 101 * frame_ns
+    by_second = {s.second: s for s in report.seconds}
+    assert by_second[0].frames == 100
+    assert by_second[0].busy_fraction == pytest.approx(100 * frame_ns / 1e9)
+    assert by_second[1].busy_ns == 50_000 and by_second[1].frames == 0
+    assert by_second[2].busy_ns == frame_ns - 50_000 and by_second[2].frames == 1
+    assert by_second[3].frames == 0
+    assert report.elapsed_ns == 3_500_000_000
+    assert report.busy_fraction == pytest.approx(101 * frame_ns / 3.5e9)
+
+
+def test_load_history_is_bounded() -> None:
+    medium = Medium(timing="worst", history_seconds=5)
+    tx = Port(medium)
+    for second in range(20):
+        tx.send(std(0x1))
+        medium.advance_to((second + 1) * 1_000_000_000)
+    report = medium.load_report()
+    assert len(report.seconds) == 5
+    assert report.frames == 20
+
+
+def test_bad_frames_and_bad_options() -> None:
+    medium = Medium()
+    port = Port(medium)
+    with pytest.raises(VirtualBusOperationError):
+        port.send(std(0x800))
+    with pytest.raises(VirtualBusOperationError):
+        port.send(can.Message(arbitration_id=1, is_extended_id=False, is_fd=True, data=bytes(12)))
+    with pytest.raises(VirtualBusInitializationError):
+        Medium(bitrate=0)
+    with pytest.raises(VirtualBusInitializationError):
+        Medium(timing="fast")  # type: ignore[arg-type]
+    port.close()
+    with pytest.raises(VirtualBusOperationError):
+        port.send(std(1))
+
+
+def test_frame_time_depends_on_bitrate() -> None:
+    assert Medium(bitrate=500_000, timing="worst").frame_time_ns(std(1, bytes(8))) == 270_000
+
+
+def test_wall_medium_delivers_with_epoch_timestamps() -> None:
+    medium = Medium(clock="wall", name="w")
+    try:
+        rx = Port(medium)
+        tx = Port(medium)
+        with pytest.raises(VirtualBusOperationError):
+            medium.advance_to(1)
+        tx.send(std(0x123, b"\x01"))
+        msg = rx.recv(timeout=5.0)
+        assert msg is not None and msg.arbitration_id == 0x123
+        assert msg.timestamp > 1.6e9
+        assert rx.recv(timeout=0.01) is None
+    finally:
+        medium.close()

@@ -1,0 +1,429 @@
+"""Cross-process virtual CAN: a broker on a Unix stream socket and its client transport.
+
+The broker runs one wall-clock :class:`~virtual_bus.medium.Medium`; every client is a port on it.
+A client's frame is arbitrated, occupies the bus for its bit time and is delivered to every
+other client with its end-of-frame timestamp (epoch ns). Nothing leaves the machine: the socket
+is created with owner-only permissions (0600).
+
+Wire format, both directions: fixed-size little-endian records of :data:`RECORD_SIZE` bytes::
+
+    magic  b"VB"  | version u8 | flags u8 | id u32 | dlc u8 | 3 zero bytes | data[8] | t_ns u64
+
+``flags``: bit 0 extended id, bit 1 remote frame, bit 2 error frame (broker → client only).
+``t_ns`` is the end of the frame in ns since the epoch (ignored from clients). A client that
+sends anything else (bad magic or version, unknown flags, dlc > 8, id out of range, non-zero
+padding) is logged and disconnected; the others are not disturbed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import select
+import selectors
+import socket
+import stat
+import struct
+import threading
+import time
+from typing import Final
+
+import can
+
+from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.faults import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+from virtual_bus.medium import Medium
+from virtual_bus.port import Port
+
+LOG = logging.getLogger(__name__)
+
+MAGIC: Final = b"VB"
+VERSION: Final = 1
+FLAG_EXTENDED: Final = 0x01
+FLAG_REMOTE: Final = 0x02
+FLAG_ERROR: Final = 0x04
+_RECORD: Final = struct.Struct("<2sBBIB3s8sQ")
+RECORD_SIZE: Final = _RECORD.size
+_PAD: Final = b"\0\0\0"
+
+
+class WireError(VirtualBusOperationError):
+    """A record on the broker socket is malformed."""
+
+
+def encode_record(msg: can.Message, t_ns: int) -> bytes:
+    """One wire record for ``msg`` with end-of-frame time ``t_ns`` (epoch ns, 0 from clients).
+
+    :raises WireError: a frame the wire cannot carry (FD, dlc > 8, id out of range).
+    """
+    limit = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
+    data = bytes(msg.data)
+    if msg.is_fd or not 0 <= msg.dlc <= 8 or len(data) > 8:
+        raise WireError("only CAN 2.0 frames with dlc 0..8 are carried")
+    if not 0 <= msg.arbitration_id <= limit:
+        raise WireError(f"id 0x{msg.arbitration_id:X} out of range")
+    flags = ((FLAG_EXTENDED if msg.is_extended_id else 0) | (FLAG_REMOTE if msg.is_remote_frame
+             else 0) | (FLAG_ERROR if msg.is_error_frame else 0))
+    return _RECORD.pack(MAGIC, VERSION, flags, msg.arbitration_id, msg.dlc, _PAD,
+                        data.ljust(8, b"\0"), t_ns)
+
+
+def decode_record(record: bytes | bytearray | memoryview, allow_error: bool) -> can.Message:
+    """Parse and validate one record.
+
+    :param record: exactly :data:`RECORD_SIZE` bytes.
+    :param allow_error: accept the error-frame flag (broker → client).
+    :return: the frame, ``timestamp`` = ``t_ns`` in s.
+    :raises WireError: with what is wrong.
+    """
+    magic, version, flags, can_id, dlc, pad, data, t_ns = _RECORD.unpack(record)
+    if magic != MAGIC:
+        raise WireError(f"bad magic {magic!r}")
+    if version != VERSION:
+        raise WireError(f"unsupported version {version}")
+    allowed = FLAG_EXTENDED | FLAG_REMOTE | (FLAG_ERROR if allow_error else 0)
+    if flags & ~allowed:
+        raise WireError(f"bad flags 0x{flags:02X}")
+    if pad != _PAD:
+        raise WireError("non-zero padding")
+    if dlc > 8:
+        raise WireError(f"dlc {dlc} > 8")
+    extended = bool(flags & FLAG_EXTENDED)
+    if can_id > (0x1FFFFFFF if extended else 0x7FF):
+        raise WireError(f"id 0x{can_id:X} out of range")
+    remote = bool(flags & FLAG_REMOTE)
+    return can.Message(timestamp=t_ns / 1e9, arbitration_id=can_id, is_extended_id=extended,
+                       is_remote_frame=remote, is_error_frame=bool(flags & FLAG_ERROR), dlc=dlc,
+                       data=None if remote else data[:dlc])
+
+
+def _prepare_socket_path(path: str) -> None:
+    """Refuse a non-socket path or a live broker; remove a stale socket file."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if not stat.S_ISSOCK(st.st_mode):
+        raise VirtualBusInitializationError(f"{path}: exists and is not a socket")
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(path)
+    except (ConnectionRefusedError, FileNotFoundError):
+        os.unlink(path)
+        LOG.info("removed stale socket %s", path)
+        return
+    finally:
+        probe.close()
+    raise VirtualBusInitializationError(f"{path}: a broker is already serving this socket")
+
+
+def listen_unix(path: str) -> socket.socket:
+    """A listening Unix stream socket at ``path`` with permissions 0600.
+
+    :raises VirtualBusInitializationError: path is not a socket, in use, or cannot be bound.
+    """
+    _prepare_socket_path(path)
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    old = os.umask(0o177)  # the socket file is born 0600: no window where others can connect
+    try:
+        sock.bind(path)
+    except OSError as exc:
+        sock.close()
+        raise VirtualBusInitializationError(f"{path}: cannot bind: {exc.strerror}") from exc
+    finally:
+        os.umask(old)
+    os.chmod(path, 0o600)
+    sock.listen(16)
+    sock.setblocking(False)
+    return sock
+
+
+class _Client:
+    """One connection: its port on the medium and its byte buffers."""
+
+    def __init__(self, sock: socket.socket, name: str) -> None:
+        self.sock = sock
+        self.name = name
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.lock = threading.Lock()
+        self.closed = False
+        self.port: Port | None = None
+
+
+class Broker:
+    """Serves one wall-clock medium to many clients over a Unix socket.
+
+    :param path: socket path to create.
+    :param medium: a wall-clock medium (its faults apply to every client).
+    :param max_backlog: bytes queued for a client that does not read before it is dropped.
+    :raises VirtualBusInitializationError: lockstep medium, or the socket cannot be created.
+    """
+
+    def __init__(self, path: str, medium: Medium, *, max_backlog: int = 1 << 20) -> None:
+        if medium.clock != "wall":
+            raise VirtualBusInitializationError("the broker needs a wall-clock medium")
+        self.path = path
+        self.medium = medium
+        self._max_backlog = max_backlog
+        self._listener = listen_unix(path)
+        self._inode = os.stat(path).st_ino
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._wake_lock = threading.Lock()
+        self._wake_pending = False
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(self._listener, selectors.EVENT_READ)
+        self._sel.register(self._wake_r, selectors.EVENT_READ)
+        self._clients: list[_Client] = []
+        self._count = 0
+        self._stop = False
+        self._thread = threading.Thread(target=self._loop, name="broker-io", daemon=True)
+
+    def start(self) -> None:
+        """Start serving (one I/O thread)."""
+        self._thread.start()
+
+    @property
+    def client_count(self) -> int:
+        """Connected clients."""
+        return len(self._clients)
+
+    # -- medium side (called with the medium lock held) -----------------------------------------
+
+    def _deliver(self, client: _Client, msg: can.Message) -> None:
+        record = encode_record(msg, round(msg.timestamp * 1e9))
+        with client.lock:
+            if client.closed:
+                return
+            client.outbuf += record
+        self._wakeup()
+
+    def _wakeup(self) -> None:
+        with self._wake_lock:
+            if self._wake_pending:
+                return
+            self._wake_pending = True
+        with contextlib.suppress(BlockingIOError):
+            self._wake_w.send(b"\0")
+
+    # -- I/O thread ------------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        while not self._stop:
+            for key, events in self._sel.select():
+                if key.fileobj is self._listener:
+                    self._accept()
+                elif key.fileobj is self._wake_r:
+                    with self._wake_lock:
+                        self._wake_pending = False
+                    with contextlib.suppress(BlockingIOError):
+                        while self._wake_r.recv(4096):
+                            pass
+                else:
+                    client: _Client = key.data
+                    if events & selectors.EVENT_READ:
+                        self._read(client)
+                    if events & selectors.EVENT_WRITE and not client.closed:
+                        self._flush(client)
+            for client in list(self._clients):
+                if client.outbuf and not client.closed:
+                    self._flush(client)
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self._listener.accept()
+        except BlockingIOError:
+            return
+        self._count += 1
+        name = f"client{self._count}"
+        with contextlib.suppress(OSError):
+            pid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                      struct.calcsize("3i")))[0]
+            name += f"(pid {pid})"
+        sock.setblocking(False)
+        client = _Client(sock, name)
+        try:
+            client.port = Port(self.medium, lambda msg: self._deliver(client, msg), name=name)
+        except VirtualBusOperationError:
+            sock.close()
+            return
+        self._clients.append(client)
+        self._sel.register(sock, selectors.EVENT_READ, client)
+        LOG.info("%s connected", name)
+
+    def _read(self, client: _Client) -> None:
+        try:
+            data = client.sock.recv(65536)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self._drop(client, f"receive failed: {exc}")
+            return
+        if not data:
+            self._drop(client, "disconnected", warn=False)
+            return
+        buf = client.inbuf
+        buf += data
+        used = 0
+        port = client.port
+        assert port is not None
+        while len(buf) - used >= RECORD_SIZE:
+            try:
+                msg = decode_record(memoryview(buf)[used:used + RECORD_SIZE], allow_error=False)
+            except WireError as exc:
+                self._drop(client, f"sent garbage ({exc})")
+                return
+            used += RECORD_SIZE
+            try:
+                port.send(msg)
+            except VirtualBusOperationError as exc:
+                self._drop(client, f"frame refused ({exc})")
+                return
+        del buf[:used]
+
+    def _flush(self, client: _Client) -> None:
+        with client.lock:
+            data = bytes(client.outbuf)
+        try:
+            sent = client.sock.send(data)
+        except BlockingIOError:
+            sent = 0
+        except OSError as exc:
+            self._drop(client, f"send failed: {exc}")
+            return
+        with client.lock:
+            del client.outbuf[:sent]
+            backlog = len(client.outbuf)
+        if backlog > self._max_backlog:
+            self._drop(client, f"not reading ({backlog} bytes queued)")
+            return
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if backlog else 0)
+        if self._sel.get_key(client.sock).events != events:
+            self._sel.modify(client.sock, events, client)
+
+    def _drop(self, client: _Client, why: str, warn: bool = True) -> None:
+        with client.lock:
+            if client.closed:
+                return
+            client.closed = True
+        (LOG.warning if warn else LOG.info)("%s %s: disconnected", client.name, why)
+        if client.port is not None:
+            client.port.close()
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.unregister(client.sock)
+        client.sock.close()
+        self._clients.remove(client)
+
+    # -- shutdown --------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop serving, disconnect everyone, remove the socket file; idempotent."""
+        if self._stop:
+            return
+        self._stop = True
+        self._wakeup()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        for client in list(self._clients):
+            self._drop(client, "broker shutting down", warn=False)
+        self._sel.close()
+        self._listener.close()
+        self._wake_r.close()
+        self._wake_w.close()
+        with contextlib.suppress(FileNotFoundError):
+            if os.stat(self.path).st_ino == self._inode:
+                os.unlink(self.path)
+
+
+class BrokerClient:
+    """Client transport of ``VirtualBus`` on a broker channel (single consumer, no thread).
+
+    Tracks bus-off from the error frames it receives (``CAN_ERR_BUSOFF`` until
+    ``CAN_ERR_RESTARTED``) and refuses to send meanwhile, as SocketCAN does.
+
+    :param path: the broker's socket path.
+    :raises VirtualBusInitializationError: no broker at ``path``.
+    """
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            self._sock.connect(path)
+        except OSError as exc:
+            self._sock.close()
+            raise VirtualBusInitializationError(
+                f"no virtual_bus broker at {path}: {exc.strerror or exc}") from exc
+        self._poll = select.poll()
+        self._poll.register(self._sock, select.POLLIN)
+        self._buf = bytearray()
+        self._send_lock = threading.Lock()
+        self._closed = False
+        self.bus_off = False
+
+    def send(self, msg: can.Message) -> None:
+        """Send one frame to the broker.
+
+        :raises VirtualBusOperationError: closed, bus-off, a frame the wire cannot carry, the
+            broker went away.
+        """
+        if self._closed:
+            raise VirtualBusOperationError("bus is shut down")
+        if self.bus_off:
+            raise VirtualBusOperationError(f"broker bus {self.path} is bus-off")
+        if msg.is_error_frame:
+            raise VirtualBusOperationError("error frames cannot be sent")
+        record = encode_record(msg, 0)
+        with self._send_lock:
+            try:
+                self._sock.sendall(record)
+            except OSError as exc:
+                raise VirtualBusOperationError(f"broker {self.path} gone: {exc}") from exc
+
+    def recv(self, timeout: float | None) -> can.Message | None:
+        """Next frame from the broker, waiting up to ``timeout`` s (``None`` = forever).
+
+        :raises VirtualBusOperationError: closed, broker gone, malformed record.
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        buf = self._buf
+        while True:
+            if self._closed:
+                raise VirtualBusOperationError("bus is shut down")
+            if len(buf) >= RECORD_SIZE:
+                msg = decode_record(bytes(buf[:RECORD_SIZE]), allow_error=True)
+                del buf[:RECORD_SIZE]
+                if msg.is_error_frame:
+                    if msg.arbitration_id & CAN_ERR_BUSOFF:
+                        self.bus_off = True
+                    elif msg.arbitration_id & CAN_ERR_RESTARTED:
+                        self.bus_off = False
+                msg.channel = self.path
+                return msg
+            if deadline is None:
+                wait_ms = None
+            else:
+                wait_ms = max(0, math.ceil((deadline - time.monotonic()) * 1000))
+            if not self._poll.poll(wait_ms):
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
+            try:
+                data = self._sock.recv(65536)
+            except OSError as exc:
+                raise VirtualBusOperationError(f"broker {self.path} gone: {exc}") from exc
+            if not data:
+                raise VirtualBusOperationError(f"broker {self.path} closed the connection")
+            buf += data
+
+    def close(self) -> None:
+        """Close the connection; idempotent."""
+        if not self._closed:
+            self._closed = True
+            with contextlib.suppress(OSError):
+                self._sock.shutdown(socket.SHUT_RDWR)
+            self._sock.close()

@@ -1,0 +1,256 @@
+"""``VirtualBus``: the python-can bus registered as interface ``virtual_bus``.
+
+``can.Bus(interface="virtual_bus", channel=...)``:
+
+- ``channel`` containing ``/`` or ending in ``.sock``: the Unix socket of a broker
+  (``python -m virtual_bus serve --socket PATH``), wall clock, across processes;
+- any other channel names an in-process :class:`~virtual_bus.medium.Medium`. Buses opened with
+  the same name in one process share it (a weak registry: the medium goes away with its last
+  user). ``medium=`` attaches to an explicit medium instead. Lockstep by default;
+  ``clock="wall"`` for a wall-clock medium.
+
+Only ``send``, ``_recv_internal``, ``shutdown`` and ``_send_periodic_internal`` are implemented
+here (STYLE habit 1); filtering, timeouts and the context manager stay in ``can.BusABC``.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import can
+from can.broadcastmanager import (
+    CyclicSendTaskABC,
+    LimitedDurationCyclicSendTaskABC,
+    ModifiableCyclicTaskABC,
+    RestartableCyclicTaskABC,
+)
+
+from virtual_bus.broker import BrokerClient
+from virtual_bus.errors import SpecError, VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.faults import FaultSpec, faults_from_sequence
+from virtual_bus.medium import NS_PER_S, ClockKind, Medium, Timer, Timing
+from virtual_bus.port import Port
+
+_MEDIA: weakref.WeakValueDictionary[str, Medium] = weakref.WeakValueDictionary()
+_MEDIA_LOCK = threading.Lock()
+
+
+def is_broker_channel(channel: object) -> bool:
+    """True if ``channel`` names a broker's Unix socket (contains ``/`` or ends in ``.sock``)."""
+    return isinstance(channel, str) and ("/" in channel or channel.endswith(".sock"))
+
+
+def named_medium(name: str) -> Medium | None:
+    """The in-process medium registered under ``name``, if a bus still uses it."""
+    with _MEDIA_LOCK:
+        medium = _MEDIA.get(name)
+        return None if medium is None or medium.closed else medium
+
+
+def _parse_faults(faults: object) -> tuple[FaultSpec, ...]:
+    if faults is None:
+        return ()
+    if isinstance(faults, (list, tuple)) and all(isinstance(f, FaultSpec) for f in faults):
+        return tuple(faults)
+    try:
+        return faults_from_sequence(faults, "faults")
+    except SpecError as exc:
+        raise VirtualBusInitializationError(str(exc)) from exc
+
+
+def _registry_medium(name: str, bitrate: int | None, timing: Timing | None,
+                     clock: ClockKind | None, faults: object, seed: int | None) -> Medium:
+    with _MEDIA_LOCK:
+        medium = _MEDIA.get(name)
+        if medium is not None and not medium.closed:
+            wanted = {"bitrate": bitrate, "timing": timing, "clock": clock}
+            for key, value in wanted.items():
+                if value is not None and getattr(medium, key) != value:
+                    raise VirtualBusInitializationError(
+                        f"channel {name!r} already runs with {key}={getattr(medium, key)!r}, "
+                        f"not {value!r}")
+            if faults is not None or seed is not None:
+                raise VirtualBusInitializationError(
+                    f"channel {name!r} exists: faults and seed apply only when it is created")
+            return medium
+        medium = Medium(bitrate=bitrate or 1_000_000, timing=timing or "exact",
+                        clock=clock or "lockstep", faults=_parse_faults(faults),
+                        seed=seed or 0, name=name)
+        _MEDIA[name] = medium
+        return medium
+
+
+class MediumCyclicSendTask(LimitedDurationCyclicSendTaskABC, ModifiableCyclicTaskABC,
+                           RestartableCyclicTaskABC):
+    """``send_periodic`` on the medium's clock: each send is a medium timer at an absolute
+    time ``start + k·period`` (our stand-in for SocketCAN's kernel BCM; no thread, no drift).
+
+    The first message goes out when the task starts; a send during bus-off is lost, as the
+    kernel's would be.
+    """
+
+    def __init__(self, port: Port, messages: Sequence[can.Message] | can.Message, period: float,
+                 duration: float | None, autostart: bool,
+                 modifier_callback: Callable[[can.Message], None] | None) -> None:
+        super().__init__(messages, period, duration)
+        if self.period_ns <= 0:
+            raise ValueError("period must be > 0")
+        self._port = port
+        self._modifier = modifier_callback
+        self._timer: Timer | None = None
+        self._index = 0
+        self._next_ns = 0
+        self._end_ns: int | None = None
+        if autostart:
+            self.start()
+
+    def start(self) -> None:
+        """(Re)start: send the first message now, then every period. Idempotent while running."""
+        medium = self._port.medium
+        with medium._lock:
+            if self._timer is not None:
+                return
+            now = medium.now_ns()
+            self._index = 0
+            self._next_ns = now
+            self._end_ns = None if self.duration is None else now + round(self.duration * NS_PER_S)
+            self._fire()
+
+    def _fire(self) -> None:
+        medium = self._port.medium
+        if self._end_ns is not None and self._next_ns >= self._end_ns:
+            self._timer = None
+            return
+        msg = self.messages[self._index]
+        self._index = (self._index + 1) % len(self.messages)
+        if self._modifier is not None:
+            self._modifier(msg)
+        medium.submit(self._port, msg, False)
+        self._next_ns += self.period_ns
+        self._timer = medium.schedule(self._next_ns, self._fire)
+
+    def stop(self) -> None:
+        """Stop sending; :meth:`start` restarts it."""
+        with self._port.medium._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
+
+class VirtualBus(can.BusABC):
+    """A python-can bus on the virtual CAN medium (in-process) or a broker (Unix socket).
+
+    :param channel: medium name, or a broker's socket path.
+    :param can_filters: python-can filters (applied by ``BusABC``).
+    :param receive_own_messages: also receive own frames (in-process media only).
+    :param medium: attach to this medium instead of the named one.
+    :param bitrate: bit/s of a new named medium (must match an existing one).
+    :param timing: ``"exact"`` or ``"worst"`` (new named medium).
+    :param clock: ``"lockstep"`` or ``"wall"`` (new named medium).
+    :param faults: fault specs (objects or mappings, see :mod:`virtual_bus.faults`) of a new
+        named medium.
+    :param seed: fault seed of a new named medium.
+    :raises VirtualBusInitializationError: bad option, conflicting options for an existing
+        channel, broker not reachable.
+    """
+
+    def __init__(self, channel: Any = "virtual_bus0", can_filters: Any = None,
+                 receive_own_messages: bool = False, medium: Medium | None = None,
+                 bitrate: int | None = None, timing: Timing | None = None,
+                 clock: ClockKind | None = None, faults: object = None, seed: int | None = None,
+                 **kwargs: Any) -> None:
+        self._port: Port | None = None
+        self._client: BrokerClient | None = None
+        self._owns_medium = False
+        if is_broker_channel(channel):
+            if medium is not None or faults is not None or receive_own_messages:
+                raise VirtualBusInitializationError(
+                    "a broker channel takes no medium, faults or receive_own_messages "
+                    "(configure the broker instead)")
+            self._client = BrokerClient(channel)
+            self.channel_info = f"virtual_bus broker {channel}"
+        else:
+            if medium is None:
+                if not isinstance(channel, str) or not channel:
+                    raise VirtualBusInitializationError(
+                        f"channel must be a non-empty name or a socket path, not {channel!r}")
+                medium = _registry_medium(channel, bitrate, timing, clock, faults, seed)
+                self._owns_medium = True
+            elif faults is not None or seed is not None:
+                raise VirtualBusInitializationError(
+                    "faults and seed belong to the Medium when medium= is given")
+            try:
+                self._port = Port(medium, name=str(channel), receive_own=receive_own_messages,
+                                  strict=True)
+            except VirtualBusOperationError as exc:
+                raise VirtualBusInitializationError(str(exc)) from exc
+            self.channel_info = (f"virtual_bus medium {medium.name or channel!r} "
+                                 f"({medium.bitrate} bit/s, {medium.clock})")
+        self.channel = channel
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    @property
+    def medium(self) -> Medium | None:
+        """The in-process medium (``None`` on a broker channel)."""
+        return self._port.medium if self._port is not None else None
+
+    @property
+    def state(self) -> can.BusState:
+        """``BusState.ERROR`` while the bus is off, else ``BusState.ACTIVE``."""
+        if self._port is not None:
+            off = self._port.medium.bus_off
+        else:
+            assert self._client is not None
+            off = self._client.bus_off
+        return can.BusState.ERROR if off else can.BusState.ACTIVE
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        raise NotImplementedError("the virtual bus state follows its faults")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Transmit ``msg`` (it is copied; the caller may reuse it). RT-safe in-process.
+
+        :raises VirtualBusOperationError: bus shut down, bus-off, bad frame, broker gone.
+        """
+        port = self._port
+        if port is not None:
+            port.send(msg)
+        else:
+            assert self._client is not None
+            self._client.send(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        port = self._port
+        if port is not None:
+            return port.medium.run_frames(port, timeout), False
+        assert self._client is not None
+        return self._client.recv(timeout), False
+
+    def _send_periodic_internal(
+            self, msgs: Sequence[can.Message] | can.Message, period: float,
+            duration: float | None = None, autostart: bool = True,
+            modifier_callback: Callable[[can.Message], None] | None = None,
+    ) -> CyclicSendTaskABC:
+        if self._port is None:
+            return super()._send_periodic_internal(msgs, period, duration, autostart,
+                                                   modifier_callback)
+        return MediumCyclicSendTask(self._port, msgs, period, duration, autostart,
+                                    modifier_callback)
+
+    def shutdown(self) -> None:
+        """Detach from the medium / close the broker connection; idempotent."""
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        port = self._port
+        if port is not None:
+            port.close()
+            medium = port.medium
+            if self._owns_medium and medium.port_count == 0:
+                medium.close()
+        if self._client is not None:
+            self._client.close()

@@ -1,0 +1,727 @@
+"""One CAN segment: bit timing, arbitration, delivery, bus load and faults on one clock.
+
+The :class:`Medium` is the single bus model behind both ways the virtual bus runs:
+
+- **lockstep** (default): a simulated clock in integer ns that moves only when someone calls
+  :meth:`Medium.advance_to` (the gateway's ``SimulatedClock.sleep_until``) or when a receiver
+  waits for a frame chain (:meth:`Medium.run_frames`, used by ``VirtualBus.recv``);
+- **wall**: the same event processing driven by a thread that sleeps to the next event on
+  ``time.monotonic_ns()``; receive timestamps are epoch seconds, as SocketCAN gives them.
+
+Events are processed strictly in ``(time, sequence number)`` order, so a lockstep run is fully
+deterministic. Devices attach as :class:`virtual_bus.port.Port` objects. Everything is guarded by
+one re-entrant lock: port callbacks run synchronously (under the lock) at a frame's end time and
+may send frames or schedule timers; they must not wait for another thread.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Final, Literal
+
+import can
+
+from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.faults import FaultInjector, FaultSpec, error_frame
+
+if TYPE_CHECKING:
+    from virtual_bus.port import Port
+
+LOG = logging.getLogger(__name__)
+
+Timing = Literal["exact", "worst"]
+ClockKind = Literal["lockstep", "wall"]
+
+NS_PER_S: Final = 1_000_000_000
+DEFAULT_BITRATE: Final = 1_000_000
+
+# Bits after the CRC sequence: CRC delimiter 1, ACK slot 1, ACK delimiter 1, EOF 7, IFS 3.
+_TRAILER_BITS: Final = 13
+# An error flag (6) plus the error delimiter (8), after the frame that was destroyed.
+ERROR_FRAME_BITS: Final = 14
+_CRC15_POLY: Final = 0x4599
+
+
+def _crc15_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte << 7
+        for _ in range(8):
+            crc = ((crc << 1) ^ _CRC15_POLY) if crc & 0x4000 else crc << 1
+        table.append(crc & 0x7FFF)
+    return tuple(table)
+
+
+_CRC15_TABLE: Final = _crc15_table()
+# Candidate runs for stuffing: a stuff bit needs 5 equal bits, or 4 after a stuff bit.
+_LONG_RUN: Final = re.compile(r"0{4,}|1{4,}")
+
+
+def crc15(value: int, nbits: int) -> int:
+    """CAN CRC-15 (polynomial 0x4599, initial value 0) of the ``nbits`` low bits of ``value``.
+
+    Leading zero bits do not change a CRC with initial value 0, so the bit string is padded on
+    the left to whole bytes and run through a byte table.
+
+    :param value: the bits SOF..end of data, most significant bit first.
+    :param nbits: how many bits of ``value`` are part of the stream.
+    :return: the 15-bit CRC.
+    """
+    crc = 0
+    table = _CRC15_TABLE
+    for byte in value.to_bytes((nbits + 7) // 8, "big"):
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
+    return crc
+
+
+def stuff_bit_count(bits: str) -> int:
+    """Number of stuff bits CAN inserts into ``bits`` (a string of '0'/'1', SOF..CRC).
+
+    After five equal consecutive bits a complementary bit is inserted, and that stuff bit counts
+    towards the next run.
+
+    :param bits: the unstuffed bit string.
+    :return: the number of inserted stuff bits.
+    """
+    count = 0
+    carry_end = -1  # index just after a run that ended with a stuff bit
+    for match in _LONG_RUN.finditer(bits):
+        start, end = match.span()
+        first = 4 if start == carry_end else 5
+        length = end - start
+        if length >= first:
+            count += 1 + (length - first) // 5
+            if (length - first) % 5 == 0:
+                carry_end = end
+    return count
+
+
+def unstuffed_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
+                   data: bytes) -> tuple[int, int]:
+    """The frame's bits SOF..end of data as an integer, and their count (CRC excluded).
+
+    :param arbitration_id: 11-bit or 29-bit identifier.
+    :param is_extended: 29-bit (CAN 2.0B) frame format.
+    :param is_remote: remote frame (RTR recessive, no data field).
+    :param dlc: data length code, 0..8.
+    :param data: the data bytes (ignored for a remote frame).
+    :return: ``(bits, count)``.
+    """
+    rtr = 1 if is_remote else 0
+    if is_extended:
+        # SOF, ID[28:18], SRR=1, IDE=1, ID[17:0], RTR, r1=0, r0=0, DLC[3:0]
+        head = ((((arbitration_id >> 18) << 2 | 0b11) << 18 | (arbitration_id & 0x3FFFF)) << 3
+                | rtr << 2) << 4 | dlc
+        count = 1 + 11 + 2 + 18 + 3 + 4
+    else:
+        # SOF, ID[10:0], RTR, IDE=0, r0=0, DLC[3:0]
+        head = (arbitration_id << 3 | rtr << 2) << 4 | dlc
+        count = 1 + 11 + 3 + 4
+    if is_remote or not data:
+        return head, count
+    return head << (8 * len(data)) | int.from_bytes(data, "big"), count + 8 * len(data)
+
+
+def exact_frame_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
+                     data: bytes) -> int:
+    """Bit length of a CAN 2.0 frame on the wire, stuffing counted from its real bits.
+
+    SOF..CRC (the CRC-15 computed for real) with stuff bits, plus CRC delimiter, ACK, EOF and
+    the 3-bit interframe space.
+
+    :return: bit times the frame occupies the bus.
+    """
+    bits, count = unstuffed_bits(arbitration_id, is_extended, is_remote, dlc, data)
+    stream = bits << 15 | crc15(bits, count)
+    return count + 15 + stuff_bit_count(format(stream, f"0{count + 15}b")) + _TRAILER_BITS
+
+
+def worst_frame_bits(is_extended: bool, is_remote: bool, nbytes: int) -> int:
+    """Worst-case bit length: 55 + 10n (standard) or 80 + 10n (extended), IFS included.
+
+    :param nbytes: data bytes on the wire (0 for a remote frame).
+    :return: bit times.
+    """
+    n = 0 if is_remote else nbytes
+    return (80 if is_extended else 55) + 10 * n
+
+
+def arbitration_key(arbitration_id: int, is_extended: bool, is_remote: bool) -> int:
+    """The arbitration field as one integer: the lower key wins the bus.
+
+    Standard: ID[10:0], RTR, IDE=0. Extended: ID[28:18], SRR=1, IDE=1, ID[17:0], RTR. So a
+    standard frame beats an extended one with the same base id, and data beats remote.
+    """
+    rtr = 1 if is_remote else 0
+    if is_extended:
+        return ((arbitration_id >> 18) << 2 | 0b11) << 19 | (arbitration_id & 0x3FFFF) << 1 | rtr
+    return (arbitration_id << 2 | rtr << 1) << 19
+
+
+@dataclass(frozen=True)
+class SecondLoad:
+    """Bus activity in one second of medium time.
+
+    :param second: index of the second since the medium started.
+    :param busy_ns: ns the bus was occupied in that second.
+    :param frames: frames (data, remote and error) that ended in that second.
+    :param error_frames: error frames among them.
+    """
+
+    second: int
+    busy_ns: int
+    frames: int
+    error_frames: int
+
+    @property
+    def busy_fraction(self) -> float:
+        """Fraction of the second the bus was occupied, 0..1."""
+        return self.busy_ns / NS_PER_S
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """Bus-load statistics: recent seconds (bounded history) plus totals since start.
+
+    :param seconds: the kept seconds, oldest first; the last one may still be in progress.
+    :param elapsed_ns: medium time since start, ns.
+    :param busy_ns: total bus-occupied time, ns.
+    :param frames: total frames on the wire.
+    :param error_frames: total error frames.
+    :param lost_frames: frames that never made it (dropped, bus-off).
+    """
+
+    seconds: tuple[SecondLoad, ...]
+    elapsed_ns: int
+    busy_ns: int
+    frames: int
+    error_frames: int
+    lost_frames: int
+
+    @property
+    def busy_fraction(self) -> float:
+        """Mean bus load since start, 0..1 (0 before any time elapsed)."""
+        return self.busy_ns / self.elapsed_ns if self.elapsed_ns > 0 else 0.0
+
+    @property
+    def peak_busy_fraction(self) -> float:
+        """Highest per-second load among the kept seconds, 0..1."""
+        return max((s.busy_fraction for s in self.seconds), default=0.0)
+
+
+class LoadMeter:
+    """Per-second bus-load accounting in O(1) memory per kept second.
+
+    :param origin_ns: medium time of second 0.
+    :param history_seconds: how many seconds the ring keeps.
+    """
+
+    def __init__(self, origin_ns: int, history_seconds: int) -> None:
+        self._origin = origin_ns
+        self._ring: deque[list[int]] = deque(maxlen=history_seconds)
+        self._ring.append([0, 0, 0, 0])  # [second, busy_ns, frames, error_frames]
+        self.busy_ns = 0
+        self.frames = 0
+        self.error_frames = 0
+        self.lost_frames = 0
+
+    def _entry(self, second: int) -> list[int] | None:
+        ring = self._ring
+        current = ring[-1][0]
+        if second > current:
+            gap = min(second - current, ring.maxlen or 1)
+            for s in range(second - gap + 1, second + 1):
+                ring.append([s, 0, 0, 0])
+            return ring[-1]
+        back = current - second
+        return ring[-1 - back] if back < len(ring) else None
+
+    def add_frame(self, start_ns: int, end_ns: int, is_error: bool) -> None:
+        """Account one frame that occupied the bus over ``[start_ns, end_ns)``."""
+        rel, rel_end = start_ns - self._origin, end_ns - self._origin
+        self.busy_ns += rel_end - rel
+        while rel < rel_end:
+            second = rel // NS_PER_S
+            seg_end = min(rel_end, (second + 1) * NS_PER_S)
+            entry = self._entry(second)
+            if entry is not None:
+                entry[1] += seg_end - rel
+            rel = seg_end
+        entry = self._entry((rel_end - 1) // NS_PER_S)
+        self.frames += 1
+        if entry is not None:
+            entry[2] += 1
+        if is_error:
+            self.error_frames += 1
+            if entry is not None:
+                entry[3] += 1
+
+    def report(self, now_ns: int) -> LoadReport:
+        """A snapshot; seconds without traffic up to ``now_ns`` appear as zeros."""
+        elapsed = max(0, now_ns - self._origin)
+        self._entry(max(0, elapsed - 1) // NS_PER_S)
+        return LoadReport(
+            seconds=tuple(SecondLoad(*e) for e in self._ring),
+            elapsed_ns=elapsed,
+            busy_ns=self.busy_ns,
+            frames=self.frames,
+            error_frames=self.error_frames,
+            lost_frames=self.lost_frames,
+        )
+
+
+class Timer:
+    """A scheduled callback on a medium; :meth:`cancel` it to keep it from running."""
+
+    __slots__ = ("callback", "cancelled", "t_ns")
+
+    def __init__(self, t_ns: int, callback: Callable[[], None]) -> None:
+        self.t_ns = t_ns
+        self.callback = callback
+        self.cancelled = False
+
+    def cancel(self) -> None:
+        """Do not run the callback (no effect once it ran). RT-safe."""
+        self.cancelled = True
+
+
+class _Frame:
+    """A frame on its way: the shared copy receivers get, and its bus bookkeeping."""
+
+    __slots__ = ("aborted", "babble", "corrupt", "duration_ns", "key", "msg", "sender", "start_ns")
+
+    def __init__(self, msg: can.Message, sender: Port | None, duration_ns: int, key: int) -> None:
+        self.msg = msg
+        self.sender = sender
+        self.duration_ns = duration_ns
+        self.key = key
+        self.start_ns = 0
+        self.corrupt = False
+        self.aborted = False
+        self.babble = False
+
+
+# Event kinds; the ones below _TIMER are "frame events" that run_frames may process.
+_ARBITRATE: Final = 0
+_FRAME_END: Final = 1
+_DELAYED: Final = 2
+_TIMER: Final = 3
+
+
+def _copy_message(msg: can.Message, channel: Any) -> can.Message:
+    """One copy per frame, shared read-only by every receiver (no per-receiver deepcopy)."""
+    out = can.Message.__new__(can.Message)
+    out.timestamp = 0.0
+    out.arbitration_id = msg.arbitration_id
+    out.is_extended_id = msg.is_extended_id
+    out.is_remote_frame = msg.is_remote_frame
+    out.is_error_frame = False
+    out.channel = channel
+    out.dlc = msg.dlc
+    out.data = bytearray() if msg.is_remote_frame else bytearray(msg.data)
+    out.is_fd = False
+    out.is_rx = True
+    out.bitrate_switch = False
+    out.error_state_indicator = False
+    return out
+
+
+class Medium:
+    """One CAN segment on a simulated (lockstep) or wall clock.
+
+    :param bitrate: bit/s, > 0.
+    :param timing: ``"exact"`` (stuff bits counted from the frame's bits) or ``"worst"``
+        (55 + 10n / 80 + 10n).
+    :param clock: ``"lockstep"`` (time moves only in :meth:`advance_to` / :meth:`run_frames`)
+        or ``"wall"`` (a thread on ``time.monotonic_ns()``).
+    :param faults: fault specifications (:mod:`virtual_bus.faults`).
+    :param seed: seed of the medium's own ``random.Random`` used by the faults.
+    :param name: channel name; receivers see it as ``Message.channel``.
+    :param history_seconds: seconds of per-second load statistics kept.
+    :raises VirtualBusInitializationError: on a bad parameter.
+    """
+
+    def __init__(self, *, bitrate: int = DEFAULT_BITRATE, timing: Timing = "exact",
+                 clock: ClockKind = "lockstep", faults: Sequence[FaultSpec] = (), seed: int = 0,
+                 name: str = "", history_seconds: int = 3600) -> None:
+        if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
+            raise VirtualBusInitializationError(f"bitrate must be a positive int, not {bitrate!r}")
+        if timing not in ("exact", "worst"):
+            raise VirtualBusInitializationError(f"timing must be exact or worst, not {timing!r}")
+        if clock not in ("lockstep", "wall"):
+            raise VirtualBusInitializationError(f"clock must be lockstep or wall, not {clock!r}")
+        if history_seconds < 1:
+            raise VirtualBusInitializationError("history_seconds must be >= 1")
+        self.bitrate = bitrate
+        self.timing: Timing = timing
+        self.clock: ClockKind = clock
+        self.name = name
+        self._lock = threading.RLock()
+        self._rx_cond = threading.Condition(self._lock)
+        self._loop_cond = threading.Condition(self._lock)
+        self._rx_waiters = 0
+        self._events: list[tuple[int, int, int, Any]] = []
+        self._pending: list[tuple[int, int, _Frame]] = []
+        self._seq = 0
+        self._busy = False
+        self._arb_scheduled = False
+        self._in_flight: _Frame | None = None
+        self._receivers: list[Port] = []
+        self._closed = False
+        self.bus_off = False
+        self.callback_errors = 0
+        self._bit_cache: dict[tuple[int, bool, bool, int, bytes], int] = {}
+        self._wall = clock == "wall"
+        self._now = time.monotonic_ns() if self._wall else 0
+        self._epoch_offset_ns = time.time_ns() - self._now if self._wall else 0
+        self.origin_ns = self._now
+        self._meter = LoadMeter(self._now, history_seconds)
+        self._faults = FaultInjector(self, faults, seed) if faults else None
+        self._thread: threading.Thread | None = None
+        if self._wall:
+            self._thread = threading.Thread(target=self._wall_loop, name=f"medium-{name}",
+                                            daemon=True)
+            self._thread.start()
+
+    # -- clock ---------------------------------------------------------------------------------
+
+    def now_ns(self) -> int:
+        """Current medium time, ns (simulated, or ``time.monotonic_ns()`` in wall mode). RT-safe."""
+        return time.monotonic_ns() if self._wall else self._now
+
+    @property
+    def event_time_ns(self) -> int:
+        """Time of the event being processed (or of the last one), ns; use inside callbacks."""
+        return self._now
+
+    def timestamp(self, t_ns: int) -> float:
+        """``Message.timestamp`` for medium time ``t_ns``: simulated s, or epoch s in wall mode."""
+        return (t_ns + self._epoch_offset_ns) / NS_PER_S
+
+    def advance_to(self, t_ns: int) -> None:
+        """Lockstep: process every frame and timer event up to and including ``t_ns``.
+
+        A target at or before the current time is a no-op (time never goes back).
+
+        :param t_ns: simulated time to reach, ns.
+        :raises VirtualBusOperationError: on a wall-clock medium or a closed one.
+        """
+        if self._wall:
+            raise VirtualBusOperationError("advance_to() needs a lockstep medium")
+        with self._lock:
+            self._check_open()
+            if t_ns <= self._now:
+                return
+            events = self._events
+            while events and events[0][0] <= t_ns:
+                self._dispatch(*heapq.heappop(events))
+            self._now = t_ns
+            if self._rx_waiters:
+                self._rx_cond.notify_all()
+
+    def run_frames(self, port: Port, timeout: float | None) -> can.Message | None:
+        """Next frame queued for ``port``, advancing a lockstep medium through frame events only.
+
+        Lockstep: processes frame events (transmissions completing, and the frames devices send
+        in reaction) until ``port`` has a frame, never past the next timer; then waits on the
+        wall clock up to ``timeout`` s for another thread to submit or advance. Wall mode: waits.
+
+        :param port: a queueing port of this medium.
+        :param timeout: wall-clock seconds to wait; ``None`` waits forever, 0 does not wait.
+        :return: the frame, or ``None`` on timeout.
+        :raises VirtualBusOperationError: if the port or the medium is closed.
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        queue = port.queue
+        events = self._events
+        with self._lock:
+            while True:
+                if queue:
+                    return queue.popleft()
+                if port.closed or self._closed:
+                    raise VirtualBusOperationError(f"port {port.name!r} is closed")
+                if not self._wall and events:
+                    top = events[0]
+                    if top[2] < _TIMER:
+                        self._dispatch(*heapq.heappop(events))
+                        continue
+                    if top[3].cancelled:
+                        heapq.heappop(events)
+                        continue
+                if deadline is None:
+                    remaining = None
+                else:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        return None
+                self._rx_waiters += 1
+                try:
+                    self._rx_cond.wait(remaining)
+                finally:
+                    self._rx_waiters -= 1
+
+    # -- attachment ----------------------------------------------------------------------------
+
+    def _attach(self, port: Port) -> None:
+        with self._lock:
+            self._check_open()
+            self._receivers = [*self._receivers, port]
+
+    def _detach(self, port: Port) -> None:
+        with self._lock:
+            self._receivers = [p for p in self._receivers if p is not port]
+            self._rx_cond.notify_all()
+
+    @property
+    def port_count(self) -> int:
+        """Number of attached ports."""
+        return len(self._receivers)
+
+    # -- scheduling ----------------------------------------------------------------------------
+
+    def _push(self, t_ns: int, kind: int, payload: Any) -> None:
+        self._seq += 1
+        heapq.heappush(self._events, (t_ns, self._seq, kind, payload))
+
+    def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
+        """Run ``callback()`` at medium time ``t_ns`` (a past time means "now", in order).
+
+        :param t_ns: medium time, ns.
+        :param callback: called with the medium lock held; may send and schedule.
+        :return: a handle to cancel it.
+        :raises VirtualBusOperationError: on a closed medium.
+        """
+        with self._lock:
+            self._check_open()
+            timer = Timer(max(t_ns, self._now), callback)
+            self._push(timer.t_ns, _TIMER, timer)
+            if self._wall:
+                self._loop_cond.notify()
+            return timer
+
+    # -- transmission --------------------------------------------------------------------------
+
+    def frame_bits(self, msg: can.Message) -> int:
+        """Bit times ``msg`` occupies the bus with this medium's timing option.
+
+        :raises VirtualBusOperationError: for a CAN FD frame or a dlc above 8.
+        """
+        if msg.is_fd or msg.dlc > 8 or len(msg.data) > 8:
+            raise VirtualBusOperationError("only CAN 2.0 frames with dlc 0..8 are supported")
+        data = b"" if msg.is_remote_frame else bytes(msg.data)
+        if self.timing == "worst":
+            return worst_frame_bits(msg.is_extended_id, msg.is_remote_frame, len(data))
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.dlc, data)
+        cache = self._bit_cache
+        bits = cache.get(key)
+        if bits is None:
+            if len(cache) >= 4096:
+                cache.clear()
+            bits = exact_frame_bits(*key)
+            cache[key] = bits
+        return bits
+
+    def frame_time_ns(self, msg: can.Message) -> int:
+        """Time ``msg`` occupies the bus, ns (interframe space included)."""
+        return self.frame_bits(msg) * NS_PER_S // self.bitrate
+
+    def submit(self, sender: Port | None, msg: can.Message, strict: bool) -> None:
+        """Queue ``msg`` for arbitration at the current medium time.
+
+        :param sender: the sending port (it does not receive the frame unless it asked to).
+        :param msg: the frame; copied once, so the caller may reuse it.
+        :param strict: raise during bus-off (python-can ``send``) instead of losing the frame.
+        :raises VirtualBusOperationError: bad frame (id range, dlc, FD), bus-off (``strict``),
+            closed medium.
+        """
+        limit = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
+        if not 0 <= msg.arbitration_id <= limit or msg.is_error_frame:
+            raise VirtualBusOperationError(
+                f"cannot send id 0x{msg.arbitration_id:X} (extended={msg.is_extended_id}, "
+                f"error frame={msg.is_error_frame})")
+        duration = self.frame_bits(msg) * NS_PER_S // self.bitrate
+        frame = _Frame(_copy_message(msg, self.name), sender,
+                       duration, arbitration_key(msg.arbitration_id, msg.is_extended_id,
+                                                 msg.is_remote_frame))
+        with self._lock:
+            self._check_open()
+            if self.bus_off:
+                if strict:
+                    raise VirtualBusOperationError(f"bus {self.name!r} is bus-off")
+                self._meter.lost_frames += 1
+                return
+            now = time.monotonic_ns() if self._wall else self._now
+            if self._faults is not None:
+                delay = self._faults.on_submit(frame, now)
+                if delay is None:
+                    self._meter.lost_frames += 1
+                    return
+                if delay > 0:
+                    self._push(now + delay, _DELAYED, frame)
+                    self._wake(now)
+                    return
+            self._enqueue(frame, now)
+            self._wake(now)
+
+    def _enqueue(self, frame: _Frame, now: int) -> None:
+        self._seq += 1
+        heapq.heappush(self._pending, (frame.key, self._seq, frame))
+        if not self._busy and not self._arb_scheduled:
+            self._arb_scheduled = True
+            self._push(now, _ARBITRATE, None)
+
+    def _wake(self, now: int) -> None:
+        if self._wall:
+            self._loop_cond.notify()
+        elif self._rx_waiters:
+            self._rx_cond.notify_all()
+
+    def _dispatch(self, t_ns: int, _seq: int, kind: int, payload: Any) -> None:
+        self._now = t_ns
+        if kind == _FRAME_END:
+            self._end_frame(payload, t_ns)
+        elif kind == _ARBITRATE:
+            self._arb_scheduled = False
+            if not self._busy and self._pending:
+                frame = heapq.heappop(self._pending)[2]
+                frame.start_ns = t_ns
+                self._busy = True
+                self._in_flight = frame
+                duration = frame.duration_ns
+                if frame.corrupt:
+                    duration += ERROR_FRAME_BITS * NS_PER_S // self.bitrate
+                self._push(t_ns + duration, _FRAME_END, frame)
+        elif kind == _DELAYED:
+            self._enqueue(payload, t_ns)
+        elif not payload.cancelled:
+            self._call(payload.callback)
+
+    def _end_frame(self, frame: _Frame, t_ns: int) -> None:
+        self._busy = False
+        self._in_flight = None
+        if frame.aborted:
+            self._meter.lost_frames += 1
+        else:
+            self._meter.add_frame(frame.start_ns, t_ns, frame.corrupt)
+            if frame.corrupt:
+                self.deliver_error(error_frame("crc"), t_ns)
+            else:
+                self._deliver(frame, t_ns)
+            if frame.babble and self._faults is not None:
+                self._faults.babble_ended(frame, t_ns)
+        if self._pending and not self._arb_scheduled:
+            self._arb_scheduled = True
+            self._push(t_ns, _ARBITRATE, None)
+
+    def _deliver(self, frame: _Frame, t_ns: int) -> None:
+        msg = frame.msg
+        msg.timestamp = (t_ns + self._epoch_offset_ns) / NS_PER_S
+        sender = frame.sender
+        for port in self._receivers:
+            if port is sender:
+                if not port.receive_own:
+                    continue
+                own = _copy_message(msg, msg.channel)
+                own.timestamp = msg.timestamp
+                own.is_rx = False
+                self._hand(port, own)
+            else:
+                self._hand(port, msg)
+        if self._rx_waiters:
+            self._rx_cond.notify_all()
+
+    def _hand(self, port: Port, msg: can.Message) -> None:
+        callback = port.on_frame
+        if callback is None:
+            port.queue.append(msg)
+        else:
+            self._call(callback, msg)
+
+    def _call(self, callback: Callable[..., None], *args: Any) -> None:
+        try:
+            callback(*args)
+        except Exception:
+            # A broken device must not take the bus down; the traceback is kept in the log.
+            self.callback_errors += 1
+            LOG.exception("virtual bus %r: device callback failed", self.name)
+
+    def deliver_error(self, msg: can.Message, t_ns: int) -> None:
+        """Hand an error frame (SocketCAN conventions) to every attached port at ``t_ns``."""
+        msg.timestamp = (t_ns + self._epoch_offset_ns) / NS_PER_S
+        msg.channel = self.name
+        for port in self._receivers:
+            self._hand(port, msg)
+        if self._rx_waiters:
+            self._rx_cond.notify_all()
+
+    def set_bus_off(self, active: bool, t_ns: int) -> None:
+        """Enter (pending and in-flight frames are lost) or leave bus-off. Caller holds the lock."""
+        self.bus_off = active
+        if active:
+            self._meter.lost_frames += len(self._pending)
+            self._pending.clear()
+            if self._in_flight is not None:
+                self._in_flight.aborted = True
+
+    def enqueue_internal(self, frame_msg: can.Message, t_ns: int, babble: bool) -> None:
+        """Put a frame of an internal source (babbling node) into arbitration. Lock held."""
+        frame = _Frame(frame_msg, None, self.frame_time_ns(frame_msg),
+                       arbitration_key(frame_msg.arbitration_id, frame_msg.is_extended_id,
+                                       frame_msg.is_remote_frame))
+        frame.babble = babble
+        if not self.bus_off:
+            self._enqueue(frame, t_ns)
+
+    def schedule_internal(self, t_ns: int, callback: Callable[[], None]) -> None:
+        """A medium-owned timer (fault windows). Caller holds the lock or is constructing."""
+        self._push(t_ns, _TIMER, Timer(t_ns, callback))
+
+    # -- statistics ----------------------------------------------------------------------------
+
+    def load_report(self) -> LoadReport:
+        """Bus-load statistics per second of medium time, plus totals."""
+        with self._lock:
+            return self._meter.report(self.now_ns())
+
+    # -- wall clock ----------------------------------------------------------------------------
+
+    def _wall_loop(self) -> None:
+        events = self._events
+        with self._lock:
+            while not self._closed:
+                now = time.monotonic_ns()
+                while events and events[0][0] <= now:
+                    self._dispatch(*heapq.heappop(events))
+                    now = time.monotonic_ns()
+                wait = (events[0][0] - now) / NS_PER_S if events else None
+                self._loop_cond.wait(wait)
+
+    # -- life cycle ----------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise VirtualBusOperationError(f"medium {self.name!r} is closed")
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._closed
+
+    def close(self) -> None:
+        """Stop the medium (and its wall-clock thread); idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._loop_cond.notify_all()
+            self._rx_cond.notify_all()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=5.0)
