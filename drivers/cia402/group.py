@@ -1,0 +1,467 @@
+"""All CiA 402 drives on one bus: bring-up, the cyclic API of the gateway loop, shutdown.
+
+Threading: :meth:`DriveGroup.bring_up`, :meth:`~DriveGroup.safe_stop` and
+:meth:`~DriveGroup.shutdown` run a ``canopen`` Notifier on the bus for their
+SDO transfers and stop it (never the bus) before they return. Between them the
+bus belongs to the gateway's one loop thread, which reads it directly and hands
+each frame to :meth:`~DriveGroup.on_frame` (python-can buses are single-consumer).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, Final
+
+import can
+import canopen
+from can.broadcastmanager import CyclicSendTaskABC
+
+from drivers.cia402 import bringup, objects
+from drivers.cia402.busload import BusLoad, bus_load, check_bus_load
+from drivers.cia402.drive import (
+    HEALTH_OK,
+    Cia402Drive,
+    Counters,
+    Feedback,
+    Health,
+    HealthStatus,
+)
+from drivers.cia402.settings import DriveSettings, JointConfig
+from drivers.cia402.units import JointUnits
+from drivers.errors import BringUpError, CommandError, DriveConfigError, DriveStateError
+from drivers.events import EventSink, Level
+
+_NAME: Final = "cia402.group"
+#: Notifier poll period during SDO phases, s: bounds how long stopping it takes.
+_NOTIFIER_POLL_S: Final = 0.02
+
+
+class DriveGroup:
+    """The drives of one CAN bus, in joint order.
+
+    :param bus: an open python-can bus (SocketCAN ``can0``, or ``virtual_bus``).
+    :param joints: one entry per joint, in Jacobian column order.
+    :param settings: settings shared by all drives.
+    :param events: where bring-up steps, state changes and faults are reported.
+    :raises DriveConfigError: no joints, duplicate node ids or names.
+    :raises BusLoadError: the configuration's worst-case bus load is above the ceiling.
+    :raises BringUpError: the vendor EDS cannot be read (step ``load EDS``).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        joints: Sequence[JointConfig],
+        settings: DriveSettings,
+        events: EventSink,
+    ) -> None:
+        if not joints:
+            raise DriveConfigError("no joints configured")
+        node_ids = [joint.node_id for joint in joints]
+        if len(set(node_ids)) != len(node_ids):
+            raise DriveConfigError(f"duplicate node ids in {node_ids}")
+        names = [joint.name for joint in joints]
+        if len(set(names)) != len(names):
+            raise DriveConfigError(f"duplicate joint names in {names}")
+        self.bus = bus
+        self.joints: tuple[JointConfig, ...] = tuple(joints)
+        self.settings = settings
+        self.events = events
+        #: worst-case load of this configuration (checked against the ceiling here)
+        self.bus_load: BusLoad = bus_load(
+            len(joints),
+            settings.period_s,
+            settings.bitrate,
+            settings.tpdo2,
+            settings.heartbeat_period_s,
+        )
+        check_bus_load(self.bus_load, settings.bus_load_ceiling)
+        self._dictionaries = [
+            bringup.load_dictionary(settings, joint.node_id) for joint in self.joints
+        ]
+        #: the SYNC frame (COB-ID 0x080, no data) for the gateway's own sends
+        self.sync_message = can.Message(
+            arbitration_id=objects.COB_SYNC, data=b"", is_extended_id=False
+        )
+        self._feedback = Feedback(len(self.joints))
+        self._counters = Counters()
+        self._drives: list[Cia402Drive] = []
+        self._dispatch: dict[int, Callable[[bytearray, int], None]] = {}
+        self._stop_health: Health | None = None
+        self._sync_task: CyclicSendTaskABC | None = None
+        self._brought_up = False
+        self._shut_down = False
+        self._enabled_nodes: list[int] = []
+
+    # --- feedback views (live lists, updated in place) ---------------------------
+    @property
+    def q(self) -> list[float]:
+        """Latest joint angles at the output axes, rad, one per joint (live list)."""
+        return self._feedback.q
+
+    @property
+    def statusword(self) -> list[int]:
+        """Latest statuswords 0x6041 (live list)."""
+        return self._feedback.statusword
+
+    @property
+    def position_raw(self) -> list[int]:
+        """Latest position actual values 0x6064, increments (live list)."""
+        return self._feedback.position_raw
+
+    @property
+    def torque_actual_raw(self) -> list[int]:
+        """Latest torque actual values 0x6077, ‰ of rated motor torque (live list)."""
+        return self._feedback.torque_actual_raw
+
+    @property
+    def torque_actual(self) -> list[float]:
+        """Latest torque actual values at the output axes, N·m (live list)."""
+        return self._feedback.torque_actual
+
+    @property
+    def velocity_raw(self) -> list[int]:
+        """Latest velocity actual values 0x606C, increments/s; TPDO2 only (live list)."""
+        return self._feedback.velocity_raw
+
+    @property
+    def fresh(self) -> list[bool]:
+        """Whether each drive's TPDO1 arrived since :meth:`begin_cycle` (live list)."""
+        return self._feedback.fresh
+
+    @property
+    def feedback_complete(self) -> bool:
+        """Every drive's TPDO1 arrived this cycle. RT-safe."""
+        return self._feedback.fresh_count == len(self.joints)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Snapshot of the counters: tpdo1, tpdo2, heartbeats, emcy, bad_length, unknown_id,
+        error_frames, clamps, non_finite, faults, resets, send_errors."""
+        return self._counters.as_dict()
+
+    # --- bring-up -----------------------------------------------------------------
+    def bring_up(self) -> None:
+        """Bring every drive to 'operation enabled', in two phases.
+
+        First each drive is configured (reset communication, boot-up, checks, mode,
+        PDO mapping, torque limits, periods), then each is started (NMT start and the
+        state machine). Blocking; not RT-safe. On failure, drives already started are
+        disabled again (best effort) before the error propagates.
+
+        :raises BringUpTimeout: a step got no answer in time (names node and step).
+        :raises MappingMismatchError: a PDO mapping read back differently.
+        :raises BringUpError: a check failed or a drive refused a write.
+        :raises DriveStateError: when called twice.
+        """
+        if self._brought_up or self._shut_down:
+            raise DriveStateError("bring_up() may run once, before shutdown()")
+        self._event(
+            Level.INFO,
+            f"bring-up of {len(self.joints)} drive(s); worst-case bus load "
+            f"{self.bus_load.load * 100:.1f} % ({self.bus_load.detail})",
+        )
+        network, notifier, steps = self._open_network()
+        try:
+            facts = [
+                bringup.configure(step, joint)
+                for step, joint in zip(steps, self.joints, strict=True)
+            ]
+            for step in steps:
+                self._enabled_nodes.append(step.node_id)
+                bringup.start(step)
+        except BaseException:
+            self._disable(steps, only=set(self._enabled_nodes))
+            raise
+        finally:
+            self._close_network(network, notifier)
+        for index, (joint, fact) in enumerate(zip(self.joints, facts, strict=True)):
+            units = JointUnits(
+                joint.counts_per_rev,
+                joint.gear_ratio,
+                joint.sign,
+                joint.offset,
+                fact.rated_torque_mNm,
+                joint.efficiency,
+            )
+            drive = Cia402Drive(
+                index,
+                joint,
+                units,
+                self.settings,
+                self._feedback,
+                self._counters,
+                self.events,
+                self._on_drive_stop,
+            )
+            self._drives.append(drive)
+        self._build_dispatch()
+        self._brought_up = True
+        self._event(Level.INFO, "all drives in 'operation enabled'")
+
+    def _open_network(
+        self,
+    ) -> tuple[canopen.Network, can.Notifier, list[bringup.NodeSteps]]:
+        network = canopen.Network(self.bus)
+        notifier = can.Notifier(self.bus, network.listeners, timeout=_NOTIFIER_POLL_S)
+        network.notifier = notifier
+        steps = []
+        for joint, dictionary in zip(self.joints, self._dictionaries, strict=True):
+            node = canopen.RemoteNode(joint.node_id, dictionary)
+            # per-instance, so canopen's class-wide default stays untouched
+            node.sdo.RESPONSE_TIMEOUT = self.settings.sdo_timeout_s
+            network.add_node(node)
+            steps.append(bringup.NodeSteps(node, self.settings, self.events))
+        return network, notifier, steps
+
+    @staticmethod
+    def _close_network(network: canopen.Network, notifier: can.Notifier) -> None:
+        notifier.stop()
+        network.notifier = None
+        for node_id in list(network):
+            del network[node_id]
+
+    def _build_dispatch(self) -> None:
+        for drive in self._drives:
+            node = drive.node_id
+            self._dispatch[objects.COB_TPDO1 + node] = drive.on_tpdo1
+            if self.settings.tpdo2:
+                self._dispatch[objects.COB_TPDO2 + node] = drive.on_tpdo2
+            self._dispatch[objects.COB_HEARTBEAT + node] = drive.on_heartbeat
+            self._dispatch[objects.COB_EMCY + node] = drive.on_emcy
+
+    # --- the cycle ----------------------------------------------------------------
+    def begin_cycle(self) -> None:
+        """Mark every drive's feedback as not yet received this cycle. RT-safe."""
+        self._feedback.begin_cycle()
+
+    def on_frame(self, msg: can.Message, t_ns: int) -> None:
+        """Dispatch one received frame: TPDO1/2, heartbeat, EMCY; count the rest. RT-safe.
+
+        A frame with an unexpected length is counted as ``bad_length``, one with an id
+        no drive owns as ``unknown_id``, an error frame as ``error_frames``; none of
+        them is decoded.
+
+        :param msg: the frame as read from the bus.
+        :param t_ns: its time on the loop's clock, ns.
+        """
+        if msg.is_error_frame:
+            self._counters.error_frames += 1
+            return
+        handler = None
+        if not (msg.is_extended_id or msg.is_remote_frame):
+            handler = self._dispatch.get(msg.arbitration_id)
+        if handler is None:
+            self._counters.unknown_id += 1
+            return
+        handler(msg.data, t_ns)
+
+    def write_torques(self, tau: Sequence[float], t_ns: int) -> None:
+        """Send this cycle's RPDO1 to every drive. RT-safe.
+
+        Each torque is clamped at its joint's limit (counted, ERROR event when it
+        fires), converted to ‰, and sent with the controlword the drive's state needs
+        now; drives that are faulted, recovering or stopped get zero torque. A send
+        failure is counted and stops the group.
+
+        :param tau: output-axis torques, N·m, one per joint.
+        :param t_ns: this cycle's time, ns.
+        :raises CommandError: when ``tau`` has the wrong length.
+        :raises DriveStateError: before :meth:`bring_up`.
+        """
+        drives = self._drives
+        if len(tau) != len(self.joints):
+            raise CommandError(f"{len(tau)} torques for {len(self.joints)} joints")
+        if not drives:
+            raise DriveStateError("write_torques() before bring_up()")
+        stamp = t_ns * 1e-9
+        for i, drive in enumerate(drives):
+            data = drive.encode(tau[i], t_ns)
+            # A fresh Message per frame: buses and the logging tap may keep the object.
+            msg = can.Message(
+                timestamp=stamp,
+                arbitration_id=drive.rpdo1_cob,
+                data=bytearray(data),
+                is_extended_id=False,
+            )
+            try:
+                self.bus.send(msg)
+            except can.CanError as exc:
+                self._counters.send_errors += 1
+                self._event(Level.ERROR, f"RPDO1 to node {drive.node_id} not sent: {exc}")
+                self._on_drive_stop(
+                    Health(
+                        HealthStatus.STOP,
+                        f"node {drive.node_id}: bus error, RPDO1 not sent: {exc}",
+                        drive.node_id,
+                    )
+                )
+
+    def health(self, t_ns: int) -> Health:
+        """The group's health now: STOP wins, then RECOVERING, else OK. RT-safe.
+
+        STOP (sticky) on: a fault with ``on_fault="safe_stop"`` or its retries
+        exhausted, heartbeat loss, an NMT state change, a drive leaving 'operation
+        enabled', a failed send, or :meth:`safe_stop`.
+
+        :param t_ns: the cycle's time, ns (heartbeat ages are measured against it).
+        """
+        if self._stop_health is not None:
+            return self._stop_health
+        result = HEALTH_OK
+        for drive in self._drives:
+            health = drive.health(t_ns)
+            if health.status is HealthStatus.STOP:
+                return health
+            if health.status is HealthStatus.RECOVERING and result is HEALTH_OK:
+                result = health
+        if self._stop_health is not None:
+            return self._stop_health
+        return result
+
+    def _on_drive_stop(self, health: Health) -> None:
+        if self._stop_health is None:
+            self._stop_health = health
+            self._event(Level.ERROR, f"safe stop of all drives: {health.reason}")
+        for drive in self._drives:
+            drive.halt()
+
+    # --- SYNC ---------------------------------------------------------------------
+    def start_kernel_sync(self, period_s: float) -> CyclicSendTaskABC:
+        """Produce SYNC through python-can's ``send_periodic`` (BCM on SocketCAN).
+
+        The task is stopped by :meth:`shutdown` / :meth:`safe_stop`.
+
+        :param period_s: SYNC period, s, > 0.
+        :raises DriveConfigError: when ``period_s`` is not > 0.
+        :raises DriveStateError: when a SYNC task already runs.
+        """
+        if not period_s > 0.0:
+            raise DriveConfigError(f"SYNC period must be > 0 s, got {period_s}")
+        if self._sync_task is not None:
+            raise DriveStateError("a kernel SYNC task already runs")
+        self._sync_task = self.bus.send_periodic(self.sync_message, period_s)
+        self._event(Level.INFO, f"kernel SYNC every {period_s * 1e3:g} ms")
+        return self._sync_task
+
+    # --- stopping -----------------------------------------------------------------
+    def safe_stop(self, t_ns: int) -> None:
+        """Stop safely now: zero torque, disable every drive, NMT pre-operational.
+
+        Idempotent, never raises for a dead bus (logs instead). Not RT-safe: it uses
+        SDO transfers, so call it from the loop thread once the cycle has stopped.
+
+        :param t_ns: the time of the decision, ns (for the event text).
+        """
+        if self._stop_health is None:
+            self._on_drive_stop(
+                Health(HealthStatus.STOP, f"safe stop requested at {t_ns / 1e9:.6f} s", None)
+            )
+        self.shutdown()
+
+    def shutdown(self) -> None:
+        """Zero-torque frames, disable operation and voltage, NMT pre-operational; every drive
+        ends disabled. Idempotent; never raises for a dead bus (logs instead). Not RT-safe.
+        """
+        if self._shut_down:
+            return
+        self._shut_down = True
+        for drive in self._drives:
+            drive.halt()
+        self._send_zero_torque()
+        try:
+            network, notifier, steps = self._open_network()
+        except (ValueError, can.CanError) as exc:
+            self._event(Level.ERROR, f"shutdown: cannot run SDO on the bus: {exc}")
+            self._stop_sync()
+            return
+        try:
+            only = set(self._enabled_nodes) if not self._brought_up else None
+            self._disable(steps, only=only)
+        finally:
+            self._stop_sync()
+            self._close_network(network, notifier)
+        self._event(Level.INFO, "shutdown complete")
+
+    def _send_zero_torque(self) -> None:
+        for drive in self._drives:
+            drive.rpdo1_data[:] = bytes(len(drive.rpdo1_data))
+            drive.rpdo1_data[0] = objects.Command.DISABLE_OPERATION
+            frames = [
+                can.Message(
+                    arbitration_id=drive.rpdo1_cob,
+                    data=bytearray(drive.rpdo1_data),
+                    is_extended_id=False,
+                )
+            ]
+            if self._sync_task is None:
+                frames.append(self.sync_message)
+            for frame in frames:
+                self._send_logged(frame)
+
+    def _send_logged(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            self._event(Level.ERROR, f"shutdown: frame 0x{msg.arbitration_id:03X} not sent: {exc}")
+
+    def _disable(self, steps: list[bringup.NodeSteps], only: set[int] | None) -> None:
+        for step in steps:
+            if only is not None and step.node_id not in only:
+                continue
+            try:
+                bringup.disable(step)
+            except (BringUpError, can.CanError) as exc:
+                self._event(Level.ERROR, f"node {step.node_id} not confirmed disabled: {exc}")
+
+    def _stop_sync(self) -> None:
+        if self._sync_task is not None:
+            try:
+                self._sync_task.stop()
+            except can.CanError as exc:
+                self._event(Level.ERROR, f"kernel SYNC task did not stop cleanly: {exc}")
+            self._sync_task = None
+
+    # --- facts --------------------------------------------------------------------
+    def constants(self) -> list[dict[str, Any]]:
+        """Per node, for the MCAP ``psmc_hil.drives`` metadata: node_id, name,
+        rated_torque_mNm, gear_ratio, counts_per_rev, sign, offset, efficiency, torque_limit.
+
+        :raises DriveStateError: before :meth:`bring_up` (the rated torque is read there).
+        """
+        if not self._drives:
+            raise DriveStateError("constants() before bring_up()")
+        return [
+            {
+                "node_id": drive.node_id,
+                "name": drive.joint.name,
+                "rated_torque_mNm": drive.units.rated_torque_mNm,
+                "gear_ratio": drive.joint.gear_ratio,
+                "counts_per_rev": drive.joint.counts_per_rev,
+                "sign": drive.joint.sign,
+                "offset": drive.joint.offset,
+                "efficiency": drive.joint.efficiency,
+                "torque_limit": drive.joint.torque_limit,
+            }
+            for drive in self._drives
+        ]
+
+    def encoder_jump_limit(self, max_motor_speed_rad_s: float) -> list[float]:
+        """Largest output-axis angle change per period a motor can make, rad, per joint.
+
+        For the gateway's encoder-jump watchdog: |q(k) − q(k−1)| above this is a glitch.
+
+        :param max_motor_speed_rad_s: the motors' top speed, rad/s at the motor shaft, > 0.
+        :raises DriveConfigError: when the speed is not > 0.
+        """
+        if not max_motor_speed_rad_s > 0.0:
+            raise DriveConfigError(
+                f"max motor speed must be > 0 rad/s, got {max_motor_speed_rad_s}"
+            )
+        return [
+            max_motor_speed_rad_s * self.settings.period_s / joint.gear_ratio
+            for joint in self.joints
+        ]
+
+    def _event(self, level: Level, text: str) -> None:
+        self.events.event(level, _NAME, text)

@@ -1,0 +1,225 @@
+"""CiA 301 / CiA 402 names, each defined once (STYLE.md habit 9).
+
+Object-dictionary entries the driver touches, COB-ID bases, NMT states and
+commands, controlword commands, statusword bits and the statusword → state
+decoding of CiA 402 (IEC 61800-7-201), and the modes of operation.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+from typing import Final
+
+
+@dataclass(frozen=True)
+class ODVar:
+    """One object-dictionary entry: where it is and how its value is laid out.
+
+    :param index: 16-bit object index.
+    :param subindex: 8-bit sub-index.
+    :param fmt: ``struct`` format of the value, little-endian (CANopen byte order).
+    :param name: human-readable name, used in events and errors.
+    """
+
+    index: int
+    subindex: int
+    fmt: str
+    name: str
+
+    @property
+    def size(self) -> int:
+        """Size of the value in bytes."""
+        return struct.calcsize(self.fmt)
+
+    @property
+    def bits(self) -> int:
+        """Size of the value in bits (the length field of a PDO mapping entry)."""
+        return 8 * self.size
+
+    @property
+    def mapping_entry(self) -> int:
+        """The 32-bit PDO mapping entry ``index << 16 | subindex << 8 | bits``."""
+        return self.index << 16 | self.subindex << 8 | self.bits
+
+    def label(self) -> str:
+        """``0x6041 statusword`` or ``0x60C2:01 interpolation period value``."""
+        if self.subindex:
+            return f"0x{self.index:04X}:{self.subindex:02X} {self.name}"
+        return f"0x{self.index:04X} {self.name}"
+
+
+# --- CiA 301 communication objects -------------------------------------------------
+DEVICE_TYPE: Final = ODVar(0x1000, 0, "<I", "device type")
+ERROR_REGISTER: Final = ODVar(0x1001, 0, "<B", "error register")
+HEARTBEAT_PRODUCER: Final = ODVar(0x1017, 0, "<H", "producer heartbeat time")
+
+RPDO_COMM_BASE: Final = 0x1400  #: RPDO communication parameter of RPDO1; RPDOn at +n-1
+RPDO_MAP_BASE: Final = 0x1600  #: RPDO mapping parameter of RPDO1
+TPDO_COMM_BASE: Final = 0x1800  #: TPDO communication parameter of TPDO1
+TPDO_MAP_BASE: Final = 0x1A00  #: TPDO mapping parameter of TPDO1
+PDO_COMM_COB_ID: Final = 1  #: sub-index of the COB-ID in a PDO communication record
+PDO_COMM_TRANSMISSION_TYPE: Final = 2  #: sub-index of the transmission type
+PDO_MAP_COUNT: Final = 0  #: sub-index of the number of mapped entries
+
+PDO_COB_ID_INVALID: Final = 1 << 31  #: COB-ID bit 31: PDO does not exist / is not valid
+PDO_COB_ID_NO_RTR: Final = 1 << 30  #: COB-ID bit 30: no RTR allowed on this PDO
+PDO_COB_ID_MASK: Final = 0x1FFFFFFF  #: COB-ID value bits (11-bit ids use the low 11)
+TRANSMISSION_TYPE_SYNC: Final = 1  #: synchronous, every SYNC
+
+# --- CiA 402 device profile objects ------------------------------------------------
+CONTROLWORD: Final = ODVar(0x6040, 0, "<H", "controlword")
+STATUSWORD: Final = ODVar(0x6041, 0, "<H", "statusword")
+MODES_OF_OPERATION: Final = ODVar(0x6060, 0, "<b", "modes of operation")
+MODES_OF_OPERATION_DISPLAY: Final = ODVar(0x6061, 0, "<b", "modes of operation display")
+POSITION_ACTUAL: Final = ODVar(0x6064, 0, "<i", "position actual value")
+VELOCITY_ACTUAL: Final = ODVar(0x606C, 0, "<i", "velocity actual value")
+TARGET_TORQUE: Final = ODVar(0x6071, 0, "<h", "target torque")
+MAX_TORQUE: Final = ODVar(0x6072, 0, "<H", "max torque")
+RATED_TORQUE: Final = ODVar(0x6076, 0, "<I", "motor rated torque")
+TORQUE_ACTUAL: Final = ODVar(0x6077, 0, "<h", "torque actual value")
+INTERPOLATION_PERIOD_VALUE: Final = ODVar(0x60C2, 1, "<B", "interpolation time period value")
+INTERPOLATION_PERIOD_INDEX: Final = ODVar(0x60C2, 2, "<b", "interpolation time index")
+SUPPORTED_DRIVE_MODES: Final = ODVar(0x6502, 0, "<I", "supported drive modes")
+
+DEVICE_PROFILE_402: Final = 402  #: low 16 bits of 0x1000 for a CiA 402 drive
+
+# --- The PDO layout of DESIGN.md (CAN defaults) ------------------------------------
+RPDO1_ENTRIES: Final = (CONTROLWORD, TARGET_TORQUE)
+TPDO1_ENTRIES: Final = (STATUSWORD, POSITION_ACTUAL, TORQUE_ACTUAL)
+TPDO2_ENTRIES: Final = (VELOCITY_ACTUAL,)
+
+# --- COB-ID bases (predefined connection set, CiA 301) -----------------------------
+COB_NMT: Final = 0x000
+COB_SYNC: Final = 0x080
+COB_EMCY: Final = 0x080  #: + node id
+COB_TPDO1: Final = 0x180  #: + node id
+COB_RPDO1: Final = 0x200
+COB_TPDO2: Final = 0x280
+COB_SDO_TX: Final = 0x580  #: server → client (response)
+COB_SDO_RX: Final = 0x600  #: client → server (request)
+COB_HEARTBEAT: Final = 0x700
+
+NODE_ID_MIN: Final = 1
+NODE_ID_MAX: Final = 127
+
+
+class NmtState(IntEnum):
+    """NMT state as carried by a heartbeat (bit 7, the toggle bit, masked off)."""
+
+    BOOT_UP = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+
+class NmtCommand(IntEnum):
+    """NMT command specifiers (byte 0 of a COB-ID 0x000 frame)."""
+
+    START = 0x01
+    STOP = 0x02
+    ENTER_PRE_OPERATIONAL = 0x80
+    RESET_NODE = 0x81
+    RESET_COMMUNICATION = 0x82
+
+
+class Command(IntEnum):
+    """Controlword values of the CiA 402 device control commands used here.
+
+    ``DISABLE_OPERATION`` and ``SWITCH_ON`` are the same word (0x0007); which one it
+    is depends on the state the drive is in.
+    """
+
+    DISABLE_VOLTAGE = 0x0000
+    QUICK_STOP = 0x0002
+    SHUTDOWN = 0x0006
+    SWITCH_ON = 0x0007
+    DISABLE_OPERATION = 0x0007
+    ENABLE_OPERATION = 0x000F
+    FAULT_RESET = 0x0080  #: acts on the rising edge of bit 7
+
+
+class StatusBit(IntFlag):
+    """Statusword bits of CiA 402."""
+
+    READY_TO_SWITCH_ON = 1 << 0
+    SWITCHED_ON = 1 << 1
+    OPERATION_ENABLED = 1 << 2
+    FAULT = 1 << 3
+    VOLTAGE_ENABLED = 1 << 4
+    QUICK_STOP = 1 << 5  #: active low: 0 means a quick stop is in progress
+    SWITCH_ON_DISABLED = 1 << 6
+    WARNING = 1 << 7
+    REMOTE = 1 << 9
+    TARGET_REACHED = 1 << 10
+
+
+class State(IntEnum):
+    """States of the CiA 402 power drive system state machine."""
+
+    UNKNOWN = 0  #: the statusword matches none of the patterns below
+    NOT_READY_TO_SWITCH_ON = 1
+    SWITCH_ON_DISABLED = 2
+    READY_TO_SWITCH_ON = 3
+    SWITCHED_ON = 4
+    OPERATION_ENABLED = 5
+    QUICK_STOP_ACTIVE = 6
+    FAULT_REACTION_ACTIVE = 7
+    FAULT = 8
+
+    @property
+    def label(self) -> str:
+        """The state's name as the standard writes it, e.g. ``operation enabled``."""
+        return self.name.lower().replace("_", " ")
+
+
+#: (mask, value, state) of CiA 402 table "statusword bits for the state".
+_STATE_PATTERNS: Final = (
+    (0x4F, 0x00, State.NOT_READY_TO_SWITCH_ON),
+    (0x4F, 0x40, State.SWITCH_ON_DISABLED),
+    (0x6F, 0x21, State.READY_TO_SWITCH_ON),
+    (0x6F, 0x23, State.SWITCHED_ON),
+    (0x6F, 0x27, State.OPERATION_ENABLED),
+    (0x6F, 0x07, State.QUICK_STOP_ACTIVE),
+    (0x4F, 0x0F, State.FAULT_REACTION_ACTIVE),
+    (0x4F, 0x08, State.FAULT),
+)
+
+
+def _state_table() -> tuple[State, ...]:
+    table = []
+    for low in range(0x80):
+        state = State.UNKNOWN
+        for mask, value, candidate in _STATE_PATTERNS:
+            if low & mask == value:
+                state = candidate
+                break
+        table.append(state)
+    return tuple(table)
+
+
+#: State for each value of the statusword's low 7 bits; the only bits that matter.
+_STATE_BY_LOW_BITS: Final = _state_table()
+
+
+def decode_state(statusword: int) -> State:
+    """The CiA 402 state a statusword reports. RT-safe (one table lookup).
+
+    :param statusword: 0x6041 value (only bits 0–6 are used).
+    :returns: the state, :attr:`State.UNKNOWN` for a pattern the standard does not define.
+    """
+    return _STATE_BY_LOW_BITS[statusword & 0x7F]
+
+
+class Mode(IntEnum):
+    """Modes of operation (0x6060 / 0x6061) used by this driver."""
+
+    CYCLIC_SYNC_POSITION = 8
+    CYCLIC_SYNC_VELOCITY = 9
+    CYCLIC_SYNC_TORQUE = 10
+
+    @property
+    def supported_bit(self) -> int:
+        """The bit of 0x6502 (supported drive modes) that announces this mode."""
+        return 1 << (self.value - 1)
