@@ -1,0 +1,18 @@
+# Table I, setting D, on the virtual rig: the paper's experiment (Section IV) with the
+# Cartesian force limit F = 40 N (eq. 29c) together with the joints' torque limits (eq. 30).
+#
+# Setting D: C plus the integral term: accurate tracking, smooth recovery
+# and a lower steady-state error at rest, after t = 7 s (Fig. 7(c)).
+#
+# Everything else comes from ../virtual.yaml ("base", see docs/configuration.md): only the
+# controller differs between A, B, C and D. The log goes to runs/D-<UTC time>.mcap.
+base: ../virtual.yaml
+
+controller:
+  K: 80000.0                  # N/m
+  B: 300.0                    # N·s/m
+  L: 100000.0                 # N/(m·s)
+  H: 0.2                      # s
+  limits:
+    force_norm: 40.0          # N, eq. 29c
+    joint_torque: true        # eq. 30 with joints[].torque_limit

@@ -1,0 +1,31 @@
+"""What the command line asks of one gateway run, beside the configuration."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options of one ``psmc-hil run`` / ``psmc-hil --virtual`` invocation.
+
+    The CLI has already applied ``duration``, ``seed`` and ``out`` to the configuration
+    (:meth:`psmc_hil.config.Config.with_overrides`); they are repeated here so the gateway
+    can tell what the user overrode.
+
+    :param virtual: run on the virtual rig (simulated drives and plant) instead of hardware.
+    :param realtime: on the virtual rig, run on the wall clock with the drives in their own
+        process behind the broker; ``False``: lockstep simulated time in-process.
+    :param duration: experiment duration override, s; ``None``: the configuration's.
+    :param out: MCAP output file override; ``None``: the configuration's ``log.path``.
+    :param seed: random seed override; ``None``: the configuration's ``scenario.seed``.
+    :param progress: show progress (stdout is a terminal).
+    """
+
+    virtual: bool = False
+    realtime: bool = False
+    duration: float | None = None
+    out: Path | None = None
+    seed: int | None = None
+    progress: bool = False

@@ -1,0 +1,2 @@
+bus: [interface: socketcan
+  channel: can0

@@ -1,0 +1,2 @@
+- bus
+- robot

@@ -1,0 +1,4 @@
+base: base-bad.yaml
+bus:
+  interface: socketcan
+  channel: can0
