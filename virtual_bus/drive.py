@@ -1,0 +1,719 @@
+"""One simulated CANopen CiA 402 servo drive (cyclic synchronous torque) on a virtual bus port.
+
+The drive is built the way the ``canopen`` library is cut (STYLE.md, "canopen"): the object
+dictionary comes from the shipped EDS through :class:`canopen.LocalNode`, whose SDO server
+answers every SDO request (nothing hand-written); a :class:`canopen.Network` subclass without a
+bus is the transport seam (``notify`` in, ``send_message`` out to the :class:`DevicePort`). The
+parts ``LocalNode`` lacks are here: NMT with boot-up and resets, the heartbeat producer and the
+watchdogs on the port's timers (so they run on simulated time in lockstep), EMCY, TPDOs packed
+on SYNC from the *current* mapping in the object dictionary, synchronous RPDOs applied at the
+next SYNC, and the CiA 402 automaton (:mod:`virtual_bus.cia402_sim`).
+
+Units inside the drive are CAN units: position in encoder increments (motor side), velocity in
+increments/s, torque in ‰ of the motor rated torque 0x6076 (mN·m). The plant works in SI at the
+output axis, joint frame. Per SYNC, with ``k = gear · counts_per_rev / 2π``:
+
+- position actual 0x6064 = ``round(sign · (q − offset) · k)`` wrapped to int32, the exact
+  inverse of the host's ``q = sign · inc / k + offset``;
+- velocity actual 0x606C = ``round(sign · q̇ · k)``;
+- torque actual 0x6077 = ``round(1000 · sign · τ_applied / (rated · gear · η))``;
+- output torque = ``sign · ‰/1000 · rated · gear · η`` with ‰ the target torque 0x6071 clamped
+  at ±0x6072, only in *operation enabled* with mode 10 and the power stage up.
+
+Safety as a drive does it: once *operation enabled* has seen a SYNC (an RPDO), a gap of
+``sync_timeout`` (``command_timeout``) faults the drive (EMCY 0x8130 / 0x8250, torque off).
+NMT *stopped* and resets while enabled act as 0x6007 says (1 = fault 0x8100, 2 = disable
+voltage, 3 = quick stop). RPDOs are only taken in NMT *operational*, SDO in *pre-operational*
+and *operational*.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Sequence
+from fractions import Fraction
+from typing import Any, Protocol
+
+import can
+import canopen
+from canopen.objectdictionary import ODVariable
+from canopen.sdo import SdoAbortedError
+from canopen.sdo.constants import (
+    ABORT_APPLICATION_DEVICE_STATE,
+    ABORT_INVALID_VALUE,
+    ABORT_VALUE_TOO_HIGH,
+    ABORT_VALUE_TOO_LOW,
+)
+
+from virtual_bus.cia402_sim import (
+    ACCEPTED_MODES,
+    ERROR_REGISTER_BITS,
+    Cia402StateMachine,
+    EmcyCode,
+    Mode,
+    Obj,
+    State,
+    statusword,
+)
+from virtual_bus.drive_faults import DriveFault, FaultTimeline, PowerCutMode, fault_applies
+from virtual_bus.drive_pdo import (
+    PdoLayout,
+    RpdoLayout,
+    check_pdo_write,
+    compile_layout,
+    is_pdo_parameter,
+)
+from virtual_bus.spec import DriveSpec
+
+_NS_PER_S = 1_000_000_000
+_EMCY = struct.Struct("<HB5s")
+_VENDOR_ZERO = bytes(5)
+_HISTORY = 4  # sub-indices of 0x1003
+_INT32 = 1 << 32
+
+
+class Nmt:
+    """NMT states as the heartbeat carries them (CiA 301)."""
+
+    INITIALISING = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+
+_NMT_START, _NMT_STOP, _NMT_PRE_OP, _NMT_RESET_NODE, _NMT_RESET_COMM = 1, 2, 128, 129, 130
+
+
+class DevicePort(Protocol):
+    """What a device needs from its attachment to a bus (see :mod:`virtual_bus.port`)."""
+
+    def send(self, msg: can.Message) -> None:
+        """Transmit ``msg`` at the port's current time."""
+
+    def now_ns(self) -> int:
+        """The port's clock, ns."""
+
+    def schedule(self, t_ns: int, callback: Callable[[], None]) -> Any:
+        """Run ``callback()`` at ``t_ns``; returns a handle with ``cancel()``."""
+
+
+class JointPlant(Protocol):
+    """The part of the plant one drive acts on (see :mod:`virtual_bus.plant`)."""
+
+    def advance_to(self, t_ns: int) -> None:
+        """Integrate up to ``t_ns``."""
+
+    def joint_position(self, i: int) -> float:
+        """Output-axis angle of joint ``i``, rad."""
+
+    def joint_velocity(self, i: int) -> float:
+        """Output-axis velocity of joint ``i``, rad/s."""
+
+    def set_joint_torque(self, i: int, tau: float) -> None:
+        """Commanded output-axis torque of joint ``i``, N·m."""
+
+    def applied_torque(self, i: int) -> float:
+        """Torque the actuator of joint ``i`` applies now (after the rise delay), N·m."""
+
+
+class _PortNetwork(canopen.Network):
+    """A canopen network with no bus: what canopen sends goes to the drive's port."""
+
+    def __init__(self, transmit: Callable[[int, bytes], None]) -> None:
+        super().__init__(None)
+        self._transmit = transmit
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        """Hand a frame of the node's services (SDO responses, EMCY) to the port."""
+        self._transmit(can_id, bytes(data))
+
+
+class SimDrive:
+    """A CiA 402 servo drive node: OD from the EDS, SDO server, NMT, heartbeat, EMCY, PDOs.
+
+    Build it, then :meth:`start` it on a port whose frame callback is :meth:`on_frame`.
+    Callbacks must be serialized by the port (the medium calls them under its lock).
+
+    :param spec: the drive's parameters (node id, encoder, gear, torque scaling, watchdogs).
+    :param plant: the mechanics; the drive acts on joint ``spec.joint``.
+    :param faults: injected faults; those for other joints are ignored.
+    :raises canopen.ObjectDictionaryError: if the EDS cannot be read (never for the shipped one).
+    """
+
+    def __init__(
+        self, spec: DriveSpec, plant: JointPlant, faults: Sequence[DriveFault] = ()
+    ) -> None:
+        self.spec = spec
+        self.node_id = spec.node_id
+        self._plant = plant
+        self._joint = spec.joint
+        self._faults = tuple(f for f in faults if fault_applies(f, spec.joint))
+        self._port: DevicePort | None = None
+        self._node = canopen.LocalNode(spec.node_id, str(spec.eds))
+        self._od = self._node.object_dictionary
+        self._network = _PortNetwork(self._transmit)
+        self._network.add_node(self._node)
+        # canopen's NmtSlave runs the heartbeat on the bus's send_periodic thread (wall clock)
+        # and sends no boot-up after a reset; this drive owns NMT and the heartbeat itself.
+        self._network.unsubscribe(0, self._node.nmt.on_command)
+        self._node._write_callbacks.remove(self._node.nmt.on_write)
+        self._node.add_read_callback(self._on_sdo_read)
+        self._node.add_write_callback(self._on_sdo_write)
+        # Application state; power-on values are set by _reset_application().
+        self._machine = Cia402StateMachine()
+        self._abort_option = 1
+        self._controlword = 0
+        self._mode = 0
+        self._target_torque = 0
+        self._torque_demand = 0
+        self._limit_active = False
+        self._rated_torque_mnm = 1
+        self._max_torque = 0
+        self._error_code = 0
+        self._error_register = 0
+        self._history: list[int] = []
+        self._position = 0
+        self._velocity = 0
+        self._torque_actual = 0
+        self._silent = False
+        self._power_cut: PowerCutMode | None = None
+        self._voltage = True
+        self._rpdo_pending: tuple[RpdoLayout, bytes] | None = None
+        self._last_sync_ns = 0
+        self._last_rpdo_ns = 0
+        self._sync_armed = False
+        self._rpdo_armed = False
+        self._sync_timeout_ns = round(spec.sync_timeout * _NS_PER_S)
+        self._command_timeout_ns = round(spec.command_timeout * _NS_PER_S)
+        self._watchdog_timer: Any = None
+        self._sync_cob = 0x80
+        self._layout = PdoLayout(())
+        self._layout_dirty = True
+        self._readers: dict[int, Callable[[int], int | None]] = {
+            Obj.ERROR_REGISTER: lambda sub: self._error_register,
+            Obj.PREDEFINED_ERROR_FIELD: self._read_error_history,
+            Obj.ERROR_CODE: lambda sub: self._error_code,
+            Obj.CONTROLWORD: lambda sub: self._controlword,
+            Obj.STATUSWORD: lambda sub: self.statusword,
+            Obj.MODES_OF_OPERATION: lambda sub: self._mode,
+            Obj.MODES_OF_OPERATION_DISPLAY: lambda sub: self._mode,
+            Obj.POSITION_ACTUAL: lambda sub: self._fresh_position(),
+            Obj.VELOCITY_ACTUAL: lambda sub: self._velocity,
+            Obj.TARGET_TORQUE: lambda sub: self._target_torque,
+            Obj.MAX_TORQUE: lambda sub: self._max_torque,
+            Obj.TORQUE_DEMAND: lambda sub: self._torque_demand,
+            Obj.MOTOR_RATED_TORQUE: lambda sub: self._rated_torque_mnm,
+            Obj.TORQUE_ACTUAL: lambda sub: self._torque_actual,
+            Obj.DC_LINK_VOLTAGE: lambda sub: self._dc_link_mv if self._voltage else 0,
+            Obj.POSITION_ENCODER_RESOLUTION: self._read_encoder_resolution,
+            Obj.GEAR_RATIO: self._read_gear_ratio,
+            Obj.QUICK_STOP_OPTION: lambda sub: self._machine.quick_stop_option,
+            Obj.ABORT_CONNECTION_OPTION: lambda sub: self._abort_option,
+        }
+        self._writers: dict[int, Callable[[int, int], None]] = {
+            Obj.PREDEFINED_ERROR_FIELD: self._write_error_history,
+            Obj.CONTROLWORD: lambda sub, v: self._apply_controlword(v),
+            Obj.MODES_OF_OPERATION: lambda sub, v: self._write_mode(v),
+            Obj.TARGET_TORQUE: lambda sub, v: self._set_target(v),
+            Obj.MAX_TORQUE: lambda sub, v: self._set_max_torque(v),
+            Obj.MOTOR_RATED_TORQUE: lambda sub, v: self._set_rated(v),
+            Obj.QUICK_STOP_OPTION: lambda sub, v: self._set_quick_stop_option(v),
+            Obj.ABORT_CONNECTION_OPTION: lambda sub, v: self._set_abort_option(v),
+            Obj.PRODUCER_HEARTBEAT: lambda sub, v: self._restart_heartbeat(v),
+            Obj.COB_ID_SYNC: lambda sub, v: self._set_sync_cob(v),
+        }
+        self._dc_link_mv = self._default(Obj.DC_LINK_VOLTAGE)
+        self._k = spec.gear_ratio * spec.counts_per_rev / (2.0 * math.pi)
+        self._reset_application()
+        self._nmt = Nmt.INITIALISING
+        self._heartbeat_timer: Any = None
+        self._heartbeat_due_ns = 0
+        self._timeline = FaultTimeline((), 0)
+        self.on_first_sync: Callable[[int], None] | None = None
+
+    # -- life cycle ----------------------------------------------------------------------------
+
+    def start(self, port: DevicePort) -> None:
+        """Power up on ``port``: boot-up message, then NMT *pre-operational*.
+
+        :param port: the port whose ``on_frame`` callback is this drive's :meth:`on_frame`.
+        """
+        self._port = port
+        self._boot()
+
+    def start_scenario(self, origin_ns: int) -> None:
+        """Place the injected faults on the clock: scenario time 0 is ``origin_ns``.
+
+        :param origin_ns: port time of scenario time 0, ns.
+        """
+        port = self._require_port()
+        self._timeline = FaultTimeline(self._faults, origin_ns)
+        for t_ns in self._timeline.boundaries():
+            port.schedule(t_ns, self._update_faults)
+        self._update_faults()
+
+    @property
+    def nmt_state(self) -> int:
+        """NMT state as in the heartbeat (:class:`Nmt`)."""
+        return self._nmt
+
+    @property
+    def state(self) -> State:
+        """CiA 402 state."""
+        return self._machine.state
+
+    @property
+    def statusword(self) -> int:
+        """Statusword 0x6041 now."""
+        return statusword(
+            self._machine.state,
+            voltage=self._voltage,
+            warning=self._power_cut is PowerCutMode.VOLTAGE,
+            cst_mode=self._mode == Mode.CYCLIC_SYNC_TORQUE,
+            limit_active=self._limit_active,
+        )
+
+    @property
+    def error_code(self) -> int:
+        """0x603F: the code of the present fault, 0 without one."""
+        return self._error_code
+
+    # -- frames in -----------------------------------------------------------------------------
+
+    def on_frame(self, msg: can.Message) -> None:
+        """Port callback: one received frame, at its end time. RT-safe (no blocking)."""
+        if self._silent or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return
+        can_id = msg.arbitration_id
+        if can_id == 0:
+            self._on_nmt(msg.data)
+            return
+        nmt = self._nmt
+        if nmt == Nmt.STOPPED:
+            return
+        if self._layout_dirty:
+            self._recompile()
+        if can_id == self._sync_cob:
+            self._on_sync()
+            return
+        if nmt == Nmt.OPERATIONAL:
+            rpdo = self._layout.rpdos.get(can_id)
+            if rpdo is not None:
+                self._on_rpdo(rpdo, msg.data)
+                return
+        self._network.notify(can_id, msg.data, msg.timestamp)
+
+    def _on_nmt(self, data: bytearray) -> None:
+        if len(data) != 2 or data[1] not in (0, self.node_id):
+            return
+        command = data[0]
+        if command == _NMT_START:
+            self._set_nmt(Nmt.OPERATIONAL)
+        elif command == _NMT_STOP:
+            self._connection_lost()
+            self._set_nmt(Nmt.STOPPED)
+        elif command == _NMT_PRE_OP:
+            self._set_nmt(Nmt.PRE_OPERATIONAL)
+        elif command == _NMT_RESET_NODE:
+            self._connection_lost()
+            self._reset_application()
+            self._boot()
+            self._update_faults()
+        elif command == _NMT_RESET_COMM:
+            self._connection_lost()
+            self._reset_communication()
+            self._boot()
+
+    def _set_nmt(self, state: int) -> None:
+        if state != self._nmt:
+            self._nmt = state
+            self._rpdo_pending = None
+
+    # -- cyclic --------------------------------------------------------------------------------
+
+    def _on_sync(self) -> None:
+        port = self._require_port()
+        t_ns = port.now_ns()
+        if self.on_first_sync is not None:
+            hook, self.on_first_sync = self.on_first_sync, None
+            hook(t_ns)
+        self._last_sync_ns = t_ns
+        self._sample(t_ns, self._timeline.take_glitch(t_ns))
+        applied = False
+        if self._nmt == Nmt.OPERATIONAL:
+            for tpdo in self._layout.tpdos:
+                data = tpdo.pack_on_sync()
+                if data is not None:
+                    self._transmit(tpdo.cob_id, data)
+            pending = self._rpdo_pending
+            if pending is not None:
+                self._rpdo_pending = None
+                self._apply_rpdo(*pending)
+                applied = True
+        self._update_output()
+        # Monitoring starts with the first SYNC (RPDO) that finds or brings the drive enabled.
+        self._arm(sync=True, rpdo=applied)
+
+    def _on_rpdo(self, rpdo: RpdoLayout, data: bytearray) -> None:
+        if len(data) < rpdo.size:
+            return  # CiA 301: a too-short PDO is not processed (it is not a valid command)
+        self._last_rpdo_ns = self._require_port().now_ns()
+        if rpdo.synchronous:
+            self._rpdo_pending = (rpdo, bytes(data))
+            self._arm(sync=False, rpdo=True)
+        else:
+            self._apply_rpdo(rpdo, bytes(data))
+            self._update_output()
+            self._arm(sync=False, rpdo=True)
+
+    def _apply_rpdo(self, rpdo: RpdoLayout, data: bytes) -> None:
+        for (index, subindex), value in zip(rpdo.objects, rpdo.unpack(data), strict=True):
+            writer = self._writers.get(index)
+            try:
+                if writer is not None:
+                    writer(subindex, value)
+                else:
+                    od = self._entry(index, subindex)
+                    self._node.data_store.setdefault(index, {})[subindex] = od.encode_raw(value)
+            except SdoAbortedError:
+                continue  # a value the drive refuses is ignored, as over SDO it is refused
+
+    def _sample(self, t_ns: int, glitch: int) -> None:
+        plant = self._plant
+        plant.advance_to(t_ns)
+        spec = self.spec
+        j = self._joint
+        sign = spec.sign
+        counts = round(sign * (plant.joint_position(j) - spec.offset) * self._k) + glitch
+        self._position = _wrap_int32(counts)
+        self._velocity = _wrap_int32(round(sign * plant.joint_velocity(j) * self._k))
+        full_scale = self._rated_torque_mnm * spec.gear_ratio * spec.efficiency
+        permille = round(1_000_000.0 * sign * plant.applied_torque(j) / full_scale)
+        self._torque_actual = max(-32768, min(32767, permille))
+
+    def _fresh_position(self) -> int:
+        """Position for an SDO read: a fresh sample (drives sample continuously)."""
+        self._sample(self._require_port().now_ns(), 0)
+        return self._position
+
+    def _update_output(self) -> None:
+        """Set the plant's torque from the target, the state, the mode and the power stage."""
+        permille = 0
+        limited = False
+        if (
+            self._machine.state is State.OPERATION_ENABLED
+            and self._mode == Mode.CYCLIC_SYNC_TORQUE
+            and self._voltage
+        ):
+            limit = self._max_torque
+            permille = max(-limit, min(limit, self._target_torque))
+            limited = permille != self._target_torque
+        self._limit_active = limited
+        self._torque_demand = permille
+        tau = permille * self._rated_torque_mnm * self.spec.gear_ratio * self.spec.efficiency
+        if self._port is not None:
+            self._plant.advance_to(self._port.now_ns())
+        self._plant.set_joint_torque(self._joint, self.spec.sign * tau / 1_000_000.0)
+
+    # -- CiA 402 -------------------------------------------------------------------------------
+
+    def _apply_controlword(self, controlword: int) -> None:
+        self._controlword = controlword
+        machine = self._machine
+        before = machine.state
+        was_reset = machine.apply(
+            controlword,
+            voltage=self._voltage,
+            cst_mode=self._mode == Mode.CYCLIC_SYNC_TORQUE,
+            fault_present=self._fault_cause_present(),
+        )
+        if was_reset:
+            self._error_code = EmcyCode.NO_ERROR
+            self._error_register = 0
+            self._send_emcy(EmcyCode.NO_ERROR, 0)
+        machine.after_quick_stop()  # a torque drive is torque free at once
+        if machine.state is not before:
+            self._state_changed()
+
+    def _state_changed(self) -> None:
+        self._sync_armed = False
+        self._rpdo_armed = False
+        self._update_output()
+
+    def _fault(self, code: EmcyCode) -> None:
+        """Enter *fault* with ``code``: torque off, 0x603F/0x1001/0x1003 set, EMCY sent."""
+        self._machine.fault()
+        self._error_code = int(code)
+        self._error_register |= ERROR_REGISTER_BITS[code]
+        self._history.insert(0, code)
+        del self._history[_HISTORY:]
+        self._send_emcy(code, self._error_register)
+        self._state_changed()
+
+    def _fault_cause_present(self) -> bool:
+        now = self._port.now_ns() if self._port is not None else 0
+        return self._timeline.overheated(now) or self._power_cut is PowerCutMode.UNDERVOLTAGE
+
+    def _connection_lost(self) -> None:
+        """0x6007 on NMT stopped / reset while the drive is enabled (CiA 402)."""
+        if self._machine.state is not State.OPERATION_ENABLED or self._abort_option == 0:
+            return
+        if self._abort_option == 1:
+            self._fault(EmcyCode.COMMUNICATION)
+        elif self._abort_option == 2:
+            self._apply_controlword(0x0000)  # disable voltage
+        else:
+            self._apply_controlword(0x0002)  # quick stop
+
+    def _update_faults(self) -> None:
+        """Re-evaluate the injected fault windows at the port's time (timer callback)."""
+        now = self._require_port().now_ns()
+        timeline = self._timeline
+        self._silent = timeline.silent(now)
+        self._power_cut = timeline.power_cut(now)
+        self._voltage = self._power_cut is None
+        state = self._machine.state
+        if self._power_cut is PowerCutMode.UNDERVOLTAGE and state in (
+            State.SWITCHED_ON,
+            State.OPERATION_ENABLED,
+            State.QUICK_STOP_ACTIVE,
+        ):
+            self._fault(EmcyCode.UNDERVOLTAGE)
+        if timeline.overheated(now) and self._error_code != EmcyCode.DRIVE_OVERTEMPERATURE:
+            self._fault(EmcyCode.DRIVE_OVERTEMPERATURE)
+        self._update_output()
+
+    # -- watchdogs -----------------------------------------------------------------------------
+
+    def _arm(self, *, sync: bool, rpdo: bool) -> None:
+        """Start SYNC / RPDO monitoring if the drive is enabled (no-op when already running)."""
+        if self._machine.state is not State.OPERATION_ENABLED:
+            return
+        self._sync_armed |= sync
+        self._rpdo_armed |= rpdo
+        if self._watchdog_timer is None and (self._sync_armed or self._rpdo_armed):
+            self._schedule_watchdog()
+
+    def _schedule_watchdog(self) -> None:
+        deadlines = []
+        if self._sync_armed and self._sync_timeout_ns:
+            deadlines.append(self._last_sync_ns + self._sync_timeout_ns)
+        if self._rpdo_armed and self._command_timeout_ns:
+            deadlines.append(self._last_rpdo_ns + self._command_timeout_ns)
+        self._watchdog_timer = (
+            self._require_port().schedule(min(deadlines), self._on_watchdog) if deadlines else None
+        )
+
+    def _on_watchdog(self) -> None:
+        self._watchdog_timer = None
+        if self._machine.state is not State.OPERATION_ENABLED:
+            return
+        now = self._require_port().now_ns()
+        sync_gap = now - self._last_sync_ns
+        if self._sync_armed and self._sync_timeout_ns and sync_gap >= self._sync_timeout_ns:
+            self._fault(EmcyCode.SYNC_LOSS)
+            return
+        rpdo_gap = now - self._last_rpdo_ns
+        if self._rpdo_armed and self._command_timeout_ns and rpdo_gap >= self._command_timeout_ns:
+            self._fault(EmcyCode.RPDO_TIMEOUT)
+            return
+        self._schedule_watchdog()
+
+    # -- NMT, heartbeat, EMCY, transmission ----------------------------------------------------
+
+    def _boot(self) -> None:
+        """Boot-up message now (a frame, not a timer: lockstep bring-up), then pre-operational."""
+        self._nmt = Nmt.INITIALISING
+        self._transmit(0x700 + self.node_id, b"\x00")
+        self._set_nmt(Nmt.PRE_OPERATIONAL)
+        self._restart_heartbeat(self._raw(Obj.PRODUCER_HEARTBEAT, 0))
+
+    def _restart_heartbeat(self, period_ms: int) -> None:
+        if self._heartbeat_timer is not None:
+            self._heartbeat_timer.cancel()
+            self._heartbeat_timer = None
+        self._heartbeat_ns = period_ms * 1_000_000
+        if period_ms > 0 and self._port is not None:
+            self._heartbeat_due_ns = self._port.now_ns() + self._heartbeat_ns
+            self._heartbeat_timer = self._port.schedule(self._heartbeat_due_ns, self._heartbeat)
+
+    def _heartbeat(self) -> None:
+        port = self._require_port()
+        self._transmit(0x700 + self.node_id, bytes((self._nmt,)))
+        # Next beat from the due time, not from "now": no drift on a late wall-clock timer.
+        self._heartbeat_due_ns += self._heartbeat_ns
+        self._heartbeat_timer = port.schedule(self._heartbeat_due_ns, self._heartbeat)
+
+    def _send_emcy(self, code: int, register: int) -> None:
+        self._transmit(0x80 + self.node_id, _EMCY.pack(code, register, _VENDOR_ZERO))
+
+    def _transmit(self, can_id: int, data: bytes) -> None:
+        if self._silent or self._port is None:
+            return
+        self._port.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+    def _require_port(self) -> DevicePort:
+        if self._port is None:
+            raise RuntimeError(f"drive {self.node_id} is not started")
+        return self._port
+
+    # -- object dictionary ---------------------------------------------------------------------
+
+    def _entry(self, index: int, subindex: int) -> ODVariable:
+        obj = self._od[index]
+        return obj if isinstance(obj, ODVariable) else obj[subindex]
+
+    def _on_sdo_read(self, *, index: int, subindex: int, od: ODVariable) -> int | None:
+        reader = self._readers.get(index)
+        return reader(subindex) if reader is not None else None
+
+    def _on_sdo_write(self, *, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        """LocalNode write callback: validate (raise SdoAbortedError to refuse), then act."""
+        value = od.decode_raw(data)
+        if isinstance(value, int):
+            if od.min is not None and value < od.min:
+                raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
+            if od.max is not None and value > od.max:
+                raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
+        if is_pdo_parameter(index):
+            check_pdo_write(self._od, self._raw, index, subindex, int(value))
+            self._layout_dirty = True
+        writer = self._writers.get(index)
+        if writer is not None and isinstance(value, int):
+            writer(subindex, value)
+
+    def _raw(self, index: int, subindex: int) -> int:
+        value = self._entry(index, subindex).decode_raw(self._node.get_data(index, subindex))
+        return int(value)
+
+    def _recompile(self) -> None:
+        self._layout = compile_layout(self._od, self._raw, self._value_getter)
+        self._layout_dirty = False
+
+    def _value_getter(self, index: int, subindex: int) -> Callable[[], int]:
+        """A getter of the object's current value, for packing it into a TPDO."""
+        if index == Obj.STATUSWORD:
+            return lambda: self.statusword
+        if index == Obj.POSITION_ACTUAL:
+            return lambda: self._position  # the SYNC sample, not a fresh one
+        reader = self._readers.get(index)
+        if reader is not None:
+            return lambda: int(reader(subindex) or 0)
+        return lambda: self._raw(index, subindex)
+
+    # -- writers -------------------------------------------------------------------------------
+
+    def _write_mode(self, mode: int) -> None:
+        if mode not in ACCEPTED_MODES:
+            raise SdoAbortedError(ABORT_INVALID_VALUE)
+        if mode != self._mode and self._machine.state is State.OPERATION_ENABLED:
+            raise SdoAbortedError(ABORT_APPLICATION_DEVICE_STATE)
+        self._mode = mode
+
+    def _set_target(self, permille: int) -> None:
+        self._target_torque = permille
+
+    def _set_max_torque(self, permille: int) -> None:
+        self._max_torque = permille
+
+    def _set_rated(self, mnm: int) -> None:
+        self._rated_torque_mnm = mnm
+
+    def _set_quick_stop_option(self, option: int) -> None:
+        if option == 4:
+            raise SdoAbortedError(ABORT_INVALID_VALUE)  # reserved
+        self._machine.quick_stop_option = option
+
+    def _set_abort_option(self, option: int) -> None:
+        self._abort_option = option
+
+    def _set_sync_cob(self, value: int) -> None:
+        if value & (1 << 29) or value & (1 << 30):
+            raise SdoAbortedError(ABORT_INVALID_VALUE)  # no 29-bit ids; not a SYNC producer
+        self._sync_cob = value & 0x7FF
+
+    def _read_error_history(self, subindex: int) -> int:
+        if subindex == 0:
+            return len(self._history)
+        return self._history[subindex - 1] if subindex <= len(self._history) else 0
+
+    def _write_error_history(self, subindex: int, value: int) -> None:
+        if subindex != 0 or value != 0:
+            raise SdoAbortedError(ABORT_INVALID_VALUE)  # only "clear the history" is allowed
+        self._history.clear()
+
+    def _read_encoder_resolution(self, subindex: int) -> int | None:
+        return {0: 2, 1: self.spec.counts_per_rev, 2: 1}.get(subindex)
+
+    def _read_gear_ratio(self, subindex: int) -> int | None:
+        ratio = Fraction(self.spec.gear_ratio).limit_denominator(1000)
+        return {0: 2, 1: ratio.numerator, 2: ratio.denominator}.get(subindex)
+
+    # -- resets --------------------------------------------------------------------------------
+
+    def _reset_communication(self) -> None:
+        for index in [i for i in self._node.data_store if i < 0x2000]:
+            del self._node.data_store[index]
+        self._sync_cob = self._default(Obj.COB_ID_SYNC) & 0x7FF
+        self._layout_dirty = True
+        self._recompile()
+
+    def _reset_application(self) -> None:
+        """Power-on values of everything (NMT reset node, and construction)."""
+        spec = self.spec
+        self._node.data_store.clear()
+        self._machine = Cia402StateMachine(self._default(Obj.QUICK_STOP_OPTION))
+        self._abort_option = self._default(Obj.ABORT_CONNECTION_OPTION)
+        self._controlword = 0
+        self._mode = self._default(Obj.MODES_OF_OPERATION)
+        self._target_torque = 0
+        self._torque_demand = 0
+        self._limit_active = False
+        self._rated_torque_mnm = round(spec.rated_torque * 1000.0)
+        self._max_torque = self._initial_max_torque()
+        self._error_code = 0
+        self._error_register = 0
+        self._history = []
+        self._position = 0
+        self._velocity = 0
+        self._torque_actual = 0
+        self._silent = False
+        self._power_cut = None
+        self._voltage = True
+        self._rpdo_pending = None
+        self._last_sync_ns = 0
+        self._last_rpdo_ns = 0
+        self._sync_armed = False
+        self._rpdo_armed = False
+        if self._watchdog_timer is not None:
+            self._watchdog_timer.cancel()
+            self._watchdog_timer = None
+        self._reset_communication()
+        if spec.heartbeat_period is not None:
+            period_ms = round(spec.heartbeat_period * 1000.0)
+            self._node.data_store.setdefault(Obj.PRODUCER_HEARTBEAT, {})[0] = struct.pack(
+                "<H", period_ms
+            )
+        self._update_output()
+
+    def _default(self, index: int, subindex: int = 0) -> int:
+        """The EDS default of an integer object."""
+        return int(self._entry(index, subindex).default or 0)
+
+    def _initial_max_torque(self) -> int:
+        """0x6072 at power-on: the spec's, or the joint's torque limit in ‰, capped at the EDS."""
+        od = self._entry(Obj.MAX_TORQUE, 0)
+        high = int(od.max) if od.max is not None else 0xFFFF
+        spec = self.spec
+        if spec.max_torque is not None:
+            return min(spec.max_torque, high)
+        if spec.torque_limit is not None:
+            full_scale = spec.rated_torque * spec.gear_ratio * spec.efficiency
+            return min(math.ceil(1000.0 * spec.torque_limit / full_scale), high)
+        return int(od.default or 0)
+
+
+def _wrap_int32(value: int) -> int:
+    """Two's-complement wraparound of an encoder counter to int32."""
+    return (value + (1 << 31)) % _INT32 - (1 << 31)

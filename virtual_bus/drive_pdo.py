@@ -1,0 +1,233 @@
+"""PDO layouts of a simulated drive, compiled from the mapping in its object dictionary.
+
+``canopen.LocalNode`` keeps the PDO parameters (0x1400–0x1403, 0x1600–0x1603, 0x1800–0x1803,
+0x1A00–0x1A03) as plain objects and never transmits. The drive compiles them into one
+``struct.Struct`` per PDO here, from the mapped objects' data types and sizes (nothing is
+hard-coded), each time a PDO parameter was written: remapping over SDO by the CiA 301 sequence
+changes the frames from the next SYNC on. :func:`check_pdo_write` refuses (with the SDO abort
+code a CANopen device gives) the writes that would break a PDO on the way.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from canopen.objectdictionary import ObjectDictionary, ODVariable
+from canopen.sdo import SdoAbortedError
+from canopen.sdo.constants import (
+    ABORT_APPLICATION_DEVICE_STATE,
+    ABORT_INVALID_VALUE,
+    ABORT_PDO_CANNOT_MAP,
+    ABORT_PDO_LENGTH_EXCEEDED,
+)
+
+from virtual_bus.cia402_sim import PDO_COB_INVALID, PDO_COUNT, Obj
+
+#: struct codes of the byte-aligned CANopen integer types (CiA 301 data types).
+_CODES: dict[int, str] = {
+    0x01: "B",  # BOOLEAN, one byte in a PDO
+    0x02: "b",
+    0x03: "h",
+    0x04: "i",
+    0x05: "B",
+    0x06: "H",
+    0x07: "I",
+    0x15: "q",
+    0x1B: "Q",
+}
+
+
+def packable(var: ODVariable) -> bool:
+    """``True`` when the object's data type can be packed into a PDO by this drive."""
+    return var.data_type in _CODES
+
+
+RawReader = Callable[[int, int], int]
+GetterFactory = Callable[[int, int], Callable[[], int]]
+
+
+@dataclass
+class TpdoLayout:
+    """One enabled TPDO: its COB-ID, its SYNC divider and how to pack it.
+
+    :param cob_id: 11-bit identifier.
+    :param transmission_type: 0 (on SYNC when changed) or 1–240 (every n-th SYNC).
+    :param packer: ``struct`` of the mapped objects, in order.
+    :param getters: one value getter per mapped object.
+    """
+
+    cob_id: int
+    transmission_type: int
+    packer: struct.Struct
+    getters: tuple[Callable[[], int], ...]
+    _count: int = 0
+    _last: bytes | None = field(default=None, repr=False)
+
+    def pack_on_sync(self) -> bytes | None:
+        """The frame data to send on this SYNC, or ``None`` if this SYNC is not its turn."""
+        kind = self.transmission_type
+        if kind:
+            self._count += 1
+            if self._count < kind:
+                return None
+            self._count = 0
+        data = self.packer.pack(*[get() for get in self.getters])
+        if kind == 0:
+            if data == self._last:
+                return None
+            self._last = data
+        return data
+
+
+@dataclass(frozen=True)
+class RpdoLayout:
+    """One enabled RPDO: mapped objects and how to unpack them.
+
+    :param cob_id: 11-bit identifier.
+    :param synchronous: transmission type 0–240 (applied at the next SYNC) or 254/255 (at once).
+    :param unpacker: ``struct`` of the mapped objects, in order.
+    :param objects: ``(index, subindex)`` per mapped object.
+    """
+
+    cob_id: int
+    synchronous: bool
+    unpacker: struct.Struct
+    objects: tuple[tuple[int, int], ...]
+
+    @property
+    def size(self) -> int:
+        """Bytes the PDO must carry at least."""
+        return self.unpacker.size
+
+    def unpack(self, data: bytes) -> tuple[int, ...]:
+        """Mapped values of a received frame (extra bytes ignored, as CiA 301 allows)."""
+        return self.unpacker.unpack_from(data)
+
+
+@dataclass(frozen=True)
+class PdoLayout:
+    """All enabled PDOs of a drive."""
+
+    tpdos: tuple[TpdoLayout, ...]
+    rpdos: dict[int, RpdoLayout] = field(default_factory=dict)
+
+
+def compile_layout(od: ObjectDictionary, raw: RawReader, getter: GetterFactory) -> PdoLayout:
+    """Compile the enabled PDOs from the current PDO parameters.
+
+    :param od: the drive's object dictionary (data types).
+    :param raw: ``raw(index, subindex)`` → current integer value of a PDO parameter.
+    :param getter: ``getter(index, subindex)`` → callable returning the object's current value.
+    :return: the layout; PDOs with bit 31 set in their COB-ID or an unusable mapping are left out.
+    """
+    tpdos = []
+    rpdos: dict[int, RpdoLayout] = {}
+    for n in range(PDO_COUNT):
+        cob = raw(Obj.TPDO_COMM_FIRST + n, 1)
+        if not cob & PDO_COB_INVALID:
+            objects, packer = _mapping(od, raw, Obj.TPDO_MAP_FIRST + n)
+            getters = tuple(getter(index, sub) for index, sub in objects)
+            kind = raw(Obj.TPDO_COMM_FIRST + n, 2)
+            tpdos.append(TpdoLayout(cob & 0x7FF, kind, packer, getters))
+        cob = raw(Obj.RPDO_COMM_FIRST + n, 1)
+        if not cob & PDO_COB_INVALID:
+            objects, unpacker = _mapping(od, raw, Obj.RPDO_MAP_FIRST + n)
+            kind = raw(Obj.RPDO_COMM_FIRST + n, 2)
+            rpdos[cob & 0x7FF] = RpdoLayout(cob & 0x7FF, kind <= 240, unpacker, objects)
+    return PdoLayout(tuple(tpdos), rpdos)
+
+
+def _mapping(
+    od: ObjectDictionary, raw: RawReader, map_index: int
+) -> tuple[tuple[tuple[int, int], ...], struct.Struct]:
+    objects = []
+    codes = []
+    for sub in range(1, raw(map_index, 0) + 1):
+        entry = raw(map_index, sub)
+        index, subindex = entry >> 16, (entry >> 8) & 0xFF
+        obj = od[index]
+        var = obj if isinstance(obj, ODVariable) else obj[subindex]
+        objects.append((index, subindex))
+        codes.append(_CODES[var.data_type or 0])
+    return tuple(objects), struct.Struct("<" + "".join(codes))
+
+
+def is_pdo_parameter(index: int) -> bool:
+    """``True`` for the PDO communication and mapping parameters of the drive's PDOs."""
+    return any(
+        first <= index < first + PDO_COUNT
+        for first in (
+            Obj.RPDO_COMM_FIRST,
+            Obj.RPDO_MAP_FIRST,
+            Obj.TPDO_COMM_FIRST,
+            Obj.TPDO_MAP_FIRST,
+        )
+    )
+
+
+def check_pdo_write(
+    od: ObjectDictionary, raw: RawReader, index: int, subindex: int, value: int
+) -> None:
+    """Refuse a write to a PDO parameter that CiA 301 does not allow.
+
+    COB-ID bits 0–29 change only while the PDO is invalid (bit 31 set), 29-bit ids are not
+    supported; TPDOs take transmission types 0–240, RPDOs also 254/255. The mapping changes only
+    by the standard sequence: PDO invalid, sub-index 0 = 0, entries, sub-index 0 = n, PDO valid.
+
+    :param od: the drive's object dictionary.
+    :param raw: current value of a parameter, ``raw(index, subindex)``.
+    :param index: object index written (a PDO parameter, see :func:`is_pdo_parameter`).
+    :param subindex: sub-index written.
+    :param value: the value to write.
+    :raises SdoAbortedError: 0x06090030 (invalid value), 0x08000022 (not in this PDO state),
+        0x06040041 (object not mappable), 0x06040042 (more than 64 bits mapped).
+    """
+    is_tpdo = index >= Obj.TPDO_COMM_FIRST
+    comm_first = Obj.TPDO_COMM_FIRST if is_tpdo else Obj.RPDO_COMM_FIRST
+    map_first = Obj.TPDO_MAP_FIRST if is_tpdo else Obj.RPDO_MAP_FIRST
+    if index < map_first:  # communication parameter
+        if subindex == 1:
+            current = raw(index, 1)
+            if value & (1 << 29):
+                raise SdoAbortedError(ABORT_INVALID_VALUE)
+            both_valid = not current & PDO_COB_INVALID and not value & PDO_COB_INVALID
+            if both_valid and (current ^ value) & 0x1FFFFFFF:
+                raise SdoAbortedError(ABORT_INVALID_VALUE)
+            if not value & PDO_COB_INVALID:
+                map_index = index - comm_first + map_first
+                _check_mapping(od, raw, map_index, raw(map_index, 0), is_tpdo)
+        elif subindex == 2 and not (value <= 240 or (not is_tpdo and value >= 254)):
+            raise SdoAbortedError(ABORT_INVALID_VALUE)
+        return
+    if not raw(index - map_first + comm_first, 1) & PDO_COB_INVALID:
+        raise SdoAbortedError(ABORT_APPLICATION_DEVICE_STATE)
+    if subindex == 0:
+        _check_mapping(od, raw, index, value, is_tpdo)
+    else:
+        if raw(index, 0) != 0:
+            raise SdoAbortedError(ABORT_APPLICATION_DEVICE_STATE)
+        if value:
+            _check_entry(od, value, is_tpdo)
+
+
+def _check_mapping(
+    od: ObjectDictionary, raw: RawReader, map_index: int, count: int, is_tpdo: bool
+) -> None:
+    bits = sum(_check_entry(od, raw(map_index, sub), is_tpdo) for sub in range(1, count + 1))
+    if bits > 64:
+        raise SdoAbortedError(ABORT_PDO_LENGTH_EXCEEDED)
+
+
+def _check_entry(od: ObjectDictionary, entry: int, is_tpdo: bool) -> int:
+    index, subindex, length = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+    try:
+        obj = od[index]
+        var = obj if isinstance(obj, ODVariable) else obj[subindex]
+    except KeyError:
+        raise SdoAbortedError(ABORT_PDO_CANNOT_MAP) from None
+    usable = var.readable if is_tpdo else var.writable
+    if not var.pdo_mappable or not usable or not packable(var) or len(var) != length:
+        raise SdoAbortedError(ABORT_PDO_CANNOT_MAP)
+    return length
