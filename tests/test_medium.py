@@ -64,16 +64,17 @@ def test_all_zero_frame_hand_computed() -> None:
     # id 0, dlc 0: SOF..DLC are 19 zeros and the CRC of zeros is 0: 34 zeros, one stuff bit
     # after every 5 (6 in all), + 13 trailer bits (CRC delim, ACK 2, EOF 7, IFS 3) = 53.
     assert crc15(0, 19) == 0
-    assert stuff_bit_count("0" * 34) == 6
+    assert stuff_bit_count(0, 34) == 6
     assert exact_frame_bits(0, False, False, 0, b"") == 53
 
 
 def test_stuffing_counts_stuff_bits_towards_next_run() -> None:
     # 00000 -> stuff 1, then 1111 makes five ones with the stuff bit -> another stuff.
-    assert stuff_bit_count("000001111") == 2
-    assert stuff_bit_count("0000") == 0
-    assert stuff_bit_count("0101010101") == 0
-    assert stuff_bit_count("1111111111") == 2
+    assert stuff_bit_count(0b000001111, 9) == 2
+    assert stuff_bit_count(0b0000, 4) == 0
+    assert stuff_bit_count(0b0101010101, 10) == 0
+    assert stuff_bit_count(0b1111111111, 10) == 2
+    assert stuff_bit_count(0b011111, 6) == 1    # the leading 0 is part of the stream
 
 
 def test_worst_case_formula() -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import heapq
 import logging
-import re
 import threading
 import time
 from collections import deque
@@ -60,8 +59,34 @@ def _crc15_table() -> tuple[int, ...]:
 
 
 _CRC15_TABLE: Final = _crc15_table()
-# Candidate runs for stuffing: a stuff bit needs 5 equal bits, or 4 after a stuff bit.
-_LONG_RUN: Final = re.compile(r"0{4,}|1{4,}")
+
+
+def _stuff_table() -> tuple[int, ...]:
+    """Byte-wise stuffing automaton: entry ``[state | byte]`` = ``stuffs << 16 | next_state``.
+
+    A state is ``(last wire bit v, run length c of v)``, c in 0..4, stored as ``(v*5 + c) << 8``.
+    """
+    table = [0] * (10 * 256)
+    for v0 in (0, 1):
+        for c0 in range(5):
+            state = (v0 * 5 + c0) << 8
+            for byte in range(256):
+                v, c, stuffs = v0, c0, 0
+                for i in range(7, -1, -1):
+                    bit = (byte >> i) & 1
+                    if bit == v:
+                        c += 1
+                    else:
+                        v, c = bit, 1
+                    if c == 5:  # a complementary stuff bit, which starts the next run
+                        stuffs += 1
+                        v, c = 1 - v, 1
+                table[state | byte] = stuffs << 16 | (v * 5 + c) << 8
+    return tuple(table)
+
+
+_STUFF_TABLE: Final = _stuff_table()
+_STUFF_START: Final = (1 * 5 + 0) << 8  # nothing on the wire yet
 
 
 def crc15(value: int, nbits: int) -> int:
@@ -81,25 +106,26 @@ def crc15(value: int, nbits: int) -> int:
     return crc
 
 
-def stuff_bit_count(bits: str) -> int:
-    """Number of stuff bits CAN inserts into ``bits`` (a string of '0'/'1', SOF..CRC).
+def stuff_bit_count(value: int, nbits: int) -> int:
+    """Number of stuff bits CAN inserts into the ``nbits`` low bits of ``value`` (SOF..CRC).
 
     After five equal consecutive bits a complementary bit is inserted, and that stuff bit counts
-    towards the next run.
+    towards the next run. The stream is padded on the left with alternating bits ending in 1
+    (they stuff nothing, and the first real bit is compared against a fresh state).
 
-    :param bits: the unstuffed bit string.
+    :param value: the unstuffed bits, most significant first.
+    :param nbits: stream length.
     :return: the number of inserted stuff bits.
     """
+    pad = (-nbits) % 8
+    stream = (0x55 & ((1 << pad) - 1)) << nbits | value
+    table = _STUFF_TABLE
+    state = _STUFF_START
     count = 0
-    carry_end = -1  # index just after a run that ended with a stuff bit
-    for match in _LONG_RUN.finditer(bits):
-        start, end = match.span()
-        first = 4 if start == carry_end else 5
-        length = end - start
-        if length >= first:
-            count += 1 + (length - first) // 5
-            if (length - first) % 5 == 0:
-                carry_end = end
+    for byte in stream.to_bytes((nbits + pad) // 8, "big"):
+        entry = table[state | byte]
+        count += entry >> 16
+        state = entry & 0xFF00
     return count
 
 
@@ -140,7 +166,7 @@ def exact_frame_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dl
     """
     bits, count = unstuffed_bits(arbitration_id, is_extended, is_remote, dlc, data)
     stream = bits << 15 | crc15(bits, count)
-    return count + 15 + stuff_bit_count(format(stream, f"0{count + 15}b")) + _TRAILER_BITS
+    return count + 15 + stuff_bit_count(stream, count + 15) + _TRAILER_BITS
 
 
 def worst_frame_bits(is_extended: bool, is_remote: bool, nbytes: int) -> int:

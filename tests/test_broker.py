@@ -1,0 +1,238 @@
+"""Broker: Unix-socket permissions, frame exchange, garbage clients, CLI life cycle."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from virtual_bus.broker import (
+    RECORD_SIZE,
+    Broker,
+    WireError,
+    decode_record,
+    encode_record,
+)
+from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.faults import DropFault, IdSelector, Window
+from virtual_bus.medium import Medium
+from virtual_bus.port import BusPort
+
+
+def start_broker(path: Path, **medium_kw: object) -> tuple[Broker, Medium]:
+    medium = Medium(clock="wall", name=str(path), **medium_kw)  # type: ignore[arg-type]
+    broker = Broker(str(path), medium)
+    broker.start()
+    return broker, medium
+
+
+@pytest.fixture
+def sock_path(tmp_path: Path) -> Path:
+    return tmp_path / "bus.sock"
+
+
+@pytest.fixture
+def broker(sock_path: Path) -> Iterator[Broker]:
+    b, medium = start_broker(sock_path)
+    yield b
+    b.close()
+    medium.close()
+
+
+def std(can_id: int, data: bytes = b"") -> can.Message:
+    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
+
+
+def wait_for(predicate: object, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():  # type: ignore[operator]
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def test_record_round_trip_and_validation() -> None:
+    msg = can.Message(arbitration_id=0x1ABCDEF0, is_extended_id=True, data=[1, 2, 3])
+    record = encode_record(msg, 1_700_000_000_123_456_789)
+    assert len(record) == RECORD_SIZE
+    back = decode_record(record, allow_error=False)
+    assert back.equals(msg, timestamp_delta=None)
+    assert back.timestamp == pytest.approx(1_700_000_000.123456789)
+    remote = decode_record(encode_record(can.Message(arbitration_id=5, is_extended_id=False,
+                                                     is_remote_frame=True, dlc=3), 0), False)
+    assert remote.is_remote_frame and remote.dlc == 3 and remote.data == bytearray()
+    bad = bytearray(record)
+    bad[0:2] = b"XX"
+    with pytest.raises(WireError, match="magic"):
+        decode_record(bytes(bad), False)
+    bad = bytearray(record)
+    bad[8] = 9
+    with pytest.raises(WireError, match="dlc"):
+        decode_record(bytes(bad), False)
+    std_big = bytearray(encode_record(std(0x7FF), 0))
+    std_big[4:8] = (0x800).to_bytes(4, "little")
+    with pytest.raises(WireError, match="range"):
+        decode_record(bytes(std_big), False)
+    err = encode_record(can.Message(arbitration_id=0x40, is_extended_id=False,
+                                    is_error_frame=True, data=bytes(8)), 0)
+    with pytest.raises(WireError, match="flags"):
+        decode_record(err, allow_error=False)
+    assert decode_record(err, allow_error=True).is_error_frame
+
+
+def test_socket_is_owner_only(broker: Broker, sock_path: Path) -> None:
+    mode = os.stat(sock_path).st_mode
+    assert stat.S_ISSOCK(mode)
+    assert stat.S_IMODE(mode) == 0o600
+
+
+def test_two_clients_exchange_frames(broker: Broker, sock_path: Path) -> None:
+    with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
+        assert "broker" in a.channel_info
+        assert wait_for(lambda: broker.client_count == 2)
+        before = time.time()
+        for i in range(10):
+            a.send(std(0x200 + i, bytes([i])))
+        b.send(can.Message(arbitration_id=0x18FF0001, is_extended_id=True, data=[7, 7]))
+        got_b = [b.recv(timeout=5.0) for _ in range(10)]
+        got_a = a.recv(timeout=5.0)
+        assert [m.arbitration_id for m in got_b if m is not None] == [0x200 + i for i in range(10)]
+        assert got_a is not None and got_a.arbitration_id == 0x18FF0001 and got_a.is_extended_id
+        stamps = [m.timestamp for m in got_b if m is not None]
+        assert stamps == sorted(stamps) and before - 1.0 < stamps[0] < time.time() + 1.0
+        assert a.recv(timeout=0.02) is None  # nothing echoed back to the sender
+
+
+def test_garbage_client_is_dropped_others_continue(broker: Broker, sock_path: Path,
+                                                   caplog: pytest.LogCaptureFixture) -> None:
+    with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
+        for garbage in (b"GARBAGE!" * 4,
+                        bytes(encode_record(std(1), 0))[:8] + b"\x09" + bytes(19)):
+            rogue = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            rogue.connect(str(sock_path))
+            rogue.settimeout(5.0)
+            rogue.sendall(garbage)
+            assert rogue.recv(100) == b""      # the broker hung up on it
+            rogue.close()
+        assert "garbage" in caplog.text
+        assert wait_for(lambda: broker.client_count == 2)
+        a.send(std(0x123, b"\x01"))
+        msg = b.recv(timeout=5.0)
+        assert msg is not None and msg.arbitration_id == 0x123
+
+
+def test_refuses_non_socket_and_live_socket_removes_stale(tmp_path: Path) -> None:
+    regular = tmp_path / "plain.sock"
+    regular.write_text("not a socket")
+    with pytest.raises(VirtualBusInitializationError, match="not a socket"):
+        start_broker(regular)
+    stale = tmp_path / "stale.sock"
+    dead = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    dead.bind(str(stale))
+    dead.close()                              # leaves the file behind, nobody listening
+    broker, medium = start_broker(stale)
+    try:
+        with pytest.raises(VirtualBusInitializationError, match="already"):
+            Broker(str(stale), Medium(clock="wall"))
+    finally:
+        broker.close()
+        medium.close()
+    assert not stale.exists()
+    with pytest.raises(VirtualBusInitializationError, match="wall"):
+        Broker(str(tmp_path / "x.sock"), Medium())
+
+
+def test_broker_gone_raises_operation_error(sock_path: Path) -> None:
+    broker, medium = start_broker(sock_path)
+    bus = can.Bus(interface="virtual_bus", channel=str(sock_path))
+    try:
+        broker.close()
+        with pytest.raises(VirtualBusOperationError):
+            bus.recv(timeout=5.0)
+    finally:
+        bus.shutdown()
+        medium.close()
+
+
+def test_faults_apply_to_broker_traffic(sock_path: Path) -> None:
+    drop = DropFault(IdSelector(frozenset({0x181}), None), 1.0, Window())
+    broker, medium = start_broker(sock_path, faults=(drop,))
+    try:
+        with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
+                can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
+            assert wait_for(lambda: broker.client_count == 2)
+            a.send(std(0x181))
+            a.send(std(0x182))
+            msg = b.recv(timeout=5.0)
+            assert msg is not None and msg.arbitration_id == 0x182
+            assert medium.load_report().lost_frames == 1
+    finally:
+        broker.close()
+        medium.close()
+
+
+def test_busport_device_behind_the_broker(broker: Broker, sock_path: Path) -> None:
+    with can.Bus(interface="virtual_bus", channel=str(sock_path)) as dev_bus, \
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as host:
+        assert wait_for(lambda: broker.client_count == 2)
+        port = BusPort(dev_bus, name="echo")
+        port.on_frame = lambda msg: port.send(std(msg.arbitration_id - 0x80, bytes(msg.data)))
+        port.schedule(port.now_ns() + 1_000_000, lambda: port.send(std(0x701, b"\x7f")))
+        try:
+            boot = host.recv(timeout=5.0)
+            assert boot is not None and boot.arbitration_id == 0x701
+            host.send(std(0x601, b"\x40"))
+            reply = host.recv(timeout=5.0)
+            assert reply is not None and reply.arbitration_id == 0x581
+            assert reply.data == bytearray(b"\x40")
+        finally:
+            port.close()
+
+
+def test_cli_serves_and_stops_cleanly_on_sigterm(sock_path: Path, tmp_path: Path) -> None:
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("bus_faults:\n  - {kind: drop, ids: [0x181]}\n")
+    proc = subprocess.Popen([sys.executable, "-m", "virtual_bus", "serve", "--socket",
+                             str(sock_path), "--faults", str(faults)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(sock_path.exists, timeout=20.0)
+        with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
+                can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
+            b.send(std(0x7FF))                # b was accepted after a: once a hears b,
+            assert a.recv(timeout=5.0) is not None  # both are attached
+            a.send(std(0x181))
+            a.send(std(0x100))
+            msg = b.recv(timeout=5.0)
+            assert msg is not None and msg.arbitration_id == 0x100
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20.0) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert not sock_path.exists()
+
+
+def test_cli_bad_fault_file_exits_2(sock_path: Path, tmp_path: Path) -> None:
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("- {kind: drop, probability: 2}\n")
+    proc = subprocess.run([sys.executable, "-m", "virtual_bus", "serve", "--socket",
+                           str(sock_path), "--faults", str(faults)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "faults[0].probability" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not sock_path.exists()
