@@ -151,11 +151,10 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
     duration: float | None = getattr(args, "duration", None)
     seed: int | None = getattr(args, "seed", None)
     out: Path | None = getattr(args, "out", None)
-    config = load_config(path)
-    virtual = virtual or config.is_virtual
-    config = config.with_overrides(duration=duration, seed=seed, log_path=out, virtual=virtual)
+    config = load_config(path, virtual=virtual)
+    config = config.with_overrides(duration=duration, seed=seed, log_path=out)
     options = RunOptions(
-        virtual=virtual,
+        virtual=config.is_virtual,
         realtime=bool(getattr(args, "realtime", False)),
         duration=duration,
         out=out,

@@ -15,6 +15,7 @@ by key, anything else (lists included) is replaced.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os.path
 import string
 from collections.abc import Mapping
@@ -115,13 +116,26 @@ class RobotConfig:
     kinematics: str
     geometry: Any
 
-    def build(self) -> Any:
-        """The kinematics object (``FiveBar`` or ``Serial2Link``) of this configuration."""
+    def build(self, singular_threshold: float | None = None) -> Any:
+        """The kinematics object (``FiveBar`` or ``Serial2Link``) of this configuration.
+
+        :param singular_threshold: poses at or below this singularity measure raise
+            ``SingularPoseError``, in (0, 1); ``None``: the kinematics' default.
+        :raises ParameterError: the threshold is outside (0, 1).
+        """
         from psmc_hil import kinematics
 
+        extra = {} if singular_threshold is None else {"singular_threshold": singular_threshold}
         if self.kinematics == "five_bar":
-            return kinematics.FiveBar(self.geometry)
-        return _serial_2link(kinematics, self.geometry)
+            return kinematics.FiveBar(self.geometry, **extra)
+        return kinematics.Serial2Link(
+            self.geometry.l1, self.geometry.l2, elbow=self.geometry.elbow, **extra
+        )
+
+    def build_for_check(self) -> Any:
+        """The kinematics with a negligible singular threshold: ``inverse`` raises only for
+        unreachable poses, and the caller compares :meth:`singularity` with its own limit."""
+        return self.build(singular_threshold=1e-9)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -444,16 +458,13 @@ class Config:
         duration: float | None = None,
         seed: int | None = None,
         log_path: Path | None = None,
-        virtual: bool = False,
     ) -> Config:
         """A copy with command-line overrides applied and validated like the file.
 
         :param duration: ``scenario.duration``, s.
         :param seed: ``scenario.seed``.
         :param log_path: ``log.path`` (relative: to the current directory; placeholders allowed).
-        :param virtual: run on the virtual rig: ``bus.interface`` becomes ``virtual_bus``
-            (``bus.options`` dropped) and the rig specification is built.
-        :raises ConfigError: an override is out of range, or the rig rejects the configuration.
+        :raises ConfigError: an override is out of range.
         """
         mapping = self.to_mapping()
         if duration is not None:
@@ -462,14 +473,11 @@ class Config:
             mapping["scenario"]["seed"] = seed
         if log_path is not None:
             mapping["log"]["path"] = str(_absolute(Path(log_path)))
-        if virtual and not self.is_virtual:
-            mapping["bus"]["interface"] = VIRTUAL_INTERFACE
-            mapping["bus"]["options"] = {}
         origin = Where(
             f"{display_name(self.source_path)} (with overrides)", None, self.source_path.parent
         )
         document = Document(value=mapping, where={"": origin})
-        return _build(document, self.source_path, check_files=True)
+        return _build(document, self.source_path, check_files=True, virtual=False)
 
 
 def _absolute(path: Path) -> Path:
@@ -499,17 +507,20 @@ def _event_mapping(event: ScenarioEvent) -> dict[str, Any]:
 # --------------------------------------------------------------------------- loading
 
 
-def load_config(path: Path | str, *, check_files: bool = True) -> Config:
+def load_config(path: Path | str, *, check_files: bool = True, virtual: bool = False) -> Config:
     """Read and validate a configuration file.
 
     :param path: the YAML file; it is named as given in error messages.
     :param check_files: check that referenced input files (``drives.eds``) exist.
+    :param virtual: validate it for a run on the virtual rig (``--virtual``): ``bus.interface``
+        becomes ``virtual_bus`` (channel kept, ``bus.options`` dropped), so the rig
+        specification is built and the rig's scenario events are allowed.
     :raises ConfigError: any problem, in one line: file, line, key path, problem.
     """
     source = Path(path)
     document = read_document(source, display_name(source))
     document = _with_bases(document, source.parent, (source.resolve(),))
-    return _build(document, source, check_files=check_files)
+    return _build(document, source, check_files=check_files, virtual=virtual)
 
 
 def parse_config(
@@ -530,7 +541,7 @@ def parse_config(
     directory = Path.cwd() if base_dir is None else base_dir
     document = parse_document(text, Where(source_name, None, directory))
     document = _with_bases(document, directory, ())
-    return _build(document, directory / source_name, check_files=check_files)
+    return _build(document, directory / source_name, check_files=check_files, virtual=False)
 
 
 def _with_bases(document: Document, directory: Path, seen: tuple[Path, ...]) -> Document:
@@ -577,13 +588,15 @@ _TOP_KEYS = (
 )
 
 
-def _build(document: Document, source: Path, *, check_files: bool) -> Config:
+def _build(document: Document, source: Path, *, check_files: bool, virtual: bool) -> Config:
     top = Section(document, "", document.value, _TOP_KEYS)
     bus = _bus(top)
+    if virtual:
+        bus = dataclasses.replace(bus, interface=VIRTUAL_INTERFACE, options=MappingProxyType({}))
     loop = _loop(top)
     robot = _robot(top)
     joints = _joints(top)
-    virtual = bus.interface == VIRTUAL_INTERFACE or top.has("rig")
+    virtual = bus.interface == VIRTUAL_INTERFACE
     rig_section = top.raw("rig", None)
     if rig_section is not None and not isinstance(rig_section, Mapping):
         raise top.error("rig", f"must be a mapping, got {describe(rig_section)}")
@@ -603,7 +616,8 @@ def _build(document: Document, source: Path, *, check_files: bool) -> Config:
         source_path=source,
     )
     _check_bus(document, config)
-    if not virtual:
+    _check_workspace(document, config)
+    if not virtual and rig_section is None:
         return config
     rig = _rig_spec(document, config)
     return dataclasses.replace(
@@ -691,7 +705,7 @@ def _robot(top: Section) -> RobotConfig:
     if kind == "five_bar":
         geometry = _dataclass_from(s, kind, kinematics.PAPER_FIVE_BAR)
     else:
-        geometry = _serial_2link_params(s, kinematics)
+        geometry = _serial_2link_params(s)
     return RobotConfig(kinematics=kind, geometry=geometry)
 
 
@@ -726,7 +740,7 @@ def _like(s: Section, key: str, example: Any) -> Any:
     raise s.error(key, f"cannot be set from the configuration (type {type(example).__name__})")
 
 
-def _serial_2link_params(parent: Section, kinematics: Any) -> Any:
+def _serial_2link_params(parent: Section) -> _Serial2LinkParams:
     s = parent.sub("serial_2link", ("l1", "l2", "elbow"))
     return _Serial2LinkParams(
         l1=s.number("l1", gt=0.0),
@@ -742,10 +756,6 @@ class _Serial2LinkParams:
     l1: float
     l2: float
     elbow: str = "up"
-
-
-def _serial_2link(kinematics: Any, params: _Serial2LinkParams) -> Any:
-    return kinematics.Serial2Link(params.l1, params.l2, elbow=params.elbow)
 
 
 _JOINT_KEYS = tuple(f.name for f in dataclasses.fields(JointConfig))
@@ -935,6 +945,74 @@ def _log(top: Section) -> LogConfig:
         queue_size=s.integer("queue_size", d.queue_size, ge=1),
         flush_interval=s.number("flush_interval", d.flush_interval, gt=0.0, le=0.5),
     )
+
+
+_WORKSPACE_STEP = 0.005
+"""Spacing of the reference samples the workspace check looks at, s."""
+
+_WORKSPACE_SAMPLES = 20_000
+"""Most samples over the whole run (long runs are sampled more coarsely outside the motion)."""
+
+
+def _check_workspace(document: Document, config: Config) -> None:
+    """Every point of the reference (trajectory plus jumps) over the run must be reachable in
+    the kinematics' working mode and at least ``watchdogs.singularity_min`` well conditioned:
+    else the loop would trip a watchdog (or worse) on a pose it was told to reach.
+    """
+    from psmc_hil.errors import KinematicsError, ParameterError
+    from psmc_hil.scenario import Jump, JumpingTrajectory
+
+    try:
+        trajectory = config.trajectory.build()
+    except ParameterError as exc:
+        raise document.error("trajectory", str(exc)) from None
+    robot = config.robot.build_for_check()
+    jumps = config.scenario.jumps
+    reference = JumpingTrajectory(trajectory, [Jump(j.t, j.offset) for j in jumps])
+    minimum = config.watchdogs.singularity_min
+    checked: set[tuple[float, ...]] = set()
+    for t in _sample_times(config):
+        p = reference.position(t)
+        if p in checked:  # at rest: the same point over and over
+            continue
+        checked.add(p)
+        try:
+            measure = robot.singularity(robot.inverse(p))
+        except KinematicsError as exc:
+            problem = f"unreachable ({exc})"
+        else:
+            if measure >= minimum:
+                continue
+            problem = f"singularity measure {measure:.3f} < watchdogs.singularity_min {minimum:g}"
+        applied = [
+            i for i, j in enumerate(config.scenario.events) if isinstance(j, JumpEvent) and j.t <= t
+        ]
+        where = child_path("scenario.events", applied[-1]) if applied else "trajectory"
+        raise document.error(
+            where,
+            f"the reference leaves the {config.robot.kinematics} workspace at t = {t:.3f} s, "
+            f"p = ({p[0]:.4f}, {p[1]:.4f}) m: {problem}",
+        )
+
+
+def _sample_times(config: Config) -> list[float]:
+    """The experiment times the workspace check samples: the run evenly, plus the motion of a
+    figure-eight and the instants of steps and jumps densely."""
+    start = config.scenario.t0
+    end = start + config.scenario.duration
+    count = min(_WORKSPACE_SAMPLES, math.ceil(config.scenario.duration / _WORKSPACE_STEP))
+    times = {start + (end - start) * k / count for k in range(count + 1)}
+    trajectory = config.trajectory
+    if isinstance(trajectory, FigureEightConfig):
+        lo = max(start, -trajectory.Lambda / 8.0)
+        hi = min(end, 9.0 * trajectory.Lambda / 8.0)
+        steps = math.ceil((hi - lo) / _WORKSPACE_STEP) if hi > lo else 0
+        times.update(lo + (hi - lo) * k / steps for k in range(steps + 1))
+    instants = [j.t for j in config.scenario.jumps]
+    if isinstance(trajectory, StepConfig):
+        instants.append(trajectory.t_step)
+    times.update(t for t in instants if start <= t <= end)
+    return sorted(times)
 
 
 def _rig_spec(document: Document, config: Config) -> Any:

@@ -573,14 +573,29 @@ def test_with_overrides_applies_and_validates(in_tmp: Path) -> None:
     assert str(info.value) == "x.yaml (with overrides): scenario.duration: must be > 0, got -1.0"
 
 
-def test_with_overrides_virtual_switches_the_bus(in_tmp: Path) -> None:
+def test_load_for_the_virtual_rig_switches_the_bus(in_tmp: Path) -> None:
     text = variant("  channel: can0", "  channel: can0\n  options: {receive_own_messages: false}")
+    text += "scenario:\n  events:\n    - {kind: power_cut, start: 1.8, end: 4.2}\n"
     Path("x.yaml").write_text(text)
-    config = load_config("x.yaml")
-    virtual = config.with_overrides(virtual=True)
-    assert virtual.is_virtual and not config.is_virtual
+    # On its own bus, the rig's events are refused; on the virtual rig, they are the point.
+    with pytest.raises(ConfigError, match="power_cut events need the virtual rig"):
+        load_config("x.yaml")
+    virtual = load_config("x.yaml", virtual=True)
+    assert virtual.is_virtual and virtual.rig is not None
     assert virtual.bus.channel == "can0" and dict(virtual.bus.options) == {}
-    assert config.with_overrides(virtual=False) == config
+    assert virtual.scenario.power_cuts == ((1.8, 4.2),)
+    assert virtual.to_mapping()["bus"]["interface"] == "virtual_bus"
+    assert parse_config(virtual.resolved_yaml()) == virtual
+
+
+def test_rig_section_alone_does_not_make_a_run_virtual(in_tmp: Path) -> None:
+    Path("x.yaml").write_text(MINIMAL + "rig:\n  plant: {tip_mass: 0.6}\n")
+    config = load_config("x.yaml")
+    assert not config.is_virtual
+    assert config.rig is not None and config.rig.plant.tip_mass == 0.6
+    assert error_of(MINIMAL + "rig:\n  plant: {tip_mass: -1}\n").startswith(
+        "x.yaml:25: rig.plant.tip_mass: "
+    )
 
 
 def test_parse_config_names_the_source(tmp_path: Path) -> None:
@@ -724,3 +739,65 @@ def test_rig_drive_eds_is_resolved_against_the_config(tmp_path: Path) -> None:
     resolved = config.to_mapping()["rig"]["drives"][0]["eds"]
     assert resolved == str(tmp_path / "conf" / "sim.eds")
     assert parse_config(config.resolved_yaml(), base_dir=REPO) == config
+
+
+# --------------------------------------------------------------------------- workspace
+
+
+def test_reference_outside_the_workspace(in_tmp: Path) -> None:
+    far = variant("  kind: figure_eight", "  kind: hold\n  point: [0.0, 2.0]")
+    assert error_of(far).startswith(
+        "x.yaml:22: trajectory: the reference leaves the five_bar workspace at t = -1.000 s, "
+        "p = (0.0000, 2.0000) m: unreachable ("
+    )
+    wide = variant("  kind: figure_eight", "  kind: figure_eight\n  Ax: 2.0")
+    assert error_of(wide).startswith("x.yaml:22: trajectory: the reference leaves the five_bar")
+
+
+def test_jump_outside_the_workspace_names_the_jump(in_tmp: Path) -> None:
+    text = MINIMAL + (
+        "scenario:\n  events:\n    - {kind: jump, t: 0.5, offset: [0.01, 0.0]}\n"
+        "    - {kind: jump, t: 2.0, offset: [0.0, 1.5]}\n"
+    )
+    assert error_of(text).startswith(
+        "x.yaml:27: scenario.events[1]: the reference leaves the five_bar workspace at t = 2.000 s"
+    )
+
+
+def test_reference_too_close_to_a_singularity(in_tmp: Path) -> None:
+    text = MINIMAL + "watchdogs:\n  singularity_min: 0.99\n"
+    message = error_of(text)
+    assert message.startswith("x.yaml:22: trajectory: the reference leaves the five_bar")
+    assert "< watchdogs.singularity_min 0.99" in message
+
+
+def test_every_key_is_documented() -> None:
+    import psmc_hil.config as module
+
+    docs = (REPO / "docs" / "configuration.md").read_text()
+    sections = [
+        module.BusConfig,
+        module.LoopConfig,
+        module.JointConfig,
+        module.LimitsConfig,
+        module.ControllerConfig,
+        module.FigureEightConfig,
+        module.HoldConfig,
+        module.StepConfig,
+        module.ScenarioConfig,
+        module.DrivesConfig,
+        module.WatchdogsConfig,
+        module.LogConfig,
+    ]
+    names = {f.name for cls in sections for f in dataclasses.fields(cls)}
+    names |= {f.name for f in dataclasses.fields(kinematics.PAPER_FIVE_BAR)}
+    names |= {"kinematics", "five_bar", "serial_2link", "l1", "l2", "elbow", "kind", "base"}
+    missing = sorted(
+        n
+        for n in names
+        if f"`{n}`" not in docs
+        and f"`limits.{n}`" not in docs
+        and f"`five_bar.{n}`" not in docs
+        and f"`serial_2link.{n}`" not in docs
+    )
+    assert missing == []
