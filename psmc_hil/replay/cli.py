@@ -1,0 +1,197 @@
+"""``psmc-hil replay``: post-analysis of MCAP logs (argument parsing and exit codes only).
+
+::
+
+    psmc-hil replay FILE.mcap [--json] [--plot PNG] [--verify] [--export FMT OUT]
+    psmc-hil replay [FILE.mcap] --compare A.mcap B.mcap ... [--json] [--plot PNG]
+
+Exit codes: 0 done; 1 ``--verify`` found a deviation above ``--verify-tolerance``;
+2 a usage error or a log/config/output that cannot be used (one line on stderr,
+``psmc-hil replay: error: ...``, never a traceback).
+
+Output: the summary table (or JSON with ``--json``) on stdout; the reader's
+recovery line of a truncated or damaged log, progress and the names of written
+files on stderr, so ``--json`` output stays machine-readable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from psmc_hil.errors import HilError
+from psmc_hil.replay.analysis import AnalysisOptions, summarize
+from psmc_hil.replay.export import WRITERS, export_frames
+from psmc_hil.replay.table import LabelledSummary, render_table, to_json
+from psmc_hil.replay.verify import DEFAULT_TOLERANCE, verify
+
+PROG = "psmc-hil replay"
+#: Exit codes.
+EXIT_OK = 0
+EXIT_DEVIATION = 1
+EXIT_USAGE = 2
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the replay arguments to ``parser`` (the ``replay`` subcommand's parser)."""
+    parser.add_argument("file", nargs="?", type=Path, help="the MCAP log")
+    parser.add_argument(
+        "--compare",
+        nargs="+",
+        type=Path,
+        metavar="LOG",
+        default=[],
+        help="more logs: the table side by side (one column per log) and one overlay plot",
+    )
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--plot", type=Path, metavar="PNG", help="write the Fig. 7-style plot")
+    parser.add_argument(
+        "--verify", action="store_true", help="re-run the control law and compare its outputs"
+    )
+    parser.add_argument(
+        "--verify-tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        metavar="ABS",
+        help=f"largest acceptable deviation for --verify (default {DEFAULT_TOLERANCE:g})",
+    )
+    parser.add_argument(
+        "--export",
+        nargs=2,
+        metavar=("FMT", "OUT"),
+        help=f"write the raw frames with python-can: FMT one of {', '.join(WRITERS)}",
+    )
+    defaults = AnalysisOptions()
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=defaults.tolerance,
+        metavar="M",
+        help=f"recovery tolerance on |p - p_d| in m (default {defaults.tolerance:g})",
+    )
+    parser.add_argument(
+        "--rest-window",
+        type=float,
+        default=defaults.rest_window,
+        metavar="S",
+        help=f"rest error over the last S seconds (default {defaults.rest_window:g})",
+    )
+    parser.add_argument(
+        "--bus-window",
+        type=float,
+        default=defaults.bus_window,
+        metavar="S",
+        help=f"window of the peak bus load in s (default {defaults.bus_window:g})",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out ``psmc-hil replay`` on parsed arguments; returns the exit code."""
+    try:
+        return _run(args)
+    except (HilError, OSError) as exc:
+        return _fail(str(exc) or type(exc).__name__)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m psmc_hil.replay.cli``)."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+def _run(args: argparse.Namespace) -> int:
+    paths = ([args.file] if args.file is not None else []) + list(args.compare)
+    if not paths:
+        return _fail("give a log file (FILE.mcap) or --compare A.mcap B.mcap ...")
+    if args.export is not None and len(paths) > 1:
+        return _fail("--export takes one log, not --compare")
+    for name, value in (
+        ("--tolerance", args.tolerance),
+        ("--rest-window", args.rest_window),
+        ("--bus-window", args.bus_window),
+    ):
+        if not value > 0:
+            return _fail(f"{name} must be > 0, got {value:g}")
+    if not args.verify_tolerance >= 0:
+        return _fail(f"--verify-tolerance must be >= 0, got {args.verify_tolerance:g}")
+    options = AnalysisOptions(
+        tolerance=args.tolerance, rest_window=args.rest_window, bus_window=args.bus_window
+    )
+    logs = [_read(path) for path in paths]
+    items = [
+        LabelledSummary(path.name, summarize(log, options), log.report.describe())
+        for path, log in zip(paths, logs, strict=True)
+    ]
+    sys.stdout.write(to_json(items) + "\n" if args.json else render_table(items))
+    sys.stdout.flush()
+    damaged = [log for log in logs if log.report.chunks_bad or log.report.bad_messages]
+    code = EXIT_OK
+    if args.verify:
+        for path, log in zip(paths, logs, strict=True):
+            try:
+                result = verify(log, tolerance=args.verify_tolerance)
+            except HilError as exc:
+                return _fail(f"{path}: cannot verify: {exc}")
+            prefix = f"{path.name}: " if len(paths) > 1 else ""
+            print(prefix + result.describe(), file=sys.stderr if args.json else sys.stdout)
+            if not result.ok:
+                code = EXIT_DEVIATION
+    if args.plot is not None:
+        from psmc_hil.replay.plot import write_plot
+
+        write_plot(
+            [(i.label, log, i.summary) for i, log in zip(items, logs, strict=True)], args.plot
+        )
+        print(f"plot written to {args.plot}", file=sys.stderr)
+    if args.export is not None:
+        fmt, out = args.export
+        count = export_frames(logs[0], fmt, out)
+        print(f"{count} frames written to {out} ({fmt.lower().lstrip('.')})", file=sys.stderr)
+    if damaged:
+        # The summary of what was recovered is out; the damage still makes the run fail.
+        return _fail(f"{damaged[0].path}: damaged log: {damaged[0].report.describe()}")
+    return code
+
+
+def _read(path: Path) -> Any:
+    """Read one log; the reader's line goes to stderr when the log is incomplete.
+
+    :raises LogReadError: not readable at all, or damaged (bad chunks or messages: the
+        summary of the rest is printed first), or without any gateway data.
+    """
+    from psmc_hil.replay.reader import LogReadError, read_log
+
+    tty = sys.stderr.isatty()
+    log = read_log(path, progress=_progress(path) if tty else None)
+    if tty:
+        sys.stderr.write("\r\033[K")
+    report = log.report
+    if not report.complete or report.unknown:
+        print(f"{path.name}: {report.describe()}", file=sys.stderr)
+    if len(log.states) == 0 and len(log.frames_rx) == 0 and len(log.frames_tx) == 0:
+        unknown = ", ".join(sorted(set(report.unknown.values())))
+        what = f" (unknown schemas: {unknown})" if unknown else ""
+        raise LogReadError(f"{path}: no psmc-hil states or CAN frames in the log{what}")
+    return log
+
+
+def _progress(path: Path) -> Callable[[int, int], None]:
+    def show(done: int, total: int) -> None:
+        share = 100.0 * done / total if total else 100.0
+        sys.stderr.write(f"\rreading {path.name}: {share:5.1f} %")
+        sys.stderr.flush()
+
+    return show
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""Render summaries as a text table (one column per log) or as JSON.
+
+The text table is for people: engineering units (mm, ms, %), one row per
+figure, one column per log, so ``--compare A.mcap B.mcap`` reads across.
+The JSON is for programs: SI units (m, s, m/s, N·m, fractions), the field
+names of :mod:`psmc_hil.replay.analysis`, NaN written as ``null``.
+
+JSON layout (``SCHEMA``)::
+
+    {"schema": "psmc_hil.replay.summary/1", "file": str, "read_report": str,
+     "duration": s, "cycles": int, "period": s, "deadline_missed": int,
+     "flags": {name: cycles},
+     "bus": {"bitrate", "frames", "mean", "peak", "window"},
+     "torques": [{"joint", "node_id", "max_abs", "max_abs_cmd", "limit", "ratio"}],
+     "kappa": {"min", "mean", "saturated_fraction"},
+     "tracking": {"rms", "max", "cycles"},
+     "timing": {"lateness_p99_us", "lateness_max_us", "compute_p50_us",
+                "compute_p99_us", "compute_max_us"},
+     "events": [{"kind", "start", "end", "source", "error_at_end", "overshoot",
+                 "overshoot_y", "recovery_time", "peak_speed"}],
+     "rest": {"start", "end", "mean", "max"} | null,
+     "tolerance": m, "log_events": {level: count}, "first_error": str | null}
+
+``--compare`` prints ``{"schema": ..., "logs": [one object per log]}``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import partial
+from typing import Any
+
+from psmc_hil.replay.analysis import AbnormalEvent, Summary
+
+SCHEMA = "psmc_hil.replay.summary/1"
+
+
+@dataclass(frozen=True)
+class LabelledSummary:
+    """A summary with the name of its log and the reader's recovery line.
+
+    :param label: column heading (the file name).
+    :param summary: the metrics.
+    :param read_report: the reader's one-line account of what it read.
+    """
+
+    label: str
+    summary: Summary
+    read_report: str = ""
+
+
+def summary_to_dict(item: LabelledSummary) -> dict[str, Any]:
+    """One log's summary as a JSON-ready dict (layout in the module doc)."""
+    body = _clean(dataclasses.asdict(item.summary))
+    for joint, torque in zip(body["torques"], item.summary.torques, strict=True):
+        joint["ratio"] = _finite(torque.ratio)
+    return {"schema": SCHEMA, "file": item.label, "read_report": item.read_report, **body}
+
+
+def to_json(items: Sequence[LabelledSummary]) -> str:
+    """JSON text: one object for one log, ``{"schema", "logs": [...]}`` for several."""
+    if len(items) == 1:
+        return json.dumps(summary_to_dict(items[0]), indent=2)
+    logs = [summary_to_dict(item) for item in items]
+    for log in logs:
+        del log["schema"]
+    return json.dumps({"schema": SCHEMA, "logs": logs}, indent=2)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float):
+        return _finite(value)
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_clean(v) for v in value]
+    return value
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def render_table(items: Sequence[LabelledSummary]) -> str:
+    """The summary table, one column per log.
+
+    :param items: the logs, in column order.
+    :returns: the table text, ending with a newline.
+    """
+    rows = _rows([item.summary for item in items])
+    header = ["", *(item.label for item in items)]
+    widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
+    lines = []
+    for k, row in enumerate([header, *rows]):
+        cells = [row[0].ljust(widths[0])] + [
+            cell.rjust(w) for cell, w in zip(row[1:], widths[1:], strict=True)
+        ]
+        lines.append("  ".join(cells).rstrip())
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines) + "\n"
+
+
+Row = list[str]
+
+
+def _rows(summaries: Sequence[Summary]) -> list[Row]:
+    def row(label: str, cell: Callable[[Summary], str]) -> Row:
+        return [label, *(cell(s) for s in summaries)]
+
+    rows = [
+        row("duration [s]", lambda s: f"{s.duration:.3f}"),
+        row("cycles", lambda s: str(s.cycles)),
+        row("period [ms]", lambda s: _num(s.period * 1e3, 3)),
+        row("missed deadlines", lambda s: str(s.deadline_missed)),
+    ]
+    flag_names = sorted({name for s in summaries for name in s.flags})
+    rows += [row(f"cycles {name}", partial(_flag, name=name)) for name in flag_names]
+    rows += [
+        row("bus load mean / peak [%]", lambda s: f"{_pct(s.bus.mean)} / {_pct(s.bus.peak)}"),
+        row(
+            "lateness p99 / max [us]",
+            lambda s: f"{_num(s.timing.lateness_p99_us, 1)} / {_num(s.timing.lateness_max_us, 1)}",
+        ),
+        row(
+            "compute p50 / p99 [us]",
+            lambda s: f"{_num(s.timing.compute_p50_us, 1)} / {_num(s.timing.compute_p99_us, 1)}",
+        ),
+    ]
+    joints = max((len(s.torques) for s in summaries), default=0)
+    for j in range(joints):
+        rows.append(row(f"max |tau{j + 1}| / limit [N*m]", partial(_torque, j=j)))
+        rows.append(row(f"max |tau{j + 1}| sent [N*m]", partial(_torque_cmd, j=j)))
+    rows += [
+        row("kappa min / mean", lambda s: f"{_num(s.kappa.min, 3)} / {_num(s.kappa.mean, 3)}"),
+        row("kappa < 1 [% cycles]", lambda s: _pct(s.kappa.saturated_fraction)),
+        row("tracking RMS / max [mm]", lambda s: f"{_mm(s.tracking.rms)} / {_mm(s.tracking.max)}"),
+        row("normal cycles", lambda s: str(s.tracking.cycles)),
+    ]
+    count = max((len(s.events) for s in summaries), default=0)
+    for k in range(count):
+        rows += _event_rows(summaries, k)
+    rows += [
+        row(
+            "rest error mean / max [mm]",
+            lambda s: f"{_mm(s.rest.mean)} / {_mm(s.rest.max)}" if s.rest else "-",
+        ),
+        row("rest window [s]", lambda s: f"{s.rest.start:.2f}-{s.rest.end:.2f}" if s.rest else "-"),
+        row(
+            "log events warn / error",
+            lambda s: f"{_level(s, 'warn')} / {_level(s, 'error') + _level(s, 'fatal')}",
+        ),
+    ]
+    if any(s.first_error for s in summaries):
+        rows.append(row("first error", lambda s: s.first_error or "-"))
+    return rows
+
+
+def _event_rows(summaries: Sequence[Summary], k: int) -> list[Row]:
+    def cell(s: Summary, fmt: Callable[[AbnormalEvent], str]) -> str:
+        return fmt(s.events[k]) if k < len(s.events) else "-"
+
+    tol = summaries[0].tolerance
+    fields: list[tuple[str, Callable[[AbnormalEvent], str]]] = [
+        (f"event {k + 1} [s]", lambda e: f"{e.kind} {e.start:.3f}-{e.end:.3f}"),
+        ("  error at end [mm]", lambda e: _mm(e.error_at_end)),
+        ("  overshoot [mm]", lambda e: _mm(e.overshoot)),
+        ("  overshoot y [mm]", lambda e: _mm(e.overshoot_y)),
+        (
+            f"  recovery to {tol * 1e3:g} mm [s]",
+            lambda e: "never" if e.recovery_time is None else f"{e.recovery_time:.3f}",
+        ),
+        ("  peak speed [m/s]", lambda e: _num(e.peak_speed, 3)),
+    ]
+    return [[label, *(cell(s, fmt) for s in summaries)] for label, fmt in fields]
+
+
+def _flag(s: Summary, name: str) -> str:
+    return str(s.flags.get(name, 0))
+
+
+def _torque(s: Summary, j: int) -> str:
+    if j >= len(s.torques):
+        return "-"
+    t = s.torques[j]
+    if not math.isfinite(t.limit):
+        return f"{_num(t.max_abs, 2)} / ?"
+    return f"{_num(t.max_abs, 2)} / {t.limit:.2f} ({_pct(t.ratio)} %)"
+
+
+def _torque_cmd(s: Summary, j: int) -> str:
+    return _num(s.torques[j].max_abs_cmd, 2) if j < len(s.torques) else "-"
+
+
+def _level(s: Summary, name: str) -> int:
+    return s.log_events.get(name, 0)
+
+
+def _num(value: float, digits: int) -> str:
+    return f"{value:.{digits}f}" if math.isfinite(value) else "-"
+
+
+def _mm(value: float) -> str:
+    return _num(value * 1e3, 3)
+
+
+def _pct(value: float) -> str:
+    return _num(value * 100.0, 1)

@@ -1,0 +1,237 @@
+"""``--verify``: re-run the control law over a log's inputs and compare with its outputs.
+
+The law is rebuilt from the logged configuration (``psmc_hil.config`` record):
+PSMC gains and period (eq. 29), the allowable set (eq. 29c norm ball and/or
+the eq. 30 joint-torque box, intersected per eq. 31) and the kinematics. For
+every logged cycle k it takes the logged inputs p, v, p_d, v_d and the
+Jacobian recomputed from the logged q, steps the law from the state the
+gateway had, and compares f*, f, κ, τ*, τ and the new state a(k), ∇a(k) with
+the logged values.
+
+Which state the gateway stepped from follows the loop's rules, read off the
+log: the law starts from reset (a = ∇a = 0, proxy on the measured position);
+a cycle in which the law did not run (drives not enabled: DRIVES_NOT_ENABLED
+with zero outputs, κ = 1 and the state held) makes the next run start from
+reset again; otherwise cycle k starts from the logged a(k−1), ∇a(k−1). A cycle
+that does not match from the continued state but matches from reset is
+counted as an extra reset (a restart the flags do not show).
+
+A lockstep run replays bit-exactly (deviation 0.0): the law is pure and the
+log holds every input. ``psmc-hil replay --verify`` exits 1 when the largest
+deviation exceeds the tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from psmc_hil.errors import HilError
+from psmc_hil.log.schemas import CycleFlag
+from psmc_hil.replay.analysis import CONFIG_RECORD
+
+#: Compared outputs, in report order.
+OUTPUTS = ("f_star", "f", "kappa", "tau_star", "tau", "a", "da")
+#: Default tolerance on the absolute deviation of every output (N, N·m, N·s, 1).
+DEFAULT_TOLERANCE = 1e-9
+
+
+class VerifyError(HilError, ValueError):
+    """The log cannot be verified (no configuration, law or kinematics not rebuildable)."""
+
+
+@dataclass(frozen=True)
+class Deviation:
+    """Largest |recomputed − logged| of one output and the cycle where it occurred."""
+
+    max_abs: float
+    cycle: int | None
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """What ``--verify`` found.
+
+    :param checked: cycles re-run.
+    :param skipped: cycles in which the law did not run (drives not enabled).
+    :param resets: restarts from a = ∇a = 0 (the first run and after each skip).
+    :param extra_resets: restarts found only by matching (not implied by the flags).
+    :param deviations: per output name.
+    :param tolerance: the tolerance applied.
+    """
+
+    checked: int
+    skipped: int
+    resets: int
+    extra_resets: int
+    deviations: dict[str, Deviation] = field(default_factory=dict)
+    tolerance: float = DEFAULT_TOLERANCE
+
+    @property
+    def max_deviation(self) -> float:
+        """The largest deviation over all outputs (0.0 when nothing was checked)."""
+        return max((d.max_abs for d in self.deviations.values()), default=0.0)
+
+    @property
+    def ok(self) -> bool:
+        """Whether every deviation is within the tolerance."""
+        return self.max_deviation <= self.tolerance
+
+    def describe(self) -> str:
+        """Several lines for the terminal: verdict first, then each output's deviation."""
+        verdict = (
+            "bit-exact"
+            if self.max_deviation == 0.0
+            else ("within tolerance" if self.ok else "DEVIATES")
+        )
+        lines = [
+            f"verify: {verdict}: max deviation {self.max_deviation:.3g} "
+            f"(tolerance {self.tolerance:g}) over {self.checked} cycles; "
+            f"{self.skipped} without the law, {self.resets} resets"
+            + (f" ({self.extra_resets} not shown by the flags)" if self.extra_resets else "")
+        ]
+        for name, dev in self.deviations.items():
+            where = f" at cycle {dev.cycle}" if dev.cycle is not None and dev.max_abs > 0 else ""
+            lines.append(f"  {name:<9} {dev.max_abs:.3g}{where}")
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Rebuilt:
+    """The law and kinematics of a logged configuration.
+
+    :param law: a ``psmc_hil.control.Psmc``.
+    :param jacobian: q → J (n rows of m entries), the configured kinematics.
+    """
+
+    law: Any
+    jacobian: Callable[[tuple[float, ...]], Any]
+
+
+def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
+    """Rebuild the law and the kinematics from a log's ``psmc_hil.config`` record.
+
+    :param metadata: the log's metadata records.
+    :param n: Cartesian dimensions of the logged states.
+    :raises VerifyError: the log has no configuration.
+    :raises ConfigError: the logged configuration does not validate.
+    """
+    from psmc_hil.config import parse_config
+    from psmc_hil.control import Intersection, JointTorqueBox, NormBall, Psmc, PsmcParams
+
+    text = metadata.get(CONFIG_RECORD, {}).get("yaml")
+    if not text:
+        raise VerifyError(
+            f"the log has no {CONFIG_RECORD} metadata: nothing to rebuild the law from"
+        )
+    config = parse_config(text, source_name="logged configuration", check_files=False)
+    c = config.controller
+    params = PsmcParams(K=c.K, B=c.B, L=c.L, H=c.H, T=config.loop.period)
+    sets: list[Any] = []
+    if c.limits.force_norm is not None:
+        sets.append(NormBall(c.limits.force_norm))
+    if c.limits.joint_torque:
+        sets.append(JointTorqueBox([j.torque_limit for j in config.joints]))
+    allowable = None if not sets else sets[0] if len(sets) == 1 else Intersection(*sets)
+    law = Psmc(params, allowable, n)
+    kinematics = config.robot.build()
+
+    def jacobian(q: tuple[float, ...]) -> Any:
+        # The loop's call (forward_and_jacobian), so J is the same to the last bit.
+        return kinematics.forward_and_jacobian(q)[1]
+
+    return Rebuilt(law=law, jacobian=jacobian)
+
+
+def verify(
+    log: Any, tolerance: float = DEFAULT_TOLERANCE, rebuilt: Rebuilt | None = None
+) -> VerifyResult:
+    """Re-run the law over every logged cycle (see the module doc).
+
+    :param log: a ``LogData`` with ``states`` and ``metadata``.
+    :param tolerance: largest acceptable absolute deviation.
+    :param rebuilt: the law and kinematics; rebuilt from the log's metadata when None.
+    :raises VerifyError: no configuration in the log.
+    :raises ConfigError: the logged configuration does not validate.
+    """
+    from psmc_hil.control import PsmcState
+
+    s = log.states
+    p = np.asarray(s["p"], dtype=np.float64)
+    built = rebuilt or rebuild(log.metadata, p.shape[1] if p.ndim == 2 else 1)
+    law = built.law
+    columns = {
+        name: np.asarray(s[name], dtype=np.float64) for name in ("q", "p", "v", "p_d", "v_d")
+    }
+    logged = {name: np.asarray(s[name], dtype=np.float64) for name in OUTPUTS}
+    flags = np.asarray(s["flags"], dtype=np.int64)
+    cycles = np.asarray(s["cycle"], dtype=np.int64)
+    worst = {name: Deviation(0.0, None) for name in OUTPUTS}
+    checked = skipped = resets = extra = 0
+    need_reset = True
+    for k in range(flags.size):
+        if _law_idle(k, flags, logged):
+            skipped += 1
+            need_reset = True
+            continue
+        inputs = [_row(columns[name], k) for name in ("p", "v", "p_d", "v_d")]
+        jac = built.jacobian(_row(columns["q"], k))
+        if need_reset or k == 0:
+            out = law.step(law.reset(), *inputs, jac)
+            resets += 1
+            deviation = _deviations(out, logged, k)
+        else:
+            state = PsmcState(a=_row(logged["a"], k - 1), da=_row(logged["da"], k - 1))
+            out = law.step(state, *inputs, jac)
+            deviation = _deviations(out, logged, k)
+            if max(deviation.values()) > tolerance:
+                again = _deviations(law.step(law.reset(), *inputs, jac), logged, k)
+                if max(again.values()) <= tolerance:
+                    deviation = again
+                    resets += 1
+                    extra += 1
+        need_reset = False
+        checked += 1
+        for name, value in deviation.items():
+            if value > worst[name].max_abs or math.isnan(value):
+                worst[name] = Deviation(value, int(cycles[k]))
+    return VerifyResult(checked, skipped, resets, extra, worst, tolerance)
+
+
+def _row(column: np.ndarray, k: int) -> tuple[float, ...]:
+    return tuple(column[k].tolist()) if column.ndim == 2 else (float(column[k]),)
+
+
+def _law_idle(k: int, flags: np.ndarray, logged: dict[str, np.ndarray]) -> bool:
+    """The loop's "drives not enabled" branch: zero outputs, κ = 1, state held."""
+    if not flags[k] & CycleFlag.DRIVES_NOT_ENABLED:
+        return False
+    zero = all(not np.any(logged[name][k]) for name in ("f_star", "f", "tau_star", "tau"))
+    if not zero or logged["kappa"][k] != 1.0:
+        return False
+    if k == 0:
+        return not np.any(logged["a"][0]) and not np.any(logged["da"][0])
+    return bool(
+        np.array_equal(logged["a"][k], logged["a"][k - 1])
+        and np.array_equal(logged["da"][k], logged["da"][k - 1])
+    )
+
+
+def _deviations(out: Any, logged: dict[str, np.ndarray], k: int) -> dict[str, float]:
+    values: dict[str, Sequence[float] | float] = {
+        "f_star": out.f_star,
+        "f": out.f,
+        "kappa": out.kappa,
+        "tau_star": out.tau_star,
+        "tau": out.tau,
+        "a": out.state.a,
+        "da": out.state.da,
+    }
+    return {
+        name: float(np.max(np.abs(np.asarray(values[name], dtype=np.float64) - logged[name][k])))
+        for name in OUTPUTS
+    }

@@ -1,0 +1,300 @@
+"""Summary metrics, unit decoding and ``--verify`` on synthetic logs with known answers."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from replay_fixtures import (
+    DRIVES,
+    NM_PER_PERMILLE,
+    POS1_START,
+    POS1_STEP,
+    Expected,
+    pulse_config,
+    write_law_log,
+    write_pulse_log,
+)
+
+from drivers.cia402.units import JointUnits
+from psmc_hil.replay.analysis import (
+    AnalysisOptions,
+    bus_load,
+    frame_bits,
+    summarize,
+    trajectory_end,
+)
+from psmc_hil.replay.reader import FRAME_DTYPE, LogData, read_log
+from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants, joint_order
+from psmc_hil.replay.verify import VerifyError, verify
+
+E = Expected()
+
+
+@pytest.fixture(scope="module")
+def pulse(tmp_path_factory: pytest.TempPathFactory) -> LogData:
+    path = tmp_path_factory.mktemp("analysis") / "pulse.mcap"
+    write_pulse_log(path)
+    return read_log(path)
+
+
+def _with_config(log: LogData, config: dict[str, object]) -> LogData:
+    metadata = dict(log.metadata)
+    metadata["psmc_hil.config"] = {"yaml": yaml.safe_dump(config)}
+    return dataclasses.replace(log, metadata=metadata)
+
+
+# ----------------------------------------------------------------------------- summary
+
+
+def test_summary_of_the_pulse_log(pulse: LogData) -> None:
+    s = summarize(pulse)
+    assert s.cycles == E.cycles
+    assert s.duration == pytest.approx(E.duration)
+    assert s.period == 0.001
+    assert s.deadline_missed == E.deadline_missed
+    assert s.flags == {"DEADLINE_MISSED": 7, "DRIVES_NOT_ENABLED": 500, "SATURATED": 300}
+    assert s.kappa.min == E.kappa_min
+    assert s.kappa.mean == pytest.approx(E.kappa_mean)
+    assert s.kappa.saturated_fraction == pytest.approx(E.kappa_saturated)
+    assert [t.max_abs for t in s.torques] == list(E.tau_max)
+    assert [t.max_abs_cmd for t in s.torques] == pytest.approx(E.tau_cmd_max)
+    assert [t.limit for t in s.torques] == [30.0, 30.0]
+    assert [t.node_id for t in s.torques] == [1, 2]
+    assert s.torques[1].ratio == pytest.approx(29.5 / 30.0)
+    assert s.tracking.rms == pytest.approx(E.tracking)
+    assert s.tracking.max == pytest.approx(E.tracking)
+    # 1.0 s to the recovery at 1.8 s, both ends included, are not normal operation.
+    assert s.tracking.cycles == E.cycles - 801
+    assert s.rest is not None
+    assert s.rest.mean == pytest.approx(E.rest)
+    assert s.rest.end == pytest.approx(2.999)
+    assert s.log_events == {"info": 1, "warn": 1, "error": 1}
+    assert s.first_error == "drive.2: undervoltage"
+
+
+def test_abnormal_event_metrics(pulse: LogData) -> None:
+    (event,) = summarize(pulse).events
+    assert event.kind == "torque_cut"
+    assert event.source == "config+flags"
+    assert (event.start, event.end) == pytest.approx((E.cut_start, E.cut_end))
+    assert event.error_at_end == pytest.approx(E.error_at_end)
+    assert event.overshoot == pytest.approx(E.overshoot)
+    assert event.overshoot_y == pytest.approx(E.overshoot)
+    assert event.recovery_time == pytest.approx(E.recovery_time)
+    assert event.peak_speed == pytest.approx(E.peak_speed)
+
+
+def test_tolerance_changes_the_recovery_time(pulse: LogData) -> None:
+    # 5 mm: the 3 mm overshoot is inside; ‖e‖ falls below 5 mm at 1.65 s on the ramp.
+    (event,) = summarize(pulse, AnalysisOptions(tolerance=5e-3)).events
+    assert event.recovery_time == pytest.approx(0.15, abs=1.5e-3)
+    # 0.1 mm: the normal 0.2 mm tracking error never gets inside.
+    (event,) = summarize(pulse, AnalysisOptions(tolerance=1e-4)).events
+    assert event.recovery_time is None
+
+
+def test_cut_detected_from_flags_without_configured_event(pulse: LogData) -> None:
+    config = pulse_config()
+    config["scenario"] = {"events": []}
+    (event,) = summarize(_with_config(pulse, config)).events
+    assert event.source == "flags"
+    assert (event.start, event.end) == pytest.approx((E.cut_start, E.cut_end))
+    assert event.error_at_end == pytest.approx(E.error_at_end)
+
+
+def test_configured_jump_and_events_after_the_log(pulse: LogData) -> None:
+    config = pulse_config()
+    config["scenario"] = {
+        "events": [
+            {"kind": "power_cut", "start": 1.0, "end": 1.5},
+            {"kind": "jump", "t": 2.5, "offset": [0.0, 0.01]},
+            {"kind": "wall", "start": 5.0, "end": 6.0},
+        ]
+    }
+    events = summarize(_with_config(pulse, config)).events
+    assert [(e.kind, e.start, e.end) for e in events] == [
+        ("torque_cut", 1.0, 1.5),
+        ("jump", 2.5, 2.5),
+    ]
+    # The first recovery window now ends where the jump starts.
+    assert events[0].recovery_time == pytest.approx(E.recovery_time)
+
+
+def test_rest_waits_for_the_end_of_the_trajectory(pulse: LogData) -> None:
+    config = pulse_config()
+    config["trajectory"] = {"kind": "figure_eight", "Lambda": 2.4}  # ends at 9Λ/8 = 2.7 s
+    rest = summarize(_with_config(pulse, config)).rest
+    assert rest is not None and rest.start == pytest.approx(2.7)
+    config["trajectory"] = {"kind": "figure_eight", "Lambda": 6.0}  # still moving at 3 s
+    assert summarize(_with_config(pulse, config)).rest is None
+
+
+def test_trajectory_end() -> None:
+    assert trajectory_end({"trajectory": {"kind": "figure_eight", "Lambda": 6.0}}) == 6.75
+    assert (
+        trajectory_end({"trajectory": {"kind": "figure_eight", "figure_eight": {"Lambda": 8}}})
+        == 9.0
+    )
+    assert trajectory_end({"trajectory": {"kind": "step", "t_step": 1.5}}) == 1.5
+    assert trajectory_end({"trajectory": {"kind": "hold"}}) == -math.inf
+    assert trajectory_end({}) == -math.inf
+
+
+def test_summary_of_a_log_without_states(tmp_path: Path) -> None:
+    import can
+
+    path = tmp_path / "frames.mcap"
+    with can.Logger(str(path)) as writer:
+        for k in range(3):
+            writer.on_message_received(can.Message(timestamp=1.0 + k, arbitration_id=0x80, dlc=0))
+    s = summarize(read_log(path))
+    assert s.cycles == 0 and s.duration == 0.0
+    assert s.events == [] and s.rest is None
+    assert math.isnan(s.tracking.rms) and math.isnan(s.kappa.min)
+    assert s.bus.frames == 3
+
+
+# ----------------------------------------------------------------------------- bus load
+
+
+def test_frame_bits_worst_case() -> None:
+    dlc = np.array([0, 1, 8, 0, 8])
+    ext = np.array([False, False, False, True, True])
+    assert frame_bits(dlc, ext).tolist() == [55, 65, 135, 80, 160]
+
+
+def _frames(t_ns: list[int], dlc: list[int], **flags: list[bool]) -> np.ndarray:
+    out = np.zeros(len(t_ns), dtype=FRAME_DTYPE)
+    out["t_ns"] = t_ns
+    out["dlc"] = dlc
+    for name, values in flags.items():
+        out[name] = values
+    return out
+
+
+def test_bus_load_mean_and_peak() -> None:
+    # 2 s: 10 frames of 8 bytes in the first second, none but one in the second.
+    rx = _frames([k * 100_000_000 for k in range(10)] + [2_000_000_000], [8] * 11)
+    tx = _frames([50_000_000], [0], is_error=[True])  # error frames do not count
+    load = bus_load(rx, tx, 1_000_000, 1.0)
+    assert load.frames == 11
+    assert load.mean == pytest.approx(11 * 135e-6 / 2.0)
+    assert load.peak == pytest.approx(10 * 135e-6)
+    rtr = bus_load(_frames([0, 10**9], [8, 8], is_rtr=[True, True]), _frames([], []), 500_000, 1.0)
+    assert rtr.mean == pytest.approx(2 * 55 / 500_000)
+
+
+def test_bus_load_of_the_pulse_log(pulse: LogData) -> None:
+    load = summarize(pulse).bus
+    assert load.frames == E.frames
+    assert load.peak == pytest.approx(E.bus_peak)
+    span = (E.cycles - 1) * 1e-3 + 0.5e-3
+    assert load.mean == pytest.approx(E.cycles * E.bus_peak * 1e-3 / span)
+
+
+# ----------------------------------------------------------------------------- units
+
+
+def test_drive_constants_from_metadata() -> None:
+    one, two = drive_constants({"psmc_hil.drives": DRIVES})
+    assert (one.node_id, one.sign, one.offset, one.torque_limit) == (1, 1, 0.0, 30.0)
+    assert (two.node_id, two.sign, two.offset) == (2, -1, 0.5)
+    assert two.counts_per_rev == 131072 and two.gear_ratio == 100.0
+    assert [c.node_id for c in joint_order([one, two], [2, 1])] == [2, 1]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"node2.gear_ratio": None}, "node2.gear_ratio is missing"),
+        ({"node1.sign": "2"}, "node1.sign must be 1 or -1"),
+        ({"node1.counts_per_rev": "1.5"}, "counts_per_rev must be a positive integer"),
+        ({"node1.offset": "abc"}, "node1.offset is not a number"),
+        ({"node1.rated_torque_mNm": "0"}, "rated_torque_mNm must be > 0"),
+    ],
+)
+def test_bad_drive_metadata(change: dict[str, str | None], message: str) -> None:
+    record = {k: v for k, v in {**DRIVES, **change}.items() if v is not None}
+    with pytest.raises(UnitsError, match=message):
+        drive_constants({"psmc_hil.drives": record})
+
+
+def test_missing_drive_metadata() -> None:
+    with pytest.raises(UnitsError, match=r"no psmc_hil\.drives"):
+        drive_constants({})
+    with pytest.raises(UnitsError, match="no constants for node 3"):
+        joint_order(drive_constants({"psmc_hil.drives": DRIVES}), [1, 3])
+
+
+def test_units_agree_with_the_driver_bit_for_bit() -> None:
+    _, c = drive_constants({"psmc_hil.drives": DRIVES})
+    driver = JointUnits(131072, 100.0, -1, 0.5, 3000)
+    raw = [2**31 - 3, 2**31 - 1, -(2**31), -(2**31) + 5, 2**31 - 2, 7]
+    assert c.angle(raw).tolist() == [driver.angle(r) for r in raw]
+    permille = [-32768, -1000, -1, 0, 1, 333, 32767]
+    assert c.torque(permille).tolist() == [driver.torque(p) for p in permille]
+
+
+def test_decode_joints_from_the_logged_frames(pulse: LogData) -> None:
+    constants = drive_constants(pulse.metadata)
+    one, two = decode_joints(pulse.frames_rx, pulse.frames_tx, constants)
+    k = np.arange(E.cycles)
+    expected_q1 = (POS1_START + POS1_STEP * k) * (2 * math.pi / (131072 * 100.0))
+    assert np.allclose(one.q, expected_q1, rtol=0, atol=1e-12)  # continuous across the int32 wrap
+    assert np.all(np.diff(one.q) > 0)
+    assert one.t_fb_ns.size == E.cycles and two.t_cmd_ns.size == E.cycles
+    assert one.tau_cmd[0] == pytest.approx(33 * NM_PER_PERMILLE)
+    assert two.tau_cmd[0] == pytest.approx(-67 * NM_PER_PERMILLE)
+    assert np.all(one.tau_actual[1000:1500] == 0.0)
+    assert set(one.statusword.tolist()) == {0x0237}
+    assert set(two.controlword.tolist()) == {0x000F}
+
+
+# ----------------------------------------------------------------------------- verify
+
+
+@pytest.fixture(scope="module")
+def law_log(tmp_path_factory: pytest.TempPathFactory) -> LogData:
+    path = tmp_path_factory.mktemp("verify") / "law.mcap"
+    write_law_log(path)
+    return read_log(path)
+
+
+def test_verify_is_bit_exact_on_a_lockstep_log(law_log: LogData) -> None:
+    result = verify(law_log, tolerance=0.0)
+    assert result.ok
+    assert result.max_deviation == 0.0
+    assert (result.checked, result.skipped, result.resets, result.extra_resets) == (1000, 200, 2, 0)
+    assert set(result.deviations) == {"f_star", "f", "kappa", "tau_star", "tau", "a", "da"}
+    assert result.describe().startswith("verify: bit-exact: max deviation 0 ")
+
+
+def test_verify_finds_a_changed_output(tmp_path: Path) -> None:
+    path = tmp_path / "tampered.mcap"
+    write_law_log(path, cycles=700, tamper=650)
+    result = verify(read_log(path))
+    assert not result.ok
+    assert result.deviations["f"].max_abs == pytest.approx(1e-6, rel=1e-3)
+    assert result.deviations["f"].cycle == 650
+    assert result.deviations["tau"].max_abs == 0.0
+    assert "DEVIATES" in result.describe()
+
+
+def test_verify_detects_an_unflagged_reset(law_log: LogData) -> None:
+    # Without the flags of the idle stretch the first cycle after it only matches from reset.
+    states = law_log.states.copy()
+    states["flags"][:] = 0
+    result = verify(dataclasses.replace(law_log, states=states), tolerance=0.0)
+    assert result.extra_resets == 1
+    # The idle cycles themselves (zero outputs) do not match any law step.
+    assert not result.ok
+
+
+def test_verify_needs_the_logged_configuration(pulse: LogData) -> None:
+    with pytest.raises(VerifyError, match=r"no psmc_hil\.config"):
+        verify(dataclasses.replace(pulse, metadata={}))

@@ -1,0 +1,292 @@
+"""``psmc-hil replay``: table, JSON, compare, verify, plot, export, and bad files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mcap.writer import Writer
+from replay_fixtures import Expected, write_law_log, write_pulse_log
+
+from psmc_hil.replay.cli import main
+from psmc_hil.replay.table import SCHEMA
+
+E = Expected()
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("cli")
+    paths = {
+        "pulse": folder / "pulse.mcap",
+        "law": folder / "law.mcap",
+        "tampered": folder / "tampered.mcap",
+    }
+    write_pulse_log(paths["pulse"])
+    write_law_log(paths["law"], cycles=800)
+    write_law_log(paths["tampered"], cycles=700, tamper=650)
+    return paths
+
+
+def _run(args: list[object], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("psmc-hil replay: error: ")
+    assert "Traceback" not in err
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------- output
+
+
+def test_table(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = _run([logs["pulse"]], capsys)
+    assert code == 0 and err == ""
+    rows = {line[:28].strip(): line[28:].strip() for line in out.splitlines()[2:]}
+    assert out.splitlines()[0].strip() == "pulse.mcap"
+    assert rows["cycles"] == "3000"
+    assert rows["missed deadlines"] == "7"
+    assert rows["bus load mean / peak [%]"] == "51.5 / 51.5"
+    assert rows["max |tau2| / limit [N*m]"] == "29.50 / 30.00 (98.3 %)"
+    assert rows["max |tau2| sent [N*m]"] == "29.40"
+    assert rows["kappa min / mean"] == "0.500 / 0.950"
+    assert rows["tracking RMS / max [mm]"] == "0.200 / 0.200"
+    assert rows["event 1 [s]"] == "torque_cut 1.000-1.500"
+    assert rows["error at end [mm]"] == "20.000"
+    assert rows["overshoot [mm]"] == "3.000"
+    assert rows["recovery to 1 mm [s]"] == "0.300"
+    assert rows["peak speed [m/s]"] == "0.500"
+    assert rows["rest error mean / max [mm]"] == "0.200 / 0.200"
+
+
+def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run([logs["pulse"], "--json", "--tolerance", "0.005"], capsys)
+    assert code == 0
+    doc = json.loads(out)
+    assert doc["schema"] == SCHEMA
+    assert doc["file"] == "pulse.mcap"
+    assert doc["read_report"].startswith("read 3.0 s of 3.0 s")
+    assert set(doc) >= {
+        "duration", "cycles", "period", "deadline_missed", "flags", "bus", "torques", "kappa",
+        "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error",
+    }  # fmt: skip
+    assert doc["cycles"] == E.cycles and doc["tolerance"] == 0.005
+    assert doc["bus"]["peak"] == pytest.approx(E.bus_peak)
+    assert doc["torques"][1] == {
+        "joint": 1,
+        "node_id": 2,
+        "max_abs": 29.5,
+        "max_abs_cmd": pytest.approx(29.4),
+        "limit": 30.0,
+        "ratio": pytest.approx(29.5 / 30),
+    }
+    (event,) = doc["events"]
+    assert event["kind"] == "torque_cut" and event["source"] == "config+flags"
+    assert event["error_at_end"] == pytest.approx(E.error_at_end)
+    assert event["recovery_time"] == pytest.approx(0.15, abs=1.5e-3)
+    assert doc["rest"]["mean"] == pytest.approx(E.rest)
+
+
+def test_json_writes_null_for_unknown_values(
+    logs: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = _run([logs["law"], "--json"], capsys)
+    assert code == 0
+    doc = json.loads(out)
+    assert doc["bus"]["mean"] is None  # the law log has no frames
+    assert doc["torques"][0]["max_abs_cmd"] is None
+    assert doc["torques"][0]["limit"] == 30.0  # from the logged configuration
+
+
+def test_compare(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run(["--compare", logs["pulse"], logs["law"]], capsys)
+    assert code == 0
+    header = out.splitlines()[0].split()
+    assert header == ["pulse.mcap", "law.mcap"]
+    cycles = next(line for line in out.splitlines() if line.startswith("cycles "))
+    assert cycles.split()[-2:] == ["3000", "800"]
+    code, out, _ = _run([logs["pulse"], "--compare", logs["law"], "--json"], capsys)
+    doc = json.loads(out)
+    assert doc["schema"] == SCHEMA
+    assert [log["file"] for log in doc["logs"]] == ["pulse.mcap", "law.mcap"]
+    assert [log["cycles"] for log in doc["logs"]] == [3000, 800]
+
+
+def test_verify(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run([logs["law"], "--verify"], capsys)
+    assert code == 0
+    assert "verify: bit-exact: max deviation 0 " in out
+    code, out, _ = _run([logs["tampered"], "--verify"], capsys)
+    assert code == 1
+    assert "verify: DEVIATES" in out
+    assert "at cycle 650" in out
+
+
+def test_verify_with_json_keeps_stdout_json(
+    logs: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, err = _run([logs["law"], "--verify", "--json"], capsys)
+    assert code == 0
+    json.loads(out)
+    assert "bit-exact" in err
+
+
+def test_verify_without_a_usable_configuration(
+    logs: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, err = _run([logs["pulse"], "--verify"], capsys)
+    assert code == 2
+    assert "cannot verify" in _one_error_line(err)
+
+
+def test_plot(logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "fig7.png"
+    code, _, err = _run(["--compare", logs["pulse"], logs["law"], "--plot", png], capsys)
+    assert code == 0
+    assert png.read_bytes()[:8] == PNG_MAGIC
+    assert png.stat().st_size > 10_000
+    assert f"plot written to {png}" in err
+
+
+def test_plot_without_matplotlib(
+    logs: dict[str, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    for name in [m for m in sys.modules if m.startswith("matplotlib")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    code, _, err = _run([logs["pulse"], "--plot", tmp_path / "x.png"], capsys)
+    assert code == 2
+    assert "pip install 'psmc-hil[plot]'" in _one_error_line(err)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_export(logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "frames.asc"
+    code, _, err = _run([logs["pulse"], "--export", "asc", out], capsys)
+    assert code == 0
+    assert f"{E.frames} frames written to {out} (asc)" in err
+    assert out.stat().st_size > 0
+
+
+# ----------------------------------------------------------------------------- usage errors
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ([], "give a log file"),
+        (["{pulse}", "--compare", "{law}", "--export", "log", "x.log"], "--export takes one log"),
+        (["{pulse}", "--export", "mf4", "x.mf4"], "unknown export format 'mf4'"),
+        (["{pulse}", "--tolerance", "0"], "--tolerance must be > 0"),
+        (["{pulse}", "--verify-tolerance", "-1"], "--verify-tolerance must be >= 0"),
+    ],
+)
+def test_usage_errors(
+    args: list[str],
+    message: str,
+    logs: dict[str, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _run([a.format(**{k: str(v) for k, v in logs.items()}) for a in args], capsys)
+    assert code == 2
+    assert message in _one_error_line(err)
+
+
+# ----------------------------------------------------------------------------- bad files
+
+
+def test_not_an_mcap_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("this is not a log\n")
+    code, out, err = _run([bad], capsys)
+    assert code == 2 and out == ""
+    assert "not an MCAP file" in _one_error_line(err)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    code, _, err = _run([empty], capsys)
+    assert code == 2
+    _one_error_line(err)
+
+
+def test_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = _run([tmp_path / "nope.mcap"], capsys)
+    assert code == 2
+    assert "nope.mcap" in _one_error_line(err)
+
+
+def test_unknown_schema(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "foreign.mcap"
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("geometry_msgs/msg/Point", "ros2msg", b"float64 x")
+        channel = writer.register_channel("/point", "cdr", schema)
+        writer.add_message(channel, 1, b"\x00\x01\x00\x00" + bytes(8), 1)
+        writer.finish()
+    code, _, err = _run([path], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert "unknown channels ignored" in lines[0]
+    assert "geometry_msgs/msg/Point" in lines[-1]
+    _one_error_line(lines[-1])
+
+
+def test_truncated_log_prints_the_recovery_line(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = logs["pulse"].read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    code, out, err = _run([cut], capsys)
+    assert code == 0
+    assert err.startswith("killed.mcap: recovered ")
+    assert "truncated" in err
+    cycles = next(line for line in out.splitlines() if line.startswith("cycles "))
+    assert 0 < int(cycles.split()[-1]) < E.cycles
+
+
+def test_corrupt_chunk_prints_the_rest_then_fails(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = bytearray(logs["pulse"].read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(64)
+    bad = tmp_path / "corrupt.mcap"
+    bad.write_bytes(bytes(data))
+    code, out, err = _run([bad], capsys)
+    assert code == 2
+    assert "cycles" in out  # the summary of what was recovered
+    assert "bad chunk" in err
+    assert err.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
+    assert "Traceback" not in err
+
+
+def test_console_script_bad_file_in_a_subprocess(tmp_path: Path) -> None:
+    bad = tmp_path / "junk.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
+    result = subprocess.run(
+        [str(Path(sys.executable).parent / "psmc-hil"), "replay", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
