@@ -1,0 +1,797 @@
+"""The MCAP logging tap: bounded queue on the loop side, one writer thread on the disk side.
+
+DESIGN.md "MCAP log": topics ``/can/rx``, ``/can/tx``, ``/psmc/state``, ``/events``;
+metadata ``psmc_hil.config``, ``psmc_hil.drives``, ``psmc_hil.run``.
+
+Loop side (:meth:`McapLogger.frame`, :meth:`~McapLogger.state`, :meth:`~McapLogger.event`):
+each message is packed into a complete MCAP Message record by one precompiled
+``struct.pack`` (``psmc_hil.log.cdr``) and appended to a bounded deque. In ``realtime``
+mode a full queue drops the message and counts it (the loop never waits); in ``lockstep``
+mode the call waits for room, so a lockstep log never loses anything and is byte-identical
+for identical input.
+
+Disk side: a writer thread drains the queue in batches and owns the file. It does not use
+``mcap.writer.Writer``: that spends about 9 µs of Python per message (a dataclass, a
+``BytesIO`` and a message-index tuple each), which alone would take half of the budget of a
+lockstep run at 10× real time. It builds the chunks from the ready-made records instead
+and writes every other record with ``mcap.records``, so the file is plain MCAP (checked
+by ``mcap``'s own readers in the tests). Chunks are kept per channel, so each chunk holds
+records of one channel and one fixed size that a reader slices with numpy
+(``psmc_hil.replay.reader``). A chunk closes when it holds
+``chunk_size`` bytes or when its first message is ``flush_interval_s`` of log time old
+(the check is made on every message, so chunk boundaries depend on the log only, never on
+thread timing); in ``realtime`` mode, also after ``flush_interval_s`` of wall time without
+any message. Each chunk is written and flushed to the OS at once, so a ``kill -9`` loses at
+most the open chunks: ≤ 2 × flush_interval_s of log time counting the queue's latency.
+
+A write error (full disk, I/O error) stops the writing: the file is cut back to the end of
+its last complete record (readable by the salvaging reader), :attr:`McapLogger.failed`
+becomes true and the error is kept for :meth:`McapLogger.close`; the loop turns ``failed``
+into a safe stop. Nothing here raises into the loop thread after construction except a
+programming error (a record that does not fit the layout).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import threading
+import time
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import IO, Any, Final, Literal
+
+import can
+import numpy as np
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import MCAP0_MAGIC
+
+from psmc_hil import __version__
+from psmc_hil.errors import HilError, ParameterError
+from psmc_hil.log import schemas
+from psmc_hil.log.cdr import (
+    OPCODE_MESSAGE,
+    RECORD_PREFIX_SIZE,
+    CdrError,
+    CycleStateEncoder,
+    FrameEncoder,
+    encode_log,
+)
+from psmc_hil.log.records import CycleRecord
+from psmc_hil.log.schemas import CycleFlag, LogLevel
+
+try:
+    import lz4.frame as _lz4
+except ImportError:  # optional
+    _lz4 = None
+try:
+    import zstandard as _zstd
+except ImportError:  # optional
+    _zstd = None  # type: ignore[assignment]
+
+Mode = Literal["lockstep", "realtime"]
+Compression = Literal["auto", "lz4", "zstd", "none"]
+
+#: Channel ids, in registration order (fixed, so files of identical runs are identical).
+CHANNEL_RX: Final = 1
+CHANNEL_TX: Final = 2
+CHANNEL_STATE: Final = 3
+CHANNEL_EVENTS: Final = 4
+_TOPICS: Final = {
+    CHANNEL_RX: schemas.TOPIC_CAN_RX,
+    CHANNEL_TX: schemas.TOPIC_CAN_TX,
+    CHANNEL_STATE: schemas.TOPIC_STATE,
+    CHANNEL_EVENTS: schemas.TOPIC_EVENTS,
+}
+# chunk group of each channel: one per channel, so that a chunk is one run of records of
+# one size and one channel for the reader's numpy path
+_GROUP: Final = {CHANNEL_RX: 0, CHANNEL_TX: 1, CHANNEL_STATE: 2, CHANNEL_EVENTS: 3}
+#: Items the writer thread handles before it lets other threads have the GIL.
+_BATCH: Final = 256
+#: Writer-thread poll period when the queue is empty, s.
+_POLL_S: Final = 0.002
+_ITEM_MESSAGE: Final = 0
+_ITEM_METADATA: Final = 1
+#: MCAP message sequence numbers are u32 and wrap.
+_U32: Final = 0xFFFF_FFFF
+
+
+class LogWriteError(HilError, OSError):
+    """The log file cannot be created or written. ``str()`` is one line naming the file."""
+
+
+@dataclass(frozen=True)
+class LogStats:
+    """What :meth:`McapLogger.close` reports.
+
+    :param written: messages written per topic.
+    :param dropped: messages not written per topic (queue full in real time, or after a
+        write error).
+    :param bytes: size of the file, bytes.
+    :param chunks: chunks written.
+    :param errors: one line per error of the writer thread (empty when all went well).
+    """
+
+    written: dict[str, int]
+    dropped: dict[str, int]
+    bytes: int
+    chunks: int
+    errors: tuple[str, ...] = field(default=())
+
+    @property
+    def dropped_total(self) -> int:
+        """All messages not written."""
+        return sum(self.dropped.values())
+
+
+def choose_compression(requested: Compression) -> str:
+    """The chunk compression to use: ``"lz4"``, ``"zstd"`` or ``""`` (none).
+
+    ``auto`` takes lz4 when the optional package is installed (it compresses and, above
+    all, decompresses several times faster than zstd; the replay benchmark is bound by
+    decompression), else zstd, else none.
+
+    :raises ParameterError: the requested codec's package is not installed, or unknown.
+    """
+    if requested == "auto":
+        return "lz4" if _lz4 is not None else "zstd" if _zstd is not None else ""
+    if requested == "lz4":
+        if _lz4 is None:
+            raise ParameterError("log compression lz4 requested but the lz4 package is missing")
+        return "lz4"
+    if requested == "zstd":
+        if _zstd is None:
+            raise ParameterError(
+                "log compression zstd requested but the zstandard package is missing"
+            )
+        return "zstd"
+    if requested == "none":
+        return ""
+    raise ParameterError(f"unknown log compression {requested!r} (auto, lz4, zstd, none)")
+
+
+def _compress(codec: str, data: bytes) -> bytes:
+    if codec == "lz4":
+        return bytes(_lz4.compress(data))
+    if codec == "zstd":
+        return bytes(_zstd.compress(data, 1))
+    return data
+
+
+class _OpenChunk:
+    """The records of one chunk being built, with their per-channel message index."""
+
+    __slots__ = ("count", "end", "index", "parts", "size", "start")
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+        self.size = self.count = self.start = self.end = 0
+        self.index: dict[int, tuple[list[int], list[int]]] = {}
+
+    def reset(self) -> None:
+        """Empty again, after the chunk was written."""
+        self.parts = []
+        self.size = 0
+        self.count = 0
+        self.start = 0
+        self.end = 0
+        self.index = {}
+
+    def add(self, channel_id: int, t_ns: int, record: bytes) -> None:
+        if self.count == 0:
+            self.start = self.end = t_ns
+        elif t_ns < self.start:
+            self.start = t_ns
+        elif t_ns > self.end:
+            self.end = t_ns
+        entry = self.index.get(channel_id)
+        if entry is None:
+            entry = self.index[channel_id] = ([], [])
+        entry[0].append(t_ns)
+        entry[1].append(self.size)
+        self.parts.append(record)
+        self.size += len(record)
+        self.count += 1
+
+
+class _McapFile:
+    """A chunked MCAP file written record by record (writer-thread side only).
+
+    Keeps what the summary section needs (schemas, channels, statistics, chunk and
+    metadata indexes) and the offset of the end of the last complete record, to which
+    the file is cut back after a failed write.
+    """
+
+    def __init__(
+        self,
+        stream: IO[bytes],
+        codec: str,
+        chunk_size: int,
+        flush_interval_ns: int,
+        *,
+        owns_stream: bool,
+    ) -> None:
+        self._stream = stream
+        self._owns_stream = owns_stream
+        self._codec = codec
+        self._chunk_size = chunk_size
+        self._interval = flush_interval_ns
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = collections.defaultdict(int)
+        self._first_time: int | None = None
+        self._last_time = 0
+        self._groups = [_OpenChunk() for _ in _GROUP]
+        self._deadline: int | None = None  # earliest log time at which an open chunk expires
+        self.good_offset = 0
+        self.chunks = 0
+        self.last_log_time = 0
+
+    def _emit(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._stream.flush()
+        self.good_offset += len(data)
+
+    def start(self, profile: str, library: str) -> None:
+        rb = RecordBuilder()
+        Header(profile, library).write(rb)
+        self._emit(MCAP0_MAGIC + rb.end())
+
+    def add_schema(self, name: str, text: str) -> int:
+        schema = Schema(
+            id=len(self._schemas) + 1,
+            name=name,
+            encoding=schemas.SCHEMA_ENCODING,
+            data=text.encode(),
+        )
+        rb = RecordBuilder()
+        schema.write(rb)
+        self._emit(rb.end())
+        self._schemas.append(schema)
+        return schema.id
+
+    def add_channel(self, channel_id: int, topic: str, schema_id: int) -> None:
+        channel = Channel(
+            id=channel_id,
+            topic=topic,
+            message_encoding=schemas.MESSAGE_ENCODING,
+            schema_id=schema_id,
+            metadata={},
+        )
+        rb = RecordBuilder()
+        channel.write(rb)
+        self._emit(rb.end())
+        self._channels.append(channel)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        offset = self.good_offset
+        rb = RecordBuilder()
+        Metadata(name=name, metadata=dict(data)).write(rb)
+        blob = rb.end()
+        self._emit(blob)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(blob), name=name))
+
+    def add_message(self, channel_id: int, t_ns: int, record: bytes) -> None:
+        """Append one ready MCAP Message record; closes chunks by log time and size."""
+        if self._deadline is not None and t_ns >= self._deadline:
+            self._close_expired(t_ns)
+        chunk = self._groups[_GROUP[channel_id]]
+        if chunk.count == 0:
+            expiry = t_ns + self._interval
+            if self._deadline is None or expiry < self._deadline:
+                self._deadline = expiry
+        chunk.add(channel_id, t_ns, record)
+        self._counts[channel_id] += 1
+        if self._first_time is None or t_ns < self._first_time:
+            self._first_time = t_ns
+        if t_ns > self._last_time:
+            self._last_time = t_ns
+        self.last_log_time = t_ns
+        if chunk.size >= self._chunk_size:
+            self._write_chunk(chunk)
+            self._update_deadline()
+
+    def _close_expired(self, t_ns: int) -> None:
+        for chunk in self._groups:
+            if chunk.count and chunk.start + self._interval <= t_ns:
+                self._write_chunk(chunk)
+        self._update_deadline()
+
+    def _update_deadline(self) -> None:
+        starts = [c.start for c in self._groups if c.count]
+        self._deadline = min(starts) + self._interval if starts else None
+
+    def close_open_chunks(self) -> None:
+        for chunk in self._groups:
+            if chunk.count:
+                self._write_chunk(chunk)
+        self._deadline = None
+
+    def _write_chunk(self, chunk: _OpenChunk) -> None:
+        records = b"".join(chunk.parts)
+        data = _compress(self._codec, records)
+        rb = RecordBuilder()
+        Chunk(
+            compression=self._codec,
+            data=data,
+            message_start_time=chunk.start,
+            message_end_time=chunk.end,
+            uncompressed_crc=zlib.crc32(records),
+            uncompressed_size=len(records),
+        ).write(rb)
+        chunk_blob = rb.end()
+        chunk_offset = self.good_offset
+        index_offset = chunk_offset + len(chunk_blob)
+        index_blobs = []
+        offsets: dict[int, int] = {}
+        position = index_offset
+        for channel_id in sorted(chunk.index):
+            times, where = chunk.index[channel_id]
+            blob = _message_index(channel_id, times, where)
+            offsets[channel_id] = position
+            position += len(blob)
+            index_blobs.append(blob)
+        self._emit(chunk_blob + b"".join(index_blobs))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=chunk.start,
+                message_end_time=chunk.end,
+                chunk_start_offset=chunk_offset,
+                chunk_length=len(chunk_blob),
+                message_index_offsets=offsets,
+                message_index_length=position - index_offset,
+                compression=self._codec,
+                compressed_size=len(data),
+                uncompressed_size=len(records),
+            )
+        )
+        self.chunks += 1
+        chunk.reset()
+
+    def finish(self) -> None:
+        """Close the open chunks and write DataEnd, the summary section and the footer."""
+        self.close_open_chunks()
+        rb = RecordBuilder()
+        DataEnd(0).write(rb)
+        self._emit(rb.end())
+        summary_start = self.good_offset
+        sb = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: Opcode, records: list[Any]) -> None:
+            begin = sb.count
+            for record in records:
+                record.write(sb)
+            if records:
+                offsets.append(SummaryOffset(opcode, summary_start + begin, sb.count - begin))
+
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        stats = Statistics(
+            message_count=sum(self._counts.values()),
+            schema_count=len(self._schemas),
+            channel_count=len(self._channels),
+            attachment_count=0,
+            metadata_count=len(self._metadata_indexes),
+            chunk_count=self.chunks,
+            message_start_time=self._first_time or 0,
+            message_end_time=self._last_time,
+            channel_message_counts=dict(self._counts),
+        )
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + sb.count
+        for offset in offsets:
+            offset.write(sb)
+        summary = sb.end()
+        footer_prefix = Opcode.FOOTER.to_bytes(1, "little") + (20).to_bytes(8, "little")
+        footer_prefix += summary_start.to_bytes(8, "little")
+        footer_prefix += summary_offset_start.to_bytes(8, "little")
+        crc = zlib.crc32(footer_prefix, zlib.crc32(summary))
+        fb = RecordBuilder()
+        Footer(summary_start, summary_offset_start, crc).write(fb)
+        self._emit(summary + fb.end() + MCAP0_MAGIC)
+
+    def cut_back(self) -> None:
+        """After a failed write: drop the partial record (best effort)."""
+        with contextlib.suppress(OSError, ValueError):
+            self._stream.seek(self.good_offset)
+            self._stream.truncate(self.good_offset)
+            self._stream.flush()
+
+    def close_stream(self) -> None:
+        if self._owns_stream:
+            with contextlib.suppress(OSError, ValueError):
+                self._stream.close()
+
+
+def _message_index(channel_id: int, times: list[int], offsets: list[int]) -> bytes:
+    """A MessageIndex record (opcode 0x07): channel id, then (log time, offset) pairs."""
+    pairs = np.empty((len(times), 2), dtype="<u8")
+    pairs[:, 0] = times
+    pairs[:, 1] = offsets
+    body = pairs.tobytes()
+    head = bytes([Opcode.MESSAGE_INDEX]) + (2 + 4 + len(body)).to_bytes(8, "little")
+    return head + channel_id.to_bytes(2, "little") + len(body).to_bytes(4, "little") + body
+
+
+class McapLogger:
+    """Logs frames, cycle states, events and metadata of one run to an MCAP file.
+
+    Usable as a context manager (``close()`` on exit). Methods marked RT-safe never block
+    in ``realtime`` mode and never raise on I/O problems.
+
+    :param path: the file to create, or an open binary stream (not closed by the logger).
+    :param n: Cartesian dimensions of the states. :param m: joints.
+    :param channel_name: the CAN channel name, written as every header's frame_id.
+    :param mode: ``"lockstep"`` (a full queue waits: deterministic, nothing lost) or
+        ``"realtime"`` (a full queue drops and counts).
+    :param queue_size: messages the queue holds.
+    :param chunk_size: uncompressed bytes after which a chunk closes.
+    :param flush_interval_s: log time after which a chunk closes, s (≤ 0.25 keeps the loss
+        of a ``kill -9`` ≤ 0.5 s).
+    :param metadata: metadata records written at the start, ``{name: {key: value}}``.
+    :param compression: ``"auto"``, ``"lz4"``, ``"zstd"`` or ``"none"``
+        (:func:`choose_compression`).
+    :param writer_gate: for tests: the writer thread drains only while this event is set.
+    :raises LogWriteError: the file cannot be created or its start written.
+    :raises ParameterError: a bad argument (sizes, mode, compression, metadata types).
+    :raises CdrError: channel_name contains NUL.
+    """
+
+    def __init__(
+        self,
+        path: str | Any,
+        *,
+        n: int,
+        m: int,
+        channel_name: str,
+        mode: Mode = "lockstep",
+        queue_size: int = 65536,
+        chunk_size: int = 512 * 1024,
+        flush_interval_s: float = 0.25,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        compression: Compression = "auto",
+        writer_gate: threading.Event | None = None,
+    ) -> None:
+        if mode not in ("lockstep", "realtime"):
+            raise ParameterError(f"logger mode must be lockstep or realtime, got {mode!r}")
+        if queue_size < 1 or chunk_size < 1 or not flush_interval_s > 0:
+            raise ParameterError(
+                "logger queue_size and chunk_size must be >= 1 and flush_interval_s > 0"
+            )
+        codec = choose_compression(compression)
+        self._frames = FrameEncoder(channel_name)
+        self._states = CycleStateEncoder(n, m, channel_name)
+        checked = {name: _checked_metadata(name, data) for name, data in (metadata or {}).items()}
+        is_path = isinstance(path, str) or hasattr(path, "__fspath__")
+        self._path = str(path) if is_path else "<stream>"
+        self._realtime = mode == "realtime"
+        self._maxsize = queue_size
+        self._queue: collections.deque[tuple[int, int, int, Any]] = collections.deque()
+        self._space = threading.Event()
+        self._wake = threading.Event()
+        self._gate = writer_gate
+        self._seq = {CHANNEL_RX: 0, CHANNEL_TX: 0, CHANNEL_STATE: 0, CHANNEL_EVENTS: 0}
+        self._dropped = {channel_id: 0 for channel_id in _TOPICS}
+        self._drops_total = 0
+        self._drops_flagged = 0
+        self._written = {channel_id: 0 for channel_id in _TOPICS}
+        self._errors: list[str] = []
+        self._failed = False
+        self._closing = False
+        self._stats: LogStats | None = None
+        self._close_lock = threading.Lock()
+        try:
+            if isinstance(path, str) or hasattr(path, "__fspath__"):
+                stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by _McapFile
+                owns = True
+            else:
+                stream, owns = path, False
+        except OSError as exc:
+            raise LogWriteError(f"cannot create log {self._path}: {exc.strerror or exc}") from None
+        self._file = _McapFile(
+            stream, codec, chunk_size, int(flush_interval_s * 1e9), owns_stream=owns
+        )
+        self._idle_s = flush_interval_s
+        try:
+            self._file.start("ros2", f"psmc-hil/{__version__}")
+            frame_schema = self._file.add_schema(schemas.FRAME_SCHEMA, schemas.FRAME_TEXT)
+            state_schema = self._file.add_schema(
+                schemas.CYCLE_STATE_SCHEMA, schemas.CYCLE_STATE_TEXT
+            )
+            log_schema = self._file.add_schema(schemas.LOG_SCHEMA, schemas.LOG_TEXT)
+            self._file.add_channel(CHANNEL_RX, schemas.TOPIC_CAN_RX, frame_schema)
+            self._file.add_channel(CHANNEL_TX, schemas.TOPIC_CAN_TX, frame_schema)
+            self._file.add_channel(CHANNEL_STATE, schemas.TOPIC_STATE, state_schema)
+            self._file.add_channel(CHANNEL_EVENTS, schemas.TOPIC_EVENTS, log_schema)
+            for name, data in checked.items():
+                self._file.add_metadata(name, data)
+        except OSError as exc:
+            self._file.close_stream()
+            raise LogWriteError(f"cannot write log {self._path}: {exc.strerror or exc}") from None
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ loop side
+
+    @property
+    def failed(self) -> bool:
+        """True once the writer thread stopped on an error (the loop makes a safe stop). RT-safe."""
+        return self._failed
+
+    @property
+    def dropped(self) -> int:
+        """Messages dropped so far. RT-safe."""
+        return self._drops_total
+
+    @property
+    def pending(self) -> int:
+        """Messages in the queue, not yet handed to the file. RT-safe."""
+        return len(self._queue)
+
+    @property
+    def path(self) -> str:
+        """The log file's path (``"<stream>"`` for a stream)."""
+        return self._path
+
+    def _put(self, channel_id: int, t_ns: int, record: bytes) -> bool:
+        queue = self._queue
+        if len(queue) >= self._maxsize and not self._wait_for_room():
+            self._dropped[channel_id] += 1
+            self._drops_total += 1
+            return False
+        queue.append((_ITEM_MESSAGE, channel_id, t_ns, record))
+        return True
+
+    def _wait_for_room(self) -> bool:
+        """Realtime: False at once. Lockstep: wait until the writer made room (or failed)."""
+        if self._realtime or self._failed or self._closing:
+            return False
+        while len(self._queue) >= self._maxsize:
+            self._space.clear()
+            if len(self._queue) < self._maxsize:
+                break
+            if self._failed or not self._thread.is_alive():
+                return False
+            self._wake.set()  # do not let the writer sleep out its poll period
+            self._space.wait(0.05)
+        return True
+
+    def frame(self, direction: Literal["rx", "tx"], msg: can.Message, t_ns: int) -> None:
+        """Log one CAN frame on ``/can/rx`` or ``/can/tx`` at log time ``t_ns`` (ns). RT-safe.
+
+        :raises ParameterError: direction is neither "rx" nor "tx".
+        """
+        if direction == "rx":
+            channel_id = CHANNEL_RX
+        elif direction == "tx":
+            channel_id = CHANNEL_TX
+        else:
+            raise ParameterError(f"frame direction must be rx or tx, got {direction!r}")
+        if self._failed or self._closing:
+            self._lost(channel_id)
+            return
+        seq = self._seq[channel_id] = (self._seq[channel_id] + 1) & _U32
+        try:
+            record = self._frames.record(channel_id, seq, t_ns, msg)
+        except Exception as exc:  # a malformed frame must not stop the loop
+            self._note_error(f"frame not encodable at t={t_ns} ns: {exc}")
+            self._lost(channel_id)
+            return
+        self._put(channel_id, t_ns, record)
+
+    def state(self, rec: CycleRecord, t_ns: int) -> None:
+        """Log one cycle state on ``/psmc/state`` at log time ``t_ns`` (ns). RT-safe.
+
+        When messages were dropped since the last logged state, this state carries
+        ``CycleFlag.LOG_DROPS``.
+
+        :raises CdrError: ``rec`` does not fit the logger's n and m (a programming error).
+        """
+        if self._failed or self._closing:
+            self._lost(CHANNEL_STATE)
+            return
+        drops = self._drops_total
+        extra = CycleFlag.LOG_DROPS if drops != self._drops_flagged else 0
+        seq = self._seq[CHANNEL_STATE] = (self._seq[CHANNEL_STATE] + 1) & _U32
+        record = self._states.record(CHANNEL_STATE, seq, t_ns, rec, extra)
+        if self._put(CHANNEL_STATE, t_ns, record):
+            self._drops_flagged = drops
+
+    def event(self, level: int, name: str, text: str, t_ns: int) -> None:
+        """Log one event on ``/events`` (``rcl_interfaces/msg/Log``). RT-safe, but encodes
+        strings: keep it off the per-cycle path.
+
+        :param level: a :class:`~psmc_hil.log.schemas.LogLevel` value.
+        """
+        if self._failed or self._closing:
+            self._lost(CHANNEL_EVENTS)
+            return
+        try:
+            seq = (self._seq[CHANNEL_EVENTS] + 1) & _U32
+            record = _event_record(seq, t_ns, level, name, text)
+        except CdrError as exc:
+            self._note_error(f"event not encodable at t={t_ns} ns: {exc}")
+            self._lost(CHANNEL_EVENTS)
+            return
+        self._seq[CHANNEL_EVENTS] = seq
+        self._put(CHANNEL_EVENTS, t_ns, record)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a metadata record ``name`` (in queue order). Not for the cycle path.
+
+        :raises ParameterError: a key or value is not a string.
+        """
+        checked = _checked_metadata(name, data)
+        if self._failed or self._closing:
+            return
+        if len(self._queue) >= self._maxsize and not self._wait_for_room():
+            self._note_error(f"metadata {name} dropped: log queue full")
+            return
+        self._queue.append((_ITEM_METADATA, 0, 0, (name, checked)))
+
+    def _lost(self, channel_id: int) -> None:
+        self._dropped[channel_id] += 1
+        self._drops_total += 1
+
+    def _note_error(self, text: str) -> None:
+        if len(self._errors) < 100:
+            self._errors.append(text)
+
+    # ------------------------------------------------------------------ writer thread
+
+    def _run(self) -> None:
+        idle_since = time.monotonic()
+        reported = 0
+        queue = self._queue
+        while True:
+            if self._gate is not None and not self._closing:
+                self._gate.wait(0.05)
+                if not self._gate.is_set():
+                    continue
+            handled = 0
+            while queue and handled < _BATCH:
+                kind, channel_id, t_ns, payload = queue.popleft()
+                handled += 1
+                if self._failed:
+                    if kind == _ITEM_MESSAGE:
+                        self._lost(channel_id)
+                    continue
+                try:
+                    if kind == _ITEM_MESSAGE:
+                        self._file.add_message(channel_id, t_ns, payload)
+                        self._written[channel_id] += 1
+                    else:
+                        self._file.add_metadata(*payload)
+                except Exception as exc:  # the loop must never see the writer die
+                    self._fail(exc)
+                    if kind == _ITEM_MESSAGE:
+                        self._lost(channel_id)
+            if handled:
+                self._space.set()
+                idle_since = time.monotonic()
+                if self._drops_total != reported and not queue and not self._failed:
+                    reported = self._report_drops(reported)
+                if handled == _BATCH:
+                    time.sleep(0)  # hand the GIL to the loop thread
+                continue
+            if self._closing:
+                break
+            if (
+                self._realtime
+                and not self._failed
+                and time.monotonic() - idle_since >= self._idle_s
+            ):
+                self._guarded(self._file.close_open_chunks)
+                idle_since = time.monotonic()
+            self._wake.wait(_POLL_S)
+            self._wake.clear()
+        if not self._failed:
+            if self._drops_total != reported:
+                self._report_drops(reported)
+            self._guarded(self._file.finish)
+        self._file.close_stream()
+
+    def _report_drops(self, reported: int) -> int:
+        """Write a WARN event about the drops since the last report; returns the new total."""
+        total = self._drops_total
+        per_topic = ", ".join(f"{_TOPICS[c]} {k}" for c, k in self._dropped.items() if k)
+        text = f"log queue overflow: {total - reported} messages dropped ({per_topic} in total)"
+        t_ns = self._file.last_log_time
+        seq = self._seq[CHANNEL_EVENTS] = (self._seq[CHANNEL_EVENTS] + 1) & _U32
+        record = _event_record(seq, t_ns, LogLevel.WARN, "logger", text)
+        if self._guarded(lambda: self._file.add_message(CHANNEL_EVENTS, t_ns, record)):
+            self._written[CHANNEL_EVENTS] += 1
+        return total
+
+    def _guarded(self, action: Any) -> bool:
+        try:
+            action()
+        except Exception as exc:
+            self._fail(exc)
+            return False
+        return True
+
+    def _fail(self, exc: BaseException) -> None:
+        if isinstance(exc, OSError):
+            what = exc.strerror or str(exc)
+        else:
+            what = f"{type(exc).__name__}: {exc}"
+        self._note_error(f"writing {self._path} failed: {what}")
+        self._failed = True
+        self._file.cut_back()
+        self._space.set()
+
+    # ------------------------------------------------------------------ closing
+
+    def close(self) -> LogStats:
+        """Write what is queued, the summary and the footer; close the file. Idempotent.
+
+        Waits for the writer thread (not RT-safe). Never raises for I/O problems: they are
+        in the returned :attr:`LogStats.errors`.
+        """
+        with self._close_lock:
+            if self._stats is not None:
+                return self._stats
+            self._closing = True
+            self._wake.set()
+            self._thread.join()
+            size = self._file.good_offset
+            self._stats = LogStats(
+                written={_TOPICS[c]: k for c, k in self._written.items()},
+                dropped={_TOPICS[c]: k for c, k in self._dropped.items()},
+                bytes=size,
+                chunks=self._file.chunks,
+                errors=tuple(self._errors),
+            )
+            return self._stats
+
+    def __enter__(self) -> McapLogger:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _event_record(seq: int, t_ns: int, level: int, name: str, text: str) -> bytes:
+    payload = encode_log(t_ns, level, name, text)
+    prefix = bytes([OPCODE_MESSAGE]) + (RECORD_PREFIX_SIZE - 9 + len(payload)).to_bytes(8, "little")
+    prefix += CHANNEL_EVENTS.to_bytes(2, "little") + seq.to_bytes(4, "little")
+    try:
+        prefix += t_ns.to_bytes(8, "little") * 2
+    except OverflowError as exc:
+        raise CdrError(f"event time {t_ns} ns out of range") from exc
+    return prefix + payload
+
+
+def _checked_metadata(name: str, data: Mapping[str, str]) -> dict[str, str]:
+    if not isinstance(name, str) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in data.items()
+    ):
+        raise ParameterError(f"metadata {name!r}: names, keys and values must be strings")
+    return dict(data)

@@ -1,0 +1,1 @@
+"""Replay and post-analysis of gateway MCAP logs (``psmc-hil replay``)."""

@@ -1,0 +1,274 @@
+"""psmc_hil.log.writer: McapLogger writes plain MCAP that mcap and mcap_ros2 read, never blocks
+in real time, counts drops, survives a full disk and a kill -9."""
+
+from __future__ import annotations
+
+import errno
+import io
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from psmc_hil.errors import ParameterError
+from psmc_hil.log import schemas
+from psmc_hil.log.cdr import CdrError
+from psmc_hil.log.records import CycleRecord
+from psmc_hil.log.schemas import CycleFlag, LogLevel
+from psmc_hil.log.writer import LogWriteError, McapLogger, choose_compression
+from psmc_hil.replay.reader import read_log
+
+META = {
+    "psmc_hil.run": {"version": "0.1.0", "clock": "simulated"},
+    "psmc_hil.drives": {"node1.rated_torque_mNm": "1270", "node1.gear_ratio": "100"},
+}
+
+
+def _state(k: int) -> CycleRecord:
+    rec = CycleRecord(2, 2)
+    rec.cycle, rec.t = k, k * 1e-3
+    rec.q = (0.1 * k, -0.2 * k)
+    rec.p = (k * 1e-4, 0.5)
+    rec.tau = (1.5, -2.5)
+    rec.kappa = 0.75
+    rec.statusword = (0x1237, 0x0237)
+    rec.position_raw = (k, -k)
+    rec.torque_cmd_raw = (-12, 13)
+    rec.flags = int(CycleFlag.SATURATED)
+    return rec
+
+
+def _write_run(path: str | io.BytesIO, cycles: int, **kwargs: object) -> McapLogger:
+    logger = McapLogger(path, n=2, m=2, channel_name="vcan0", metadata=META, **kwargs)  # type: ignore[arg-type]
+    logger.event(LogLevel.INFO, "loop", "start", 0)
+    for k in range(cycles):
+        t = k * 1_000_000
+        logger.frame("tx", can.Message(arbitration_id=0x80, data=b"", is_extended_id=False), t)
+        logger.frame(
+            "rx",
+            can.Message(arbitration_id=0x181, data=bytes([k % 256] * 8), is_extended_id=False),
+            t + 100_000,
+        )
+        logger.state(_state(k), t)
+    return logger
+
+
+def test_mcap_and_mcap_ros2_read_every_topic(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with _write_run(str(path), 300) as logger:
+        logger.add_metadata("psmc_hil.config", {"yaml": "loop:\n  period: 0.001\n"})
+    stats = logger.close()
+    assert stats.written == {"/can/rx": 300, "/can/tx": 300, "/psmc/state": 300, "/events": 1}
+    assert stats.dropped_total == 0 and stats.errors == ()
+    assert stats.bytes == path.stat().st_size
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        assert summary.statistics is not None and summary.statistics.message_count == 901
+        assert {s.name for s in summary.schemas.values()} == set(schemas.SCHEMAS)
+        decoded: dict[str, list[tuple[Any, Any]]] = {}
+        for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
+            decoded.setdefault(channel.topic, []).append((message, msg))
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert metadata["psmc_hil.drives"] == META["psmc_hil.drives"]
+    assert metadata["psmc_hil.config"]["yaml"].startswith("loop:")
+    message, state = decoded["/psmc/state"][7]
+    assert message.log_time == message.publish_time == 7_000_000
+    assert (state.cycle, state.t, list(state.q)) == (7, 0.007, [0.1 * 7, -0.2 * 7])
+    assert (list(state.statusword), list(state.torque_cmd_raw)) == ([0x1237, 0x0237], [-12, 13])
+    assert state.header.frame_id == "vcan0" and state.flags == CycleFlag.SATURATED
+    message, frame = decoded["/can/rx"][5]
+    assert message.log_time == 5_100_000 and frame.id == 0x181 and frame.data == bytes([5] * 8)
+    _, event = decoded["/events"][0]
+    assert (event.level, event.name, event.msg) == (LogLevel.INFO, "loop", "start")
+
+
+def test_chunks_close_by_log_time(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    _write_run(str(path), 2000, flush_interval_s=0.25).close()
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    spans = [c.message_end_time - c.message_start_time for c in summary.chunk_indexes]
+    assert len(spans) >= 3 * 8  # rx, tx, states: 2 s / 0.25 s each
+    assert max(spans) < 250_000_000
+
+
+def test_lockstep_logs_are_byte_identical(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    _write_run(str(a), 1500, queue_size=64).close()
+    _write_run(str(b), 1500, queue_size=64).close()
+    assert a.read_bytes() == b.read_bytes()
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
+def test_every_compression_reads_back(tmp_path: Path, compression: str) -> None:
+    path = tmp_path / "run.mcap"
+    _write_run(str(path), 50, compression=compression).close()
+    data = read_log(path)
+    assert data.report.complete and len(data.states) == 50
+
+
+def test_realtime_drops_are_counted_flagged_and_reported(tmp_path: Path) -> None:
+    gate = threading.Event()  # the writer is "slow": it writes nothing until the gate opens
+    path = tmp_path / "rt.mcap"
+    logger = McapLogger(
+        str(path), n=2, m=2, channel_name="vcan0", mode="realtime", queue_size=10, writer_gate=gate
+    )
+    for k in range(25):
+        logger.state(_state(k), k * 1_000_000)
+    assert logger.dropped == 15
+    gate.set()
+    deadline = time.monotonic() + 30
+    while logger.pending and time.monotonic() < deadline:
+        time.sleep(0.005)
+    logger.state(_state(25), 25_000_000)
+    stats = logger.close()
+    assert stats.dropped == {"/can/rx": 0, "/can/tx": 0, "/psmc/state": 15, "/events": 0}
+    data = read_log(path)
+    assert data.states["cycle"].tolist() == [*range(10), 25]
+    flagged = data.states["flags"] & CycleFlag.LOG_DROPS
+    assert flagged.tolist() == [0] * 10 + [CycleFlag.LOG_DROPS]
+    warnings = [e for e in data.events if e.level == LogLevel.WARN and e.name == "logger"]
+    assert len(warnings) == 1 and "15 messages dropped" in warnings[0].msg
+
+
+def test_lockstep_never_drops_even_with_a_tiny_queue(tmp_path: Path) -> None:
+    stats = _write_run(str(tmp_path / "x.mcap"), 3000, queue_size=4).close()
+    assert stats.dropped_total == 0 and stats.written["/psmc/state"] == 3000
+
+
+class _DiskFills(io.BytesIO):
+    """A stream that fails with ENOSPC once it holds more than ``budget`` bytes."""
+
+    def __init__(self, budget: int) -> None:
+        super().__init__()
+        self.budget = budget
+
+    def write(self, data: bytes) -> int:  # type: ignore[override]
+        if self.tell() + len(data) > self.budget:
+            super().write(bytes(data)[: max(self.budget - self.tell(), 0)])  # a partial write
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return super().write(data)
+
+
+def test_full_disk_fails_softly_and_leaves_a_readable_file(tmp_path: Path) -> None:
+    stream = _DiskFills(60_000)
+    logger = _write_run(stream, 2000)
+    stats = logger.close()
+    assert logger.failed
+    assert len(stats.errors) == 1 and "No space left on device" in stats.errors[0]
+    assert stats.dropped_total > 0
+    assert logger.close() is stats  # idempotent
+    logger.state(_state(0), 0)  # no exception after the failure
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(stream.getvalue())
+    assert len(stream.getvalue()) == stats.bytes <= 60_000
+    data = read_log(path)
+    assert data.report.truncated and data.report.chunks_bad == 0
+    assert len(data.states) > 0
+    assert data.states["cycle"].tolist() == list(range(len(data.states)))
+
+
+def test_dev_full_sets_failed_without_raising() -> None:
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    try:
+        logger = McapLogger("/dev/full", n=1, m=1, channel_name="c")
+    except LogWriteError as exc:  # the header's flush already fails: a clear error at start
+        assert "/dev/full" in str(exc)
+        return
+    rec = CycleRecord(1, 1)
+    for k in range(600):
+        logger.state(rec, k * 1_000_000)
+    stats = logger.close()
+    assert logger.failed and stats.errors
+
+
+def test_bad_arguments_raise_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(LogWriteError, match="cannot create log"):
+        McapLogger(str(tmp_path / "missing" / "x.mcap"), n=2, m=2, channel_name="c")
+    with pytest.raises(ParameterError, match="mode"):
+        McapLogger(str(tmp_path / "x.mcap"), n=2, m=2, channel_name="c", mode="fast")  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="compression"):
+        choose_compression("brotli")  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="strings"):
+        McapLogger(
+            str(tmp_path / "y.mcap"),
+            n=2,
+            m=2,
+            channel_name="c",
+            metadata={"psmc_hil.run": {"start": 5}},  # type: ignore[dict-item]
+        )
+    with McapLogger(str(tmp_path / "z.mcap"), n=2, m=2, channel_name="c") as logger:
+        with pytest.raises(CdrError):
+            logger.state(CycleRecord(3, 2), 0)
+        with pytest.raises(ParameterError, match="direction"):
+            logger.frame("up", can.Message(), 0)  # type: ignore[arg-type]
+
+
+def test_after_close_calls_are_counted_not_raised(tmp_path: Path) -> None:
+    logger = _write_run(str(tmp_path / "x.mcap"), 3)
+    stats = logger.close()
+    logger.frame("rx", can.Message(), 1)
+    logger.event(LogLevel.WARN, "x", "late", 1)
+    assert logger.close() is stats and logger.dropped == 2
+
+
+_CHILD = textwrap.dedent(
+    """
+    import sys, time, can
+    from psmc_hil.log.records import CycleRecord
+    from psmc_hil.log.writer import McapLogger
+    logger = McapLogger(sys.argv[1], n=2, m=2, channel_name="vcan0", mode="realtime",
+                        flush_interval_s=0.25)
+    rec = CycleRecord(2, 2)
+    sync = can.Message(arbitration_id=0x80, data=b"", is_extended_id=False)
+    print("ready", flush=True)
+    k = 0
+    next_t = time.monotonic_ns()
+    while True:
+        now = time.monotonic_ns()
+        if now < next_t:
+            time.sleep((next_t - now) / 1e9)
+        t = time.monotonic_ns()
+        for _ in range(5):
+            logger.frame("tx", sync, t)
+        rec.cycle = k
+        logger.state(rec, t)
+        k += 1
+        next_t += 1_000_000
+    """
+)
+
+
+def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    child = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        start = time.monotonic_ns()
+        time.sleep(1.5)
+        killed_at = time.monotonic_ns()
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(10)
+    data = read_log(path)
+    assert data.report.truncated
+    stamps = data.states["stamp_ns"]
+    assert len(stamps) > 0 and stamps[0] <= start + 500_000_000
+    assert data.states["cycle"].tolist() == list(range(len(stamps)))  # nothing missing inside
+    assert killed_at - int(stamps[-1]) <= 500_000_000
