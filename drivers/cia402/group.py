@@ -9,6 +9,7 @@ each frame to :meth:`~DriveGroup.on_frame` (python-can buses are single-consumer
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -16,7 +17,7 @@ import can
 import canopen
 from can.broadcastmanager import CyclicSendTaskABC
 
-from drivers.cia402 import bringup, objects
+from drivers.cia402 import bringup, codec, objects
 from drivers.cia402.busload import BusLoad, bus_load, check_bus_load
 from drivers.cia402.drive import (
     HEALTH_OK,
@@ -26,6 +27,7 @@ from drivers.cia402.drive import (
     Health,
     HealthStatus,
 )
+from drivers.cia402.objects import Command
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
 from drivers.errors import BringUpError, CommandError, DriveConfigError, DriveStateError
@@ -34,6 +36,28 @@ from drivers.events import EventSink, Level
 _NAME: Final = "cia402.group"
 #: Notifier poll period during SDO phases, s: bounds how long stopping it takes.
 _NOTIFIER_POLL_S: Final = 0.02
+
+
+class _ReceiveErrors(can.Listener):
+    """Keeps the Notifier thread quiet and slow when the bus fails under it.
+
+    python-can's Notifier re-raises an unhandled receive error on its thread (a traceback on
+    stderr) and retries at once when it is handled; this handles it, remembers the first one
+    for the events, and waits one poll period so a dead bus is not polled in a busy loop.
+    """
+
+    def __init__(self) -> None:
+        self.error: Exception | None = None
+        self._pause = threading.Event()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Frames are for canopen's listener."""
+
+    def on_error(self, exc: Exception) -> None:
+        """Remember the first receive error; pause before the Notifier retries."""
+        if self.error is None:
+            self.error = exc
+        self._pause.wait(_NOTIFIER_POLL_S)
 
 
 class DriveGroup:
@@ -92,6 +116,7 @@ class DriveGroup:
         self._brought_up = False
         self._shut_down = False
         self._enabled_nodes: list[int] = []
+        self._receive_errors = _ReceiveErrors()
 
     # --- feedback views (live lists, updated in place) ---------------------------
     @property
@@ -203,7 +228,10 @@ class DriveGroup:
         self,
     ) -> tuple[canopen.Network, can.Notifier, list[bringup.NodeSteps]]:
         network = canopen.Network(self.bus)
-        notifier = can.Notifier(self.bus, network.listeners, timeout=_NOTIFIER_POLL_S)
+        self._receive_errors = _ReceiveErrors()
+        notifier = can.Notifier(
+            self.bus, [*network.listeners, self._receive_errors], timeout=_NOTIFIER_POLL_S
+        )
         network.notifier = notifier
         steps = []
         for joint, dictionary in zip(self.joints, self._dictionaries, strict=True):
@@ -214,12 +242,14 @@ class DriveGroup:
             steps.append(bringup.NodeSteps(node, self.settings, self.events))
         return network, notifier, steps
 
-    @staticmethod
-    def _close_network(network: canopen.Network, notifier: can.Notifier) -> None:
+    def _close_network(self, network: canopen.Network, notifier: can.Notifier) -> None:
         notifier.stop()
         network.notifier = None
         for node_id in list(network):
             del network[node_id]
+        error = self._receive_errors.error
+        if error is not None:
+            self._event(Level.ERROR, f"receiving failed while SDO ran: {error}")
 
     def _build_dispatch(self) -> None:
         for drive in self._drives:
@@ -362,6 +392,10 @@ class DriveGroup:
     def shutdown(self) -> None:
         """Zero-torque frames, disable operation and voltage, NMT pre-operational; every drive
         ends disabled. Idempotent; never raises for a dead bus (logs instead). Not RT-safe.
+
+        Order: RPDO1 (disable operation, zero torque) to every drive; the kernel SYNC task
+        stopped; one SYNC so the RPDOs apply; then by SDO, which acts at once: target torque
+        0, disable operation, disable voltage, statusword confirmed; NMT pre-operational.
         """
         if self._shut_down:
             return
@@ -373,31 +407,26 @@ class DriveGroup:
             network, notifier, steps = self._open_network()
         except (ValueError, can.CanError) as exc:
             self._event(Level.ERROR, f"shutdown: cannot run SDO on the bus: {exc}")
-            self._stop_sync()
             return
         try:
             only = set(self._enabled_nodes) if not self._brought_up else None
             self._disable(steps, only=only)
         finally:
-            self._stop_sync()
             self._close_network(network, notifier)
         self._event(Level.INFO, "shutdown complete")
 
     def _send_zero_torque(self) -> None:
         for drive in self._drives:
-            drive.rpdo1_data[:] = bytes(len(drive.rpdo1_data))
-            drive.rpdo1_data[0] = objects.Command.DISABLE_OPERATION
-            frames = [
+            codec.encode_rpdo1(Command.DISABLE_OPERATION, 0, drive.rpdo1_data)
+            self._send_logged(
                 can.Message(
                     arbitration_id=drive.rpdo1_cob,
                     data=bytearray(drive.rpdo1_data),
                     is_extended_id=False,
                 )
-            ]
-            if self._sync_task is None:
-                frames.append(self.sync_message)
-            for frame in frames:
-                self._send_logged(frame)
+            )
+        self._stop_sync()
+        self._send_logged(self.sync_message)
 
     def _send_logged(self, msg: can.Message) -> None:
         try:
