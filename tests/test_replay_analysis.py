@@ -21,6 +21,7 @@ from replay_fixtures import (
 )
 
 from drivers.cia402.units import JointUnits
+from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.replay.analysis import (
     AnalysisOptions,
     bus_load,
@@ -107,6 +108,23 @@ def test_cut_detected_from_flags_without_configured_event(pulse: LogData) -> Non
     assert event.error_at_end == pytest.approx(E.error_at_end)
 
 
+def test_cut_detected_from_zero_torque_actual_and_startup_ignored(pulse: LogData) -> None:
+    config = pulse_config()
+    config["scenario"] = {"events": []}
+    states = pulse.states.copy()
+    states["flags"] &= ~np.uint32(CycleFlag.DRIVES_NOT_ENABLED)
+    states["flags"][:100] |= np.uint32(CycleFlag.DRIVES_NOT_ENABLED)  # bring-up: not a cut
+    states["torque_cmd_raw"][1000:1500] = 5  # commanded, but nothing arrives
+    log = dataclasses.replace(_with_config(pulse, config), states=states)
+    (event,) = summarize(log).events
+    assert (event.kind, event.source) == ("torque_cut", "flags")
+    assert (event.start, event.end) == pytest.approx((E.cut_start, E.cut_end))
+    # Shorter than min_cut_cycles: not a cut.
+    states["torque_cmd_raw"][1000:1500] = 0
+    states["torque_cmd_raw"][1000:1002] = 5
+    assert summarize(dataclasses.replace(log, states=states)).events == []
+
+
 def test_configured_jump_and_events_after_the_log(pulse: LogData) -> None:
     config = pulse_config()
     config["scenario"] = {
@@ -114,13 +132,17 @@ def test_configured_jump_and_events_after_the_log(pulse: LogData) -> None:
             {"kind": "power_cut", "start": 1.0, "end": 1.5},
             {"kind": "jump", "t": 2.5, "offset": [0.0, 0.01]},
             {"kind": "wall", "start": 5.0, "end": 6.0},
+            {"kind": "wall", "point": [0, 0], "normal": [0, 1]},
+            {"kind": "force", "start": 2.9, "end": 3.5, "force": [0, 10]},
         ]
     }
     events = summarize(_with_config(pulse, config)).events
     assert [(e.kind, e.start, e.end) for e in events] == [
         ("torque_cut", 1.0, 1.5),
         ("jump", 2.5, 2.5),
+        ("contact", 2.9, 3.5),
     ]
+    assert events[2].recovery_time is None and math.isnan(events[2].error_at_end)
     # The first recovery window now ends where the jump starts.
     assert events[0].recovery_time == pytest.approx(E.recovery_time)
 

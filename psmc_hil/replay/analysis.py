@@ -12,7 +12,9 @@ time ``t`` in s):
 
 - *abnormal window* of an event: [start, end]. Events come from the logged
   configuration's ``scenario.events`` (``power_cut`` → torque cut, ``wall`` and
-  ``force`` → contact, ``jump`` → jump at ``t``, start = end) and from the flags:
+  ``force`` → contact — a wall without ``start``/``end`` is there from the first /
+  until the last cycle —, ``jump`` → jump at ``t``, start = end; events after the
+  last cycle are left out) and from the flags:
   a run of cycles with DRIVES_NOT_ENABLED, or with every joint's torque actual
   zero while a torque is commanded, that starts after the drives were first
   enabled is a torque cut. A detected run that overlaps a configured event
@@ -326,9 +328,9 @@ def abnormal_events(
     options: AnalysisOptions,
 ) -> list[tuple[str, float, float, str]]:
     """The abnormal windows (kind, start, end, source), configured and detected, in time order."""
-    last = float(t[-1]) if t.size else -math.inf
+    first, last = (float(t[0]), float(t[-1])) if t.size else (math.inf, -math.inf)
     # Events the log does not reach did not happen in this run (a shortened run).
-    configured = [ev for ev in _configured_events(config) if ev[1] <= last]
+    configured = [ev for ev in _configured_events(config, first, last) if ev[1] <= last]
     detected = [("torque_cut", s, e, "flags") for s, e in _detected_cuts(t, flags, states, options)]
     merged: list[tuple[str, float, float, str]] = []
     used: set[int] = set()
@@ -342,24 +344,29 @@ def abnormal_events(
     return sorted(merged, key=lambda ev: (ev[1], ev[2]))
 
 
-def _configured_events(config: Mapping[str, Any]) -> list[tuple[str, float, float, str]]:
+def _configured_events(
+    config: Mapping[str, Any], first: float, last: float
+) -> list[tuple[str, float, float, str]]:
+    """Abnormal windows of ``scenario.events``; a wall without ``start``/``end`` is there
+    from the first / until the last cycle (a wall with neither is scenery, not an event)."""
     scenario = config.get("scenario") or {}
     result = []
     for ev in scenario.get("events") or []:
         if not isinstance(ev, dict):
             continue
         kind = str(ev.get("kind", ""))
+        start, end = ev.get("start"), ev.get("end")
         if kind == "jump" and _is_number(ev.get("t")):
             result.append(("jump", float(ev["t"]), float(ev["t"]), "config"))
-        elif _is_number(ev.get("start")) and _is_number(ev.get("end")):
-            name = (
-                "torque_cut"
-                if kind == "power_cut"
-                else "contact"
-                if kind in _CONTACT_KINDS
-                else kind
+        elif kind in _CONTACT_KINDS and (_is_number(start) or _is_number(end)):
+            window = (
+                float(start) if _is_number(start) else first,
+                float(end) if _is_number(end) else last,
             )
-            result.append((name, float(ev["start"]), float(ev["end"]), "config"))
+            result.append(("contact", *window, "config"))
+        elif _is_number(start) and _is_number(end):
+            name = "torque_cut" if kind == "power_cut" else kind
+            result.append((name, float(start), float(end), "config"))
     return result
 
 
@@ -381,19 +388,15 @@ def _detected_cuts(
     enabled = np.flatnonzero(~off)
     if enabled.size == 0:
         return []
-    runs = []
-    k = int(enabled[0])
-    while k < t.size:
-        if not off[k]:
-            k += 1
-            continue
-        first = k
-        while k < t.size and off[k]:
-            k += 1
-        if k - first >= options.min_cut_cycles:
-            end = float(t[k]) if k < t.size else float(t[-1])
-            runs.append((float(t[first]), end))
-    return runs
+    edges = np.diff(np.concatenate(([0], off.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    stops = np.flatnonzero(edges == -1)  # first cycle after each run
+    keep = (starts > enabled[0]) & (stops - starts >= options.min_cut_cycles)
+    last = t.size - 1
+    return [
+        (float(t[first]), float(t[min(stop, last)]))
+        for first, stop in zip(starts[keep].tolist(), stops[keep].tolist(), strict=True)
+    ]
 
 
 def _recovery(

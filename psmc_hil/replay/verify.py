@@ -138,7 +138,8 @@ def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
         sets.append(JointTorqueBox([j.torque_limit for j in config.joints]))
     allowable = None if not sets else sets[0] if len(sets) == 1 else Intersection(*sets)
     law = Psmc(params, allowable, n)
-    kinematics = config.robot.build()
+    # The gateway's kinematics: a singular pose is the loop's watchdog, not the model's.
+    kinematics = config.robot.build_for_check()
 
     def jacobian(q: tuple[float, ...]) -> Any:
         # The loop's call (forward_and_jacobian), so J is the same to the last bit.
