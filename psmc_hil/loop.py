@@ -1,0 +1,377 @@
+"""The 1 kHz cycle: read → update → write, the only place that knows time.
+
+One cycle of period T (DESIGN.md "How data flows"):
+
+1. sleep to the absolute deadline t_k (overruns are counted and skipped, never caught up);
+2. drain frames that arrived since the last cycle (heartbeats, EMCY, late TPDOs), then SYNC
+   (when the gateway produces it);
+3. feedback from every drive until a deadline inside the cycle;
+4. joint angles → forward kinematics, Jacobian; v by time difference of p (as in the paper);
+5. the trajectory's p_d, v_d; PSMC (eq. 29 with the allowable set of eq. 30/31) → τ = Jᵀf;
+6. RPDOs sent; the cycle's state handed to the logger (which never blocks in real time).
+
+Every watchdog check returns a :class:`~psmc_hil.watchdogs.Trip` instead of raising; the first
+trip ends the loop and the caller performs the safe stop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import can
+
+from psmc_hil.clock import Clock
+from psmc_hil.control import Psmc, PsmcState
+from psmc_hil.errors import KinematicsError, NonFiniteInputError
+from psmc_hil.log.records import CycleRecord
+from psmc_hil.log.schemas import CycleFlag
+from psmc_hil.timing import LoopTiming
+from psmc_hil.watchdogs import Trip, Watchdogs
+
+#: SocketCAN error-frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF).
+_CAN_ERR_BUSOFF = 0x40
+#: Bit 4 of the CiA 402 statusword: the power stage has voltage.
+_SW_VOLTAGE_ENABLED = 1 << 4
+#: Error frames tolerated within one second before the bus counts as failing.
+_ERROR_FRAMES_PER_S = 50
+#: Frames read per drain, so that a babbling node cannot hold the loop.
+_DRAIN_LIMIT = 64
+
+
+class Kinematics(Protocol):
+    """What the loop needs of ``psmc_hil.kinematics`` (FiveBar, Serial2Link)."""
+
+    def forward_and_jacobian(
+        self, q: Sequence[float]
+    ) -> tuple[tuple[float, float], tuple[tuple[float, float], tuple[float, float]]]: ...
+
+    def singularity(self, q: Sequence[float]) -> float: ...
+
+
+class Trajectory(Protocol):
+    """What the loop needs of a trajectory: p_d(t); v_d is the loop's backward difference."""
+
+    def position(self, t: float) -> tuple[float, ...]: ...
+
+
+class Logger(Protocol):
+    """The logging tap (``psmc_hil.log.writer.McapLogger``)."""
+
+    def state(self, rec: CycleRecord, t_ns: int) -> None: ...
+
+    def event(self, level: int, name: str, text: str, t_ns: int) -> None: ...
+
+
+class Drives(Protocol):
+    """The host side of the drives (``drivers.cia402.group.DriveGroup``)."""
+
+    @property
+    def sync_message(self) -> can.Message: ...
+
+    @property
+    def feedback_complete(self) -> bool: ...
+
+    @property
+    def q(self) -> list[float]: ...
+
+    @property
+    def fresh(self) -> list[bool]: ...
+
+    @property
+    def statusword(self) -> list[int]: ...
+
+    @property
+    def position_raw(self) -> list[int]: ...
+
+    @property
+    def torque_actual_raw(self) -> list[int]: ...
+
+    @property
+    def torque_cmd_raw(self) -> list[int]: ...
+
+    def begin_cycle(self) -> None: ...
+
+    def on_frame(self, msg: can.Message, t_ns: int) -> None: ...
+
+    def write_torques(self, tau: Sequence[float], t_ns: int) -> None: ...
+
+    def health(self, t_ns: int) -> object: ...
+
+
+@dataclass(frozen=True, slots=True)
+class LoopSettings:
+    """Cycle timing and the experiment's time axis.
+
+    :param period_ns: T, ns.
+    :param feedback_deadline_ns: how long after SYNC the loop waits for TPDOs, ns.
+    :param t0: experiment time of the first cycle, s (the trajectory's time axis).
+    :param cycles: number of cycles to run.
+    :param produce_sync: the gateway sends SYNC itself (``loop.sync: gateway``).
+    :param t_start_ns: clock time of the first cycle (a period boundary), ns.
+    :param stamp_offset_ns: added to clock time for log stamps (epoch offset in real time).
+    """
+
+    period_ns: int
+    feedback_deadline_ns: int
+    t0: float
+    cycles: int
+    produce_sync: bool
+    t_start_ns: int
+    stamp_offset_ns: int = 0
+
+
+@dataclass(slots=True)
+class LoopResult:
+    """How the loop ended."""
+
+    cycles: int
+    trip: Trip | None
+    interrupted: bool
+    t_start_ns: int
+    timing: LoopTiming
+
+
+class ControlLoop:
+    """read → update → write at period T, with watchdogs. Not thread-safe: one loop thread."""
+
+    def __init__(
+        self,
+        settings: LoopSettings,
+        clock: Clock,
+        bus: can.BusABC,
+        drives: Drives,
+        kinematics: Kinematics,
+        trajectory: Trajectory,
+        law: Psmc,
+        watchdogs: Watchdogs,
+        logger: Logger,
+        joint_names: Sequence[str],
+        record: CycleRecord,
+        stop_requested: Callable[[], bool],
+        progress: Callable[[float], None] | None = None,
+    ) -> None:
+        self._s = settings
+        self._clock = clock
+        self._bus = bus
+        self._drives = drives
+        self._kin = kinematics
+        self._traj = trajectory
+        self._law = law
+        self._wd = watchdogs
+        self._log = logger
+        self._names = tuple(joint_names)
+        self._rec = record
+        self._stop_requested = stop_requested
+        self._progress = progress
+        self.timing = LoopTiming()
+        self._error_frames: list[int] = []
+
+    # -- frames -------------------------------------------------------------------------------
+
+    def _dispatch(self, msg: can.Message, t_ns: int) -> Trip | None:
+        if msg.is_error_frame:
+            return self._on_error_frame(msg, t_ns)
+        self._drives.on_frame(msg, t_ns)
+        return None
+
+    def _on_error_frame(self, msg: can.Message, t_ns: int) -> Trip | None:
+        if msg.arbitration_id & _CAN_ERR_BUSOFF:
+            return Trip("bus_off", t_ns, "the CAN controller reports bus-off")
+        window = self._error_frames
+        window.append(t_ns)
+        while window and window[0] < t_ns - 1_000_000_000:
+            window.pop(0)
+        if len(window) > _ERROR_FRAMES_PER_S:
+            return Trip("bus_error", t_ns, f"{len(window)} error frames within 1 s")
+        return None
+
+    def _drain(self, t_ns: int) -> Trip | None:
+        recv = self._bus.recv
+        for _ in range(_DRAIN_LIMIT):
+            msg = recv(0.0)
+            if msg is None:
+                return None
+            trip = self._dispatch(msg, t_ns)
+            if trip is not None:
+                return trip
+        return None
+
+    def _collect(self, deadline_ns: int) -> Trip | None:
+        clock = self._clock
+        drives = self._drives
+        recv = self._bus.recv
+        while not drives.feedback_complete:
+            now = clock.now_ns()
+            remaining = deadline_ns - now
+            if remaining <= 0:
+                return None
+            msg = recv(remaining / 1e9)
+            if msg is None:
+                return None
+            trip = self._dispatch(msg, now)
+            if trip is not None:
+                return trip
+        return None
+
+    def _send(self, msg: can.Message, t_ns: int) -> Trip | None:
+        try:
+            self._bus.send(msg)
+        except can.CanError as exc:
+            return Trip("bus_error", t_ns, f"send failed: {exc}")
+        return None
+
+    # -- the cycle ----------------------------------------------------------------------------
+
+    def run(self) -> LoopResult:
+        """Run the configured number of cycles or until a trip or a stop request."""
+        s = self._s
+        clock, drives, rec, wd, law = self._clock, self._drives, self._rec, self._wd, self._law
+        period = s.period_ns
+        T = period / 1e9
+        names = self._names
+        timing = self.timing
+        state: PsmcState = law.reset()
+        need_reset = True
+        q_prev: tuple[float, ...] | None = None
+        p_prev: tuple[float, ...] | None = None
+        p_d_prev = self._traj.position(s.t0 - T)
+        k_prev = -1
+        zero_tau = (0.0,) * len(names)
+        t_start = s.t_start_ns
+        k = 0
+        trip: Trip | None = None
+        interrupted = False
+        next_progress = 0
+        while k < s.cycles:
+            if self._stop_requested():
+                interrupted = True
+                break
+            t_k = t_start + k * period
+            wake = clock.sleep_until(t_k)
+            late = wake - t_k
+            if late >= period:
+                skipped = late // period
+                timing.missed_deadlines += skipped
+                for _ in range(skipped):
+                    trip = wd.overrun(True, wake)
+                    if trip is not None:
+                        break
+                if trip is not None:
+                    break
+                k += skipped
+                continue
+            timing.lateness.add(late)
+            trip = self._drain(wake)
+            if trip is not None:
+                break
+            drives.begin_cycle()
+            if s.produce_sync:
+                trip = self._send(drives.sync_message, wake)
+                if trip is not None:
+                    break
+            trip = self._collect(t_k + s.feedback_deadline_ns)
+            if trip is not None:
+                break
+            t_fb = clock.now_ns()
+            timing.feedback.add(t_fb - t_k)
+            flags = 0
+            trip = wd.feedback(drives.fresh, names, t_fb)
+            if trip is not None:
+                break
+            if not drives.feedback_complete:
+                flags |= CycleFlag.FEEDBACK_MISSING
+            health = drives.health(t_fb)
+            if health.status.name == "STOP":  # type: ignore[attr-defined]
+                trip = Trip(health.reason, t_fb, health.detail)  # type: ignore[attr-defined]
+                break
+            enabled = health.status.name == "OK"  # type: ignore[attr-defined]
+            q = tuple(drives.q)
+            if q_prev is not None:
+                trip = wd.encoder(q, q_prev, names, t_fb)
+                if trip is not None:
+                    break
+            elif not all(math.isfinite(x) for x in q):
+                trip = Trip("non_finite", t_fb, f"joint angles {q}")
+                break
+            try:
+                p, J = self._kin.forward_and_jacobian(q)
+                conditioning = self._kin.singularity(q)
+            except KinematicsError as exc:
+                trip = Trip("workspace", t_fb, str(exc))
+                break
+            trip = wd.singularity(conditioning, t_fb)
+            if trip is not None:
+                break
+            # v and v_d by the time difference of p and p_d, as in the paper (Sec. IV); over the
+            # real gap when cycles were skipped.
+            dt = (k - k_prev) * T
+            v = (
+                tuple((a - b) / dt for a, b in zip(p, p_prev, strict=True))
+                if p_prev is not None
+                else (0.0,) * len(p)
+            )
+            t_exp = s.t0 + k * T
+            p_d = self._traj.position(t_exp)
+            v_d = tuple((a - b) / dt for a, b in zip(p_d, p_d_prev, strict=True))
+            if enabled:
+                if need_reset:
+                    state = law.reset()
+                    need_reset = False
+                    wd.reset_feedback()
+                try:
+                    out = law.step(state, p, v, p_d, v_d, J)
+                except NonFiniteInputError as exc:
+                    trip = Trip("non_finite", t_fb, str(exc))
+                    break
+                state = out.state
+                tau = out.tau
+                rec.f_star, rec.f, rec.kappa = out.f_star, out.f, out.kappa
+                rec.tau_star, rec.tau = out.tau_star, tau
+                if out.kappa < 1.0:
+                    flags |= CycleFlag.SATURATED
+            else:
+                need_reset = True
+                tau = zero_tau
+                rec.f_star = rec.f = (0.0,) * len(p)
+                rec.tau_star = rec.tau = zero_tau
+                rec.kappa = 1.0
+                flags |= CycleFlag.DRIVES_NOT_ENABLED
+            for sw in drives.statusword:
+                if not sw & _SW_VOLTAGE_ENABLED:
+                    flags |= CycleFlag.DRIVES_NOT_ENABLED
+            drives.write_torques(tau, clock.now_ns())
+            t_done = clock.now_ns()
+            missed = t_done >= t_k + period
+            if missed:
+                timing.missed_deadlines += 1
+                flags |= CycleFlag.DEADLINE_MISSED
+            timing.compute.add(t_done - t_fb)
+            rec.cycle = k
+            rec.t = t_exp
+            rec.q = q
+            rec.p, rec.v, rec.p_d, rec.v_d = p, v, p_d, v_d
+            rec.a, rec.da = state.a, state.da
+            rec.statusword = drives.statusword
+            rec.position_raw = drives.position_raw
+            rec.torque_actual_raw = drives.torque_actual_raw
+            rec.torque_cmd_raw = drives.torque_cmd_raw
+            rec.lateness_ns = late
+            rec.compute_ns = t_done - t_fb
+            rec.feedback_ns = t_fb - t_k
+            rec.flags = flags
+            self._log.state(rec, t_k + s.stamp_offset_ns)
+            q_prev = q
+            p_prev = p
+            p_d_prev = p_d
+            k_prev = k
+            trip = wd.overrun(missed, t_done)
+            if trip is not None:
+                break
+            k += 1
+            if self._progress is not None and k >= next_progress:
+                self._progress(k / s.cycles)
+                next_progress = k + 250
+        return LoopResult(k, trip, interrupted, t_start, timing)
