@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import can
 import pytest
 from hypothesis import given, settings
@@ -117,19 +119,42 @@ def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
     got: list[can.Message] = []
     Port(medium, got.append, name="rx")
     a, b, c = (Port(medium, name=n) for n in "abc")
-    a.send(std(0x300))
-    b.send(std(0x100))
-    c.send(can.Message(arbitration_id=0x080 << 18, is_extended_id=True))
-    c.send(std(0x080))
+
+    def all_at_once() -> None:             # devices sending at the same instant
+        a.send(std(0x300))
+        b.send(std(0x100))
+        c.send(can.Message(arbitration_id=0x080 << 18, is_extended_id=True))
+        c.send(std(0x080))
+
+    medium.schedule(1000, all_at_once)
     medium.advance_to(1_000_000)
     assert [(m.arbitration_id, m.is_extended_id) for m in got] == [
         (0x080, False), (0x080 << 18, True), (0x100, False), (0x300, False)]
     got.clear()
-    a.send(std(0x300))          # starts at once on an idle bus
-    medium.advance_to(medium.now_ns() + 10_000)
-    b.send(std(0x100))          # arrives while 0x300 occupies the bus: waits
-    medium.advance_to(medium.now_ns() + 1_000_000)
-    assert [m.arbitration_id for m in got] == [0x300, 0x100]
+
+    def two_more() -> None:
+        b.send(std(0x200))
+        c.send(std(0x100))
+
+    def busy_then_two() -> None:
+        a.send(std(0x300))                 # starts at once on the idle bus
+        medium.schedule(medium.event_time_ns + 10_000, two_more)
+
+    medium.schedule(2_000_000, busy_then_two)
+    medium.advance_to(3_000_000)
+    assert [m.arbitration_id for m in got] == [0x300, 0x100, 0x200]
+    assert round(got[1].timestamp * 1e9) == 2_000_000 + 2 * 55_000
+
+
+def test_sends_of_one_thread_go_out_in_order() -> None:
+    medium = Medium(timing="worst")
+    got: list[can.Message] = []
+    Port(medium, got.append)
+    host = Port(medium)
+    for can_id in (0x300, 0x100, 0x200):
+        host.send(std(can_id))            # like SocketCAN's FIFO transmit queue
+    assert [m.arbitration_id for m in got] == [0x300, 0x100, 0x200]
+    assert [round(m.timestamp * 1e9) for m in got] == [55_000, 110_000, 165_000]
 
 
 def test_fifo_for_equal_ids_and_end_of_frame_timestamps() -> None:
@@ -177,7 +202,7 @@ def test_receivers_share_one_copy_and_own_frames_only_if_asked() -> None:
     assert [m.arbitration_id for m in quiet] == [0x10]
 
 
-def test_reply_chain_and_recv_never_passes_a_timer() -> None:
+def test_send_runs_the_reply_chain_and_recv_never_jumps_to_a_timer() -> None:
     medium = Medium(timing="worst")
     host = Port(medium, name="host")
     fired: list[int] = []
@@ -186,17 +211,39 @@ def test_reply_chain_and_recv_never_passes_a_timer() -> None:
         device.send(std(0x580, bytes(msg.data)))
 
     device = Port(medium, reply, name="device")
-    host.send(std(0x600, b"\x40"))
-    reply_msg = host.recv(timeout=0)          # request + reply complete in frame events only
-    assert reply_msg is not None and reply_msg.arbitration_id == 0x580
+    host.send(std(0x600, b"\x40"))           # request + reply complete within the send
     assert medium.now_ns() == 2 * 65_000
+    reply_msg = host.recv(timeout=0)
+    assert reply_msg is not None and reply_msg.arbitration_id == 0x580
+    assert reply_msg.timestamp == pytest.approx(2 * 65e-6)
+    # with the bus quiescent, a receive does not run a timer: time does not jump
+    medium.schedule(medium.now_ns() + 1_000_000, lambda: fired.append(medium.now_ns()))
+    assert host.recv(timeout=0) is None
+    assert fired == [] and medium.now_ns() == 2 * 65_000
+    # a timer that falls inside a frame chain runs in time order, not skipped
     medium.schedule(medium.now_ns() + 10_000, lambda: fired.append(medium.now_ns()))
     host.send(std(0x600, b"\x41"))
-    assert host.recv(timeout=0) is None       # the timer comes first: recv stops before it
-    assert fired == [] and medium.now_ns() == 2 * 65_000
-    medium.advance_to(medium.now_ns() + 10_000)
     assert fired == [2 * 65_000 + 10_000]
+    assert medium.now_ns() == 4 * 65_000
     assert host.recv(timeout=0) is not None
+    medium.advance_to(medium.now_ns() + 1_000_000)
+    assert fired == [2 * 65_000 + 10_000, 2 * 65_000 + 1_000_000]
+
+
+def test_frames_left_on_the_bus_by_advance_to_complete_in_order() -> None:
+    medium = Medium(timing="worst")
+    got: list[can.Message] = []
+    rx = Port(medium, name="rx")
+    Port(medium, got.append)
+    ticker = Port(medium)
+    ticker.schedule(990_000, lambda: ticker.send(std(0x700, b"\x05")))
+    medium.advance_to(1_000_000)           # the heartbeat is on the bus at 1 ms
+    assert got == []
+    host = Port(medium)
+    host.send(std(0x100))                  # queued behind it, then sent
+    assert [m.arbitration_id for m in got] == [0x700, 0x100]
+    assert [round(m.timestamp * 1e9) for m in got] == [990_000 + 65_000, 1_055_000 + 55_000]
+    assert rx.recv(timeout=0) is not None
 
 
 def test_timers_in_time_then_schedule_order() -> None:
@@ -301,3 +348,18 @@ def test_wall_medium_delivers_with_epoch_timestamps() -> None:
         assert rx.recv(timeout=0.01) is None
     finally:
         medium.close()
+
+
+def test_other_threads_leave_frames_of_advance_to_for_the_clock_thread() -> None:
+    medium = Medium(timing="worst")
+    rx = Port(medium)
+    ticker = Port(medium)
+    ticker.schedule(990_000, lambda: ticker.send(std(0x700)))
+    medium.advance_to(1_000_000)
+    result: list[can.Message | None] = []
+    worker = threading.Thread(target=lambda: result.append(rx.recv(timeout=0)))
+    worker.start()
+    worker.join()
+    assert result == [None] and medium.now_ns() == 1_000_000
+    msg = rx.recv(timeout=0)                # the thread that advanced the clock completes it
+    assert msg is not None and msg.arbitration_id == 0x700

@@ -67,7 +67,7 @@ def test_filters_are_applied_by_busabc(channel: str) -> None:
                     can_filters=[{"can_id": 0x180, "can_mask": 0x780}]) as b:
         for can_id in (0x201, 0x181, 0x702, 0x182):
             a.send(can.Message(arbitration_id=can_id, is_extended_id=False))
-        got = [b.recv(timeout=0) for _ in range(2)]
+        got = [b.recv(timeout=1.0) for _ in range(2)]   # frames are queued: no wait
         assert [m.arbitration_id for m in got if m is not None] == [0x181, 0x182]
         assert b.recv(timeout=0) is None
 

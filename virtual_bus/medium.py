@@ -8,16 +8,22 @@ The :class:`Medium` is the single bus model behind both ways the virtual bus run
 - **wall**: the same event processing driven by a thread that sleeps to the next event on
   ``time.monotonic_ns()``; receive timestamps are epoch seconds, as SocketCAN gives them.
 
-Events are processed strictly in ``(time, sequence number)`` order, so a lockstep run is fully
-deterministic. Devices attach as :class:`virtual_bus.port.Port` objects. Everything is guarded by
-one re-entrant lock: port callbacks run synchronously (under the lock) at a frame's end time and
-may send frames or schedule timers; they must not wait for another thread.
+Events are processed strictly in ``(time, sequence number)`` order. In lockstep, a send from
+outside a medium callback runs the frame chain it starts (the frame, the frames devices send in
+reaction, timers that fall before a frame's end) until the bus is quiescent, before it returns;
+a timer with the bus quiescent runs only in :meth:`Medium.advance_to`. So each send happens in a
+state that does not depend on which thread processed what, and a lockstep run is deterministic
+even with canopen's notifier thread receiving. Devices attach as :class:`virtual_bus.port.Port`
+objects. Everything is guarded by one re-entrant lock: port callbacks run synchronously (under
+the lock) at a frame's end time and may send frames or schedule timers; they must not wait for
+another thread.
 """
 
 from __future__ import annotations
 
 import heapq
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -43,6 +49,8 @@ DEFAULT_BITRATE: Final = 1_000_000
 
 # Bits after the CRC sequence: CRC delimiter 1, ACK slot 1, ACK delimiter 1, EOF 7, IFS 3.
 _TRAILER_BITS: Final = 13
+# How far (simulated ns) one send may run frame chains before it returns.
+SETTLE_HORIZON_NS: Final = 10_000_000
 # An error flag (6) plus the error delimiter (8), after the frame that was destroyed.
 ERROR_FRAME_BITS: Final = 14
 _CRC15_POLY: Final = 0x4599
@@ -409,6 +417,10 @@ class Medium:
         self._epoch_offset_ns = time.time_ns() - self._now if self._wall else 0
         self.origin_ns = self._now
         self._meter = LoadMeter(self._now, history_seconds)
+        self._depth = 0  # > 0 while an event is dispatched: callbacks' sends must not settle
+        self._delayed = 0
+        self._owner = threading.get_ident()
+        self._hold = False
         self._faults = FaultInjector(self, faults, seed) if faults else None
         self._thread: threading.Thread | None = None
         if self._wall:
@@ -434,7 +446,10 @@ class Medium:
     def advance_to(self, t_ns: int) -> None:
         """Lockstep: process every frame and timer event up to and including ``t_ns``.
 
-        A target at or before the current time is a no-op (time never goes back).
+        A target at or before the current time is a no-op (time never goes back). Frames still
+        on the bus at ``t_ns`` complete later (in a send or a receive of the calling thread);
+        until then, receivers in other threads do not process them, so the order of events
+        cannot depend on thread timing.
 
         :param t_ns: simulated time to reach, ns.
         :raises VirtualBusOperationError: on a wall-clock medium or a closed one.
@@ -443,21 +458,51 @@ class Medium:
             raise VirtualBusOperationError("advance_to() needs a lockstep medium")
         with self._lock:
             self._check_open()
+            self._owner = threading.get_ident()
             if t_ns <= self._now:
                 return
             events = self._events
             while events and events[0][0] <= t_ns:
                 self._dispatch(*heapq.heappop(events))
             self._now = t_ns
+            self._hold = self._frames_active()
             if self._rx_waiters:
                 self._rx_cond.notify_all()
 
-    def run_frames(self, port: Port, timeout: float | None) -> can.Message | None:
-        """Next frame queued for ``port``, advancing a lockstep medium through frame events only.
+    def _frames_active(self) -> bool:
+        return self._busy or bool(self._pending) or self._delayed > 0
 
-        Lockstep: processes frame events (transmissions completing, and the frames devices send
-        in reaction) until ``port`` has a frame, never past the next timer; then waits on the
-        wall clock up to ``timeout`` s for another thread to submit or advance. Wall mode: waits.
+    def _step_frames(self, limit_ns: float) -> bool:
+        """Process the next event of a frame chain; False once the bus is quiescent.
+
+        While a frame is pending, delayed or on the bus, events (timers included) are processed
+        in time order: the frame's end lies ahead and time must reach it. With the bus idle
+        and nothing pending, a timer is never run: that would be a jump in time.
+        """
+        events = self._events
+        while events:
+            top = events[0]
+            if top[2] >= _TIMER:
+                if top[3].cancelled:
+                    heapq.heappop(events)
+                    continue
+                if not self._frames_active():
+                    break
+            if top[0] > limit_ns:
+                return False
+            self._dispatch(*heapq.heappop(events))
+            return True
+        self._hold = False
+        return False
+
+    def run_frames(self, port: Port, timeout: float | None) -> can.Message | None:
+        """Next frame queued for ``port``, advancing a lockstep medium through frame chains only.
+
+        Lockstep: while frames are pending or on the bus, processes events in time order
+        (transmissions completing, the frames devices send in reaction, timers that fall before
+        a frame's end) until ``port`` has a frame; once the bus is quiescent it never runs a
+        timer (simulated time does not jump). Then it waits on the wall clock up to
+        ``timeout`` s for another thread to send or advance. Wall mode: waits.
 
         :param port: a queueing port of this medium.
         :param timeout: wall-clock seconds to wait; ``None`` waits forever, 0 does not wait.
@@ -466,21 +511,15 @@ class Medium:
         """
         deadline = None if timeout is None else time.monotonic() + timeout
         queue = port.queue
-        events = self._events
         with self._lock:
             while True:
                 if queue:
                     return queue.popleft()
                 if port.closed or self._closed:
                     raise VirtualBusOperationError(f"port {port.name!r} is closed")
-                if not self._wall and events:
-                    top = events[0]
-                    if top[2] < _TIMER:
-                        self._dispatch(*heapq.heappop(events))
-                        continue
-                    if top[3].cancelled:
-                        heapq.heappop(events)
-                        continue
+                if (not self._wall and (not self._hold or threading.get_ident() == self._owner)
+                        and self._step_frames(math.inf)):
+                    continue
                 if deadline is None:
                     remaining = None
                 else:
@@ -561,6 +600,10 @@ class Medium:
     def submit(self, sender: Port | None, msg: can.Message, strict: bool) -> None:
         """Queue ``msg`` for arbitration at the current medium time.
 
+        Lockstep, called from outside a medium callback: the frame chain it starts is then
+        processed at once (see :meth:`_settle`), so the next send of the caller happens in a
+        state that does not depend on which thread processed what.
+
         :param sender: the sending port (it does not receive the frame unless it asked to).
         :param msg: the frame; copied once, so the caller may reuse it.
         :param strict: raise during bus-off (python-can ``send``) instead of losing the frame.
@@ -584,17 +627,30 @@ class Medium:
                 self._meter.lost_frames += 1
                 return
             now = time.monotonic_ns() if self._wall else self._now
+            delay: int | None = 0
             if self._faults is not None:
                 delay = self._faults.on_submit(frame, now)
-                if delay is None:
-                    self._meter.lost_frames += 1
-                    return
-                if delay > 0:
-                    self._push(now + delay, _DELAYED, frame)
-                    self._wake(now)
-                    return
-            self._enqueue(frame, now)
-            self._wake(now)
+            if delay is None:
+                self._meter.lost_frames += 1
+                return
+            if delay > 0:
+                self._delayed += 1
+                self._push(now + delay, _DELAYED, frame)
+            else:
+                self._enqueue(frame, now)
+            if self._wall:
+                self._loop_cond.notify()
+            elif not self._depth:
+                self._settle()
+
+    def _settle(self) -> None:
+        """Lockstep: run the frame chains until the bus is quiescent, at most
+        :data:`SETTLE_HORIZON_NS` of simulated time (a babbling node never lets it rest)."""
+        limit = self._now + SETTLE_HORIZON_NS
+        while self._step_frames(limit):
+            pass
+        if self._rx_waiters:
+            self._rx_cond.notify_all()
 
     def _enqueue(self, frame: _Frame, now: int) -> None:
         self._seq += 1
@@ -603,14 +659,15 @@ class Medium:
             self._arb_scheduled = True
             self._push(now, _ARBITRATE, None)
 
-    def _wake(self, now: int) -> None:
-        if self._wall:
-            self._loop_cond.notify()
-        elif self._rx_waiters:
-            self._rx_cond.notify_all()
-
     def _dispatch(self, t_ns: int, _seq: int, kind: int, payload: Any) -> None:
         self._now = t_ns
+        self._depth += 1
+        try:
+            self._dispatch_event(t_ns, kind, payload)
+        finally:
+            self._depth -= 1
+
+    def _dispatch_event(self, t_ns: int, kind: int, payload: Any) -> None:
         if kind == _FRAME_END:
             self._end_frame(payload, t_ns)
         elif kind == _ARBITRATE:
@@ -625,7 +682,11 @@ class Medium:
                     duration += ERROR_FRAME_BITS * NS_PER_S // self.bitrate
                 self._push(t_ns + duration, _FRAME_END, frame)
         elif kind == _DELAYED:
-            self._enqueue(payload, t_ns)
+            self._delayed -= 1
+            if self.bus_off:
+                self._meter.lost_frames += 1
+            else:
+                self._enqueue(payload, t_ns)
         elif not payload.cancelled:
             self._call(payload.callback)
 
