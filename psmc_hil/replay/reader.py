@@ -354,12 +354,15 @@ class _Walker:
             (length,) = _U64.unpack_from(prefix, 1)
             end = pos + 9 + length
             if opcode not in _KNOWN_OPCODES or end > size:
-                if self._tail_is_partial(pos, opcode, end):
-                    break
-                self.report.problem(f"bad record at offset {pos}; searching for the next chunk")
+                # corrupt, or cut by the end of the file: an intact chunk further on tells
                 found = self._resync(pos + 1)
                 if found is None:
+                    if opcode not in _KNOWN_OPCODES:
+                        self.report.problem(f"bad record at offset {pos}; nothing readable after")
                     break
+                self.report.problem(
+                    f"bad record at offset {pos}; resumed at the next chunk at {found}"
+                )
                 pos = found
                 continue
             body = f.read(length)
@@ -381,10 +384,6 @@ class _Walker:
         if self._progress is not None:
             self._progress(size, size)
         return self._finish()
-
-    def _tail_is_partial(self, pos: int, opcode: int, end: int) -> bool:
-        """A record cut by the end of the file (truncation) rather than a corrupt one."""
-        return opcode in _KNOWN_OPCODES and end > self._size and self._size - pos < (64 << 20)
 
     def _resync(self, start: int) -> int | None:
         """Offset of the next plausible Chunk record at or after ``start``, or None."""
