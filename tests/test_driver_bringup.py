@@ -3,12 +3,6 @@
 Lockstep: bring-up moves simulated time only through its SDO frame chains; the cycle
 helper sends SYNC, advances 0.7 ms, drains the bus, writes the torques and advances to
 the next period, as the gateway loop does.
-
-The heartbeat period here is 0.5 s (not the 50 ms default) except where heartbeats are
-the subject, and the shutdown tests switch the simulated drives' SYNC/RPDO watchdogs off:
-``VirtualBus.recv`` in lockstep does not process a frame that ends after a pending timer,
-so an SDO chain that would cross a drive's timer stalls until the SDO timeout. Keeping
-timers away from the SDO phases keeps these tests about the driver.
 """
 
 from __future__ import annotations
@@ -151,8 +145,6 @@ FAST = {
     "sdo_timeout_s": 0.05,
     "bootup_timeout_s": 0.1,
     "step_timeout_s": 0.05,
-    "heartbeat_period_s": 0.5,
-    "heartbeat_timeout_s": 1.5,
 }
 
 
@@ -260,7 +252,7 @@ def test_bring_up_end_to_end(rig: SimRig) -> None:
         "motor rated torque 640 mN·m",
         "max torque",
         "interpolation period 1e-3 s",
-        "heartbeat producer 500 ms",
+        "heartbeat producer 50 ms",
         "NMT start",
         "operation enabled",
     ):
@@ -279,6 +271,9 @@ def test_cyclic_torque_reaches_the_plant_and_feedback_returns(rig: SimRig) -> No
     assert all(sw & 0x6F == 0x27 for sw in rig.group.statusword)  # operation enabled
     # one ‰ of 0.64 N·m through a gear of 100 is 0.064 N·m
     assert rig.plant.tau == pytest.approx([5.0, -3.0], abs=0.033)
+    # 5 N·m / (100 · 0.64 N·m) = 78 ‰; joint 2 has sign −1
+    assert rig.group.torque_cmd_raw == [78, 47]
+    assert rig.group.controlword == [0x000F, 0x000F]
     assert all(math.isfinite(q) for q in rig.group.q)
     rig.plant.q = [0.25, -0.5]
     rig.run(3)
@@ -448,7 +443,8 @@ def test_fault_with_safe_stop_policy_stops_and_zeroes_torque() -> None:
         assert statuses[-1] is HealthStatus.STOP
         health = rig.group.health(rig.medium.now_ns())
         assert health.node == 2
-        assert "EMCY 0x4310" in health.reason
+        assert health.reason == "drive_fault"
+        assert "EMCY 0x4310" in health.detail
         assert rig.plant.tau == [0.0, 0.0]  # the healthy drive is stopped too
         rig.group.safe_stop(rig.medium.now_ns())
         assert all(d.state in DISABLED for d in rig.drives)
@@ -457,9 +453,7 @@ def test_fault_with_safe_stop_policy_stops_and_zeroes_torque() -> None:
 
 
 def test_heartbeat_loss_stops_and_shutdown_survives_the_silent_node() -> None:
-    rig = make_rig(
-        faults=[Silent(0.1, 10.0, joint=1)], heartbeat_period_s=0.05, heartbeat_timeout_s=0.15
-    )
+    rig = make_rig(faults=[Silent(0.1, 10.0, joint=1)])
     try:
         rig.group.bring_up()
         rig.start_scenario()
@@ -468,7 +462,8 @@ def test_heartbeat_loss_stops_and_shutdown_survives_the_silent_node() -> None:
         assert statuses[-1] is HealthStatus.STOP
         health = rig.group.health(rig.medium.now_ns())
         assert health.node == 2
-        assert "heartbeat lost" in health.reason
+        assert health.reason == "heartbeat_loss"
+        assert "heartbeat lost" in health.detail
         first_stop = statuses.index(HealthStatus.STOP)
         assert 150 <= first_stop <= 260  # last beat before 0.1 s, timeout 0.15 s
         rig.group.safe_stop(rig.medium.now_ns())  # node 2 does not answer: logged, not raised
@@ -480,16 +475,18 @@ def test_heartbeat_loss_stops_and_shutdown_survives_the_silent_node() -> None:
 
 
 def test_nmt_state_change_stops() -> None:
-    # drive watchdogs off, so that the heartbeat, not an RPDO timeout, tells first
+    # the drive's RPDO watchdog off, so that the heartbeat, not an RPDO timeout, tells first
     rig = make_rig(drive_options=NO_WATCHDOGS)
     rig.group.bring_up()
     rig.run(5)
     tester = Port(rig.medium, name="tester")
     tester.send(can.Message(arbitration_id=0, data=bytes((0x80, 1)), is_extended_id=False))
-    statuses = rig.run(600)
+    statuses = rig.run(80)
     tester.close()
     assert statuses[-1] is HealthStatus.STOP
-    assert "NMT state changed to pre-operational" in rig.group.health(0).reason
+    health = rig.group.health(0)
+    assert health.reason == "nmt_state"
+    assert health.detail == "node 1: NMT state changed to pre-operational (heartbeat)"
     rig.close()
 
 
@@ -565,7 +562,7 @@ def brought_up() -> Iterator[SimRig]:
 
 # --- shutdown and SYNC ---------------------------------------------------------------
 def test_shutdown_leaves_every_drive_disabled() -> None:
-    rig = make_rig(drive_options=NO_WATCHDOGS)
+    rig = make_rig()
     rig.group.bring_up()
     rig.run(20, (3.0, 3.0))
     rig.group.shutdown()
@@ -587,7 +584,7 @@ def test_shutdown_on_a_dead_bus_logs_and_does_not_raise(rig: SimRig) -> None:
 
 
 def test_kernel_sync_drives_the_cycle_and_stops_at_shutdown() -> None:
-    rig = make_rig(drive_options=NO_WATCHDOGS)
+    rig = make_rig()
     rig.group.bring_up()
     task = rig.group.start_kernel_sync(0.001)
     with pytest.raises(DriveStateError):

@@ -80,7 +80,8 @@ def test_statusword_fault_with_safe_stop_zeroes_torque_and_stops() -> None:
     health = h.drive.health(h.t)
     assert health.status is HealthStatus.STOP
     assert health.node == 3
-    assert "fault" in health.reason
+    assert health.reason == "drive_fault"
+    assert health.detail == "node 3: fault: statusword 0x0218 (fault)"
     assert len(h.stops) == 1
     assert h.counters.faults == 1
 
@@ -137,7 +138,8 @@ def test_fault_that_does_not_clear_exhausts_the_retries_then_stops() -> None:
     assert h.counters.resets == 2
     health = h.drive.health(h.t)
     assert health.status is HealthStatus.STOP
-    assert "not cleared after 2 fault reset(s)" in health.reason
+    assert health.reason == "drive_fault_reset_failed"
+    assert "not cleared after 2 fault reset(s)" in health.detail
     assert words[-1] == 0x0007
 
 
@@ -164,7 +166,8 @@ def test_leaving_operation_enabled_without_fault_stops() -> None:
     assert h.cycle(SWITCHED_ON) == (0x0007, 0)
     health = h.drive.health(h.t)
     assert health.status is HealthStatus.STOP
-    assert "left 'operation enabled'" in health.reason
+    assert health.reason == "drive_disabled"
+    assert "left 'operation enabled'" in health.detail
 
 
 def test_voltage_loss_is_a_warning_not_a_stop() -> None:
@@ -184,7 +187,8 @@ def test_heartbeat_loss_stops_after_the_timeout() -> None:
     assert h.drive.health(160 * MS).status is HealthStatus.OK
     health = h.drive.health(161 * MS)
     assert health.status is HealthStatus.STOP
-    assert "heartbeat lost" in health.reason
+    assert health.reason == "heartbeat_loss"
+    assert "heartbeat lost" in health.detail
 
 
 def test_no_heartbeat_at_all_stops_after_the_timeout_from_the_first_check() -> None:
@@ -199,7 +203,8 @@ def test_nmt_state_change_stops(state: int, word: str) -> None:
     h.drive.on_heartbeat(bytes([state]), MS)
     health = h.drive.health(MS)
     assert health.status is HealthStatus.STOP
-    assert word in health.reason
+    assert health.reason == "nmt_state"
+    assert word in health.detail
 
 
 def test_clamp_fires_counts_and_logs_once_per_run() -> None:

@@ -4,7 +4,7 @@ The gateway uses :class:`DriveGroup` with one :class:`JointConfig` per joint and
 :class:`DriveSettings`; the modules below it are usable on their own.
 """
 
-from drivers.cia402.drive import Health, HealthStatus
+from drivers.cia402.drive import Health, HealthStatus, Reason
 from drivers.cia402.group import DriveGroup
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
@@ -16,4 +16,5 @@ __all__ = [
     "HealthStatus",
     "JointConfig",
     "JointUnits",
+    "Reason",
 ]

@@ -45,6 +45,9 @@ class BusLoad:
     load: float
     detail: str
 
+    def __str__(self) -> str:
+        return f"{self.load * 100:.1f} % worst case ({self.detail})"
+
 
 def bus_load(
     drives: int,

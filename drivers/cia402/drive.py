@@ -42,18 +42,33 @@ class HealthStatus(IntEnum):
     STOP = 2
 
 
+class Reason:
+    """Stable names of why the drives are not OK (a watchdog name for the gateway's trip line)."""
+
+    DRIVE_FAULT: Final = "drive_fault"  #: fault bit or EMCY, with ``on_fault="safe_stop"``
+    FAULT_RESET: Final = "drive_fault_reset"  #: RECOVERING: fault reset and re-enable under way
+    RESET_FAILED: Final = "drive_fault_reset_failed"  #: the fault resets ran out
+    HEARTBEAT_LOSS: Final = "heartbeat_loss"  #: no heartbeat within ``heartbeat_timeout_s``
+    NMT_STATE: Final = "nmt_state"  #: a heartbeat reports a state other than operational
+    LEFT_ENABLED: Final = "drive_disabled"  #: left 'operation enabled' without a fault
+    BUS_ERROR: Final = "bus_error"  #: an RPDO1 could not be sent
+    REQUESTED: Final = "safe_stop"  #: :meth:`DriveGroup.safe_stop` was called
+
+
 @dataclass(frozen=True, slots=True)
 class Health:
     """The drives' verdict for this cycle.
 
     :param status: OK, RECOVERING or STOP.
-    :param reason: why, one line (empty when OK).
-    :param node: the node concerned, None when OK.
+    :param reason: a stable name from :class:`Reason` (empty when OK).
+    :param node: the node concerned (None when OK or not one node's doing).
+    :param detail: one line for a human, e.g. ``node 2: no heartbeat for 0.151 s (timeout 0.15 s)``.
     """
 
     status: HealthStatus
     reason: str
     node: int | None
+    detail: str = ""
 
 
 HEALTH_OK: Final = Health(HealthStatus.OK, "", None)
@@ -99,12 +114,14 @@ class Counters:
 
 
 class Feedback:
-    """The latest feedback of every drive on one bus, as lists indexed by joint.
+    """The latest feedback of every drive on one bus, and the last command sent, as lists
+    indexed by joint.
 
     The lists are updated in place and never replaced; copy them to keep a cycle's values.
     """
 
     __slots__ = (
+        "controlword",
         "fresh",
         "fresh_count",
         "position_raw",
@@ -112,6 +129,7 @@ class Feedback:
         "statusword",
         "torque_actual",
         "torque_actual_raw",
+        "torque_cmd_raw",
         "velocity_raw",
     )
 
@@ -122,6 +140,8 @@ class Feedback:
         self.torque_actual_raw: list[int] = [0] * n  #: 0x6077, ‰ of rated torque
         self.torque_actual: list[float] = [0.0] * n  #: 0x6077 at the output axis, N·m
         self.velocity_raw: list[int] = [0] * n  #: 0x606C, increments/s (TPDO2 only)
+        self.torque_cmd_raw: list[int] = [0] * n  #: 0x6071 last sent by RPDO1, ‰
+        self.controlword: list[int] = [0] * n  #: 0x6040 last sent by RPDO1
         self.fresh: list[bool] = [False] * n  #: TPDO1 received this cycle
         self.fresh_count = 0  #: how many entries of ``fresh`` are True
 
@@ -245,7 +265,8 @@ class Cia402Drive:
         if phase is Phase.OPERATING:
             if state is not State.OPERATION_ENABLED:
                 self._stop(
-                    f"left 'operation enabled' (statusword 0x{statusword:04X}: {state.label})"
+                    Reason.LEFT_ENABLED,
+                    f"left 'operation enabled' (statusword 0x{statusword:04X}: {state.label})",
                 )
             elif changed & _VOLTAGE_BIT and not first:
                 if statusword & _VOLTAGE_BIT:
@@ -276,7 +297,7 @@ class Cia402Drive:
                 label = NmtState(state).name.lower().replace("_", "-")
             except ValueError:
                 label = f"0x{state:02X}"
-            self._stop(f"NMT state changed to {label} (heartbeat)")
+            self._stop(Reason.NMT_STATE, f"NMT state changed to {label} (heartbeat)")
 
     def on_emcy(self, data: bytes | bytearray, t_ns: int) -> None:
         """Take one EMCY: an event with the decoded code; a non-reset code is a fault. RT-safe."""
@@ -299,7 +320,7 @@ class Cia402Drive:
         self._fault_cause = cause
         self._event(Level.ERROR, f"fault: {cause}; torque zeroed")
         if self.settings.on_fault == "safe_stop":
-            self._stop(f"fault: {cause}")
+            self._stop(Reason.DRIVE_FAULT, f"fault: {cause}")
             return
         self._retries_left = self.settings.reset_retries
         self._attempt = 0
@@ -308,7 +329,8 @@ class Cia402Drive:
     def _begin_reset(self, t_ns: int) -> None:
         if self._retries_left <= 0:
             self._stop(
-                f"fault: {self._fault_cause}; not cleared after {self._attempt} fault reset(s)"
+                Reason.RESET_FAILED,
+                f"fault: {self._fault_cause}; not cleared after {self._attempt} fault reset(s)",
             )
             return
         self._retries_left -= 1
@@ -318,9 +340,10 @@ class Cia402Drive:
         self._last_command = -1
         self.health_now = Health(
             HealthStatus.RECOVERING,
+            Reason.FAULT_RESET,
+            self.node_id,
             f"node {self.node_id}: fault reset {self._attempt} of "
             f"{self.settings.reset_retries} after {self._fault_cause}",
-            self.node_id,
         )
         self._event(
             Level.INFO,
@@ -332,12 +355,14 @@ class Cia402Drive:
         self._event(Level.WARN, f"fault reset attempt {self._attempt} failed: {why}")
         self._begin_reset(t_ns)
 
-    def _stop(self, reason: str) -> None:
+    def _stop(self, reason: str, text: str) -> None:
         if self.phase is Phase.STOPPED:
             return
         self.phase = Phase.STOPPED
-        self.health_now = Health(HealthStatus.STOP, f"node {self.node_id}: {reason}", self.node_id)
-        self._event(Level.ERROR, f"safe stop: {reason}")
+        self.health_now = Health(
+            HealthStatus.STOP, reason, self.node_id, f"node {self.node_id}: {text}"
+        )
+        self._event(Level.ERROR, f"safe stop ({reason}): {text}")
         self._on_stop(self.health_now)
 
     def halt(self) -> None:
@@ -423,7 +448,10 @@ class Cia402Drive:
     def encode(self, torque: float, t_ns: int) -> bytearray:
         """Encode this cycle's RPDO1 into :attr:`rpdo1_data` and return it. RT-safe."""
         controlword = self.next_controlword(t_ns)
-        codec.encode_rpdo1(controlword, self.torque_permille(torque), self.rpdo1_data)
+        permille = self.torque_permille(torque)
+        codec.encode_rpdo1(controlword, permille, self.rpdo1_data)
+        self.feedback.controlword[self.index] = controlword
+        self.feedback.torque_cmd_raw[self.index] = permille
         return self.rpdo1_data
 
     # --- health -------------------------------------------------------------------
@@ -437,8 +465,9 @@ class Cia402Drive:
         since = self._watch_since_ns if last is None else last
         if t_ns - since > self._heartbeat_timeout_ns:
             self._stop(
+                Reason.HEARTBEAT_LOSS,
                 f"heartbeat lost: none for {(t_ns - since) / _NS_PER_S:.3f} s "
-                f"(timeout {self.settings.heartbeat_timeout_s} s)"
+                f"(timeout {self.settings.heartbeat_timeout_s} s)",
             )
         return self.health_now
 

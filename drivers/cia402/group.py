@@ -26,6 +26,7 @@ from drivers.cia402.drive import (
     Feedback,
     Health,
     HealthStatus,
+    Reason,
 )
 from drivers.cia402.objects import Command
 from drivers.cia402.settings import DriveSettings, JointConfig
@@ -148,6 +149,16 @@ class DriveGroup:
     def velocity_raw(self) -> list[int]:
         """Latest velocity actual values 0x606C, increments/s; TPDO2 only (live list)."""
         return self._feedback.velocity_raw
+
+    @property
+    def torque_cmd_raw(self) -> list[int]:
+        """Target torques 0x6071 sent by the last :meth:`write_torques`, ‰ (live list)."""
+        return self._feedback.torque_cmd_raw
+
+    @property
+    def controlword(self) -> list[int]:
+        """Controlwords 0x6040 sent by the last :meth:`write_torques` (live list)."""
+        return self._feedback.controlword
 
     @property
     def fresh(self) -> list[bool]:
@@ -322,8 +333,9 @@ class DriveGroup:
                 self._on_drive_stop(
                     Health(
                         HealthStatus.STOP,
-                        f"node {drive.node_id}: bus error, RPDO1 not sent: {exc}",
+                        Reason.BUS_ERROR,
                         drive.node_id,
+                        f"node {drive.node_id}: RPDO1 not sent: {exc}",
                     )
                 )
 
@@ -352,7 +364,7 @@ class DriveGroup:
     def _on_drive_stop(self, health: Health) -> None:
         if self._stop_health is None:
             self._stop_health = health
-            self._event(Level.ERROR, f"safe stop of all drives: {health.reason}")
+            self._event(Level.ERROR, f"safe stop of all drives ({health.reason}): {health.detail}")
         for drive in self._drives:
             drive.halt()
 
@@ -385,7 +397,12 @@ class DriveGroup:
         """
         if self._stop_health is None:
             self._on_drive_stop(
-                Health(HealthStatus.STOP, f"safe stop requested at {t_ns / 1e9:.6f} s", None)
+                Health(
+                    HealthStatus.STOP,
+                    Reason.REQUESTED,
+                    None,
+                    f"safe stop requested at {t_ns / 1e9:.6f} s",
+                )
             )
         self.shutdown()
 
