@@ -11,6 +11,7 @@ import itertools
 import math
 import struct
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import can
 import pytest
@@ -33,7 +34,7 @@ from virtual_bus.drive import Nmt, SimDrive
 from virtual_bus.drive_faults import DriveFault, Overtemperature, PowerCut, PowerCutMode, Silent
 from virtual_bus.medium import Medium
 from virtual_bus.port import Port
-from virtual_bus.spec import DriveSpec
+from virtual_bus.spec import DEFAULT_EDS, DriveSpec
 
 MS = 1_000_000
 PERIOD_NS = MS
@@ -261,6 +262,33 @@ def test_bring_up_end_to_end(rig: SimRig) -> None:
     assert [c["node_id"] for c in constants] == [1, 2]
     assert constants[0]["rated_torque_mNm"] == 640
     assert constants[1]["sign"] == -1
+
+
+def test_bring_up_with_a_vendor_eds() -> None:
+    rig = make_rig(eds_path=str(DEFAULT_EDS))
+    try:
+        rig.group.bring_up()
+        assert all(d.state is State.OPERATION_ENABLED for d in rig.drives)
+        assert rig.run(5, (1.0, 1.0)) == [HealthStatus.OK] * 5
+    finally:
+        rig.close()
+
+
+# canopen's EDS reader calls the deprecated Logger.warn on a file without DeviceInfo
+@pytest.mark.filterwarnings("ignore:The 'warn' method is deprecated:DeprecationWarning")
+def test_unreadable_vendor_eds_is_refused_when_the_group_is_built(tmp_path: Path) -> None:
+    bad = tmp_path / "vendor.eds"
+    bad.write_text("[1000]\nDataType=banana\n")
+    rig = make_rig()
+    try:
+        with pytest.raises(BringUpError, match="load EDS"):
+            DriveGroup(rig.bus, joints(), DriveSettings(eds_path=str(bad)), rig.events)
+        with pytest.raises(BringUpError, match="load EDS"):
+            DriveGroup(
+                rig.bus, joints(), DriveSettings(eds_path=str(tmp_path / "none.eds")), rig.events
+            )
+    finally:
+        rig.close()
 
 
 def test_cyclic_torque_reaches_the_plant_and_feedback_returns(rig: SimRig) -> None:

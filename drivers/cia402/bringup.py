@@ -13,6 +13,7 @@ wait for time to pass. That is why the state machine is driven by SDO writes of
 
 from __future__ import annotations
 
+import configparser
 import struct
 import threading
 import time
@@ -261,7 +262,13 @@ def load_dictionary(settings: DriveSettings, node_id: int) -> ObjectDictionary:
         return builtin_dictionary()
     try:
         return canopen.import_od(settings.eds_path, node_id)
-    except (OSError, ValueError, KeyError, canopen.ObjectDictionaryError) as exc:
+    except (
+        OSError,
+        ValueError,
+        KeyError,
+        configparser.Error,
+        canopen.ObjectDictionaryError,
+    ) as exc:
         raise BringUpError(node_id, "load EDS", f"{settings.eds_path}: {exc}") from exc
 
 

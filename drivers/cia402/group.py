@@ -9,7 +9,7 @@ each frame to :meth:`~DriveGroup.on_frame` (python-can buses are single-consumer
 
 from __future__ import annotations
 
-import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -49,7 +49,6 @@ class _ReceiveErrors(can.Listener):
 
     def __init__(self) -> None:
         self.error: Exception | None = None
-        self._pause = threading.Event()
 
     def on_message_received(self, msg: can.Message) -> None:
         """Frames are for canopen's listener."""
@@ -58,7 +57,7 @@ class _ReceiveErrors(can.Listener):
         """Remember the first receive error; pause before the Notifier retries."""
         if self.error is None:
             self.error = exc
-        self._pause.wait(_NOTIFIER_POLL_S)
+        time.sleep(_NOTIFIER_POLL_S)
 
 
 class DriveGroup:
