@@ -573,12 +573,15 @@ class Serial2Link:
         return q0, q1
 
 
-PAPER_FIVE_BAR = FiveBarGeometry(base_separation=0.15, proximal=(0.35, 0.35), distal=(0.55, 0.55))
-"""Default geometry for the paper's robot (Section IV, Fig. 6; its dimensions are not given).
+PAPER_FIVE_BAR = FiveBarGeometry(base_separation=0.30, proximal=(0.60, 0.60), distal=(0.90, 0.90))
+"""Default geometry for the paper's robot (Section IV, Fig. 6; the paper gives no dimensions).
 
-Chosen so that the figure-eight (A_x = 0.25 m, A_y = 0.15 m) about :data:`PAPER_CENTER` lies
-well inside the working mode and well conditioned; figures in docs/plant.md.
+Chosen so that about :data:`PAPER_CENTER` the figure-eight (A_x = 0.25 m, A_y = 0.15 m) is well
+inside the working mode and well conditioned (singularity ≥ 0.74 along it), 40 N at the tip
+needs at most 28 N·m per joint, and, as Section III-E asks of F = 40 N ("so as to overcome the
+joint friction and link inertia"), the tip force that moves both joints against 10 N·m of
+friction each stays below 28 N in every direction. Figures in docs/plant.md.
 """
 
-PAPER_CENTER: Vec2 = (0.0, 0.46)
+PAPER_CENTER: Vec2 = (0.0, 1.0)
 """Centre of the figure-eight for :data:`PAPER_FIVE_BAR`, m."""

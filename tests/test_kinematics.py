@@ -162,6 +162,15 @@ def test_paper_geometry_suits_the_figure_eight() -> None:
         worst_torque = max(worst_torque, 40.0 * sv[0])  # max over |f| = 40 N of ‖Jᵀf‖₂
     assert worst_measure > 0.7
     assert worst_torque < 30.0
+    # Section III-E: F = 40 N must overcome the joint friction (about 10 N·m per joint):
+    # the tip force that drives both joints against it, for either sign pattern.
+    worst_friction_force = 0.0
+    for p in figure_eight(1000):
+        jt = np.array(FIVE_BAR.jacobian(FIVE_BAR.inverse(p))).T
+        for tau in ((10.0, 10.0), (10.0, -10.0)):
+            force = float(np.linalg.norm(np.linalg.solve(jt, np.array(tau))))
+            worst_friction_force = max(worst_friction_force, force)
+    assert worst_friction_force < 30.0
     # 20 % beyond the figure's box is still reachable and well conditioned.
     for sx in (-1.2, 1.2):
         for sy in (-1.2, 1.2):
@@ -172,7 +181,7 @@ def test_five_bar_unreachable_poses_raise() -> None:
     with pytest.raises(UnreachablePoseError):
         FIVE_BAR.inverse((0.0, 2.0))  # farther than proximal + distal from both motors
     with pytest.raises(UnreachablePoseError):
-        FIVE_BAR.inverse((0.0, 0.05))  # elbows outward would put the tip below the elbows
+        FIVE_BAR.inverse((0.0, -0.3))  # elbows outward would put the tip below the elbows
     with pytest.raises(UnreachablePoseError):
         FIVE_BAR.inverse((-PAPER_FIVE_BAR.base_separation / 2, 0.0))  # on a motor axis
     wide = FiveBar(FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3)))
@@ -245,14 +254,14 @@ def test_five_bar_non_finite_input_raises(bad: float) -> None:
         ({"proximal": (0.3, -0.1)}, "proximal[1]"),
         ({"distal": (math.inf, 0.5)}, "distal[0]"),
         ({"proximal": (0.3,)}, "proximal"),
-        ({"base_separation": 3.0}, "never close"),
+        ({"base_separation": 4.0}, "never close"),
     ],
 )
 def test_geometry_validation(kwargs: dict[str, object], name: str) -> None:
     base: dict[str, object] = {
-        "base_separation": 0.15,
-        "proximal": (0.35, 0.35),
-        "distal": (0.55, 0.55),
+        "base_separation": 0.30,
+        "proximal": (0.60, 0.60),
+        "distal": (0.90, 0.90),
     }
     base.update(kwargs)
     with pytest.raises(ParameterError, match=re.escape(name)):

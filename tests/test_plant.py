@@ -272,7 +272,7 @@ def test_timed_wall_appears_and_vanishes() -> None:
 
 
 def test_plant_geometry_may_differ_from_the_controllers() -> None:
-    robot = FiveBarGeometry(0.16, (0.36, 0.35), (0.55, 0.56))
+    robot = FiveBarGeometry(0.31, (0.61, 0.60), (0.90, 0.91))
     plant = FiveBarPlant(PlantParams(geometry=robot), Q_CENTER)
     assert plant.tip_position() == pytest.approx(FiveBar(robot).forward(Q_CENTER), abs=1e-15)
     assert math.dist(plant.tip_position(), KIN.forward(Q_CENTER)) > 0.005  # m

@@ -242,7 +242,7 @@ class FiveBarPlant:
     def advance_to(self, t_ns: int) -> None:
         """Integrate from :attr:`time_ns` to ``t_ns`` (lazy: nothing happens for ``t_ns`` now).
 
-        RT-safe; cost about 3 µs per sub-step (tools/bench_plant.py).
+        RT-safe; about 25 µs per simulated ms at the defaults (tools/bench_plant.py).
 
         :raises PlantError: ``t_ns`` lies in the past, or the mechanism left its working mode
             (then the state stays at the last good sub-step).
@@ -309,15 +309,16 @@ class FiveBarPlant:
                 kdet = 1.0 / (k00 * k11 - m01 * m01)
                 f_stick = h * ts
                 f_slide = h * tc
+                # Actuator lag, as the gap e = applied − commanded: it decays by `decay` per
+                # sub-step, and the mean applied torque over a sub-step is cmd + beta·e.
+                e0 = ta0 - cmd0
+                e1 = ta1 - cmd1
                 for _ in range(n):
-                    # Actuator lag: mean applied torque over the sub-step, then its end value.
-                    tau0 = cmd0 + (ta0 - cmd0) * beta
-                    tau1 = cmd1 + (ta1 - cmd1) * beta
-                    ta0 = cmd0 + (ta0 - cmd0) * decay
-                    ta1 = cmd1 + (ta1 - cmd1) * decay
                     # Generalised forces but friction: actuators − Coriolis/centripetal + Jᵀf.
-                    n0 = tau0 - (c00 * v0 + c01 * v1) * v0 - c02 * v1 * v1
-                    n1 = tau1 - (c10 * v0 + c11 * v1) * v0 - c12 * v1 * v1
+                    n0 = cmd0 + beta * e0 - (c00 * v0 + c01 * v1) * v0 - c02 * v1 * v1
+                    n1 = cmd1 + beta * e1 - (c10 * v0 + c11 * v1) * v0 - c12 * v1 * v1
+                    e0 *= decay
+                    e1 *= decay
                     fx = fx_ext
                     fy = fy_ext
                     if walls:
@@ -364,6 +365,8 @@ class FiveBarPlant:
                     )
                     q0 += h * v0
                     q1 += h * v1
+                ta0 = cmd0 + e0
+                ta1 = cmd1 + e1
         except PlantError as err:
             self._jam = err
             raise

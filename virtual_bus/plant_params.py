@@ -8,11 +8,11 @@ reason for each value.
 
 Keys of ``rig.plant``::
 
-    geometry: {base_separation: 0.15, proximal: 0.35, distal: 0.55}   # m; a number or [left, right]
+    geometry: {base_separation: 0.3, proximal: 0.6, distal: 0.9}   # m; a number or [left, right]
     gear_ratio: 100              # harmonic drive reduction, motor rev per output rev
     rotor_inertia: 4.5e-5        # kg·m² at the motor shaft: rotor + wave generator
-    proximal_mass: 0.8           # kg per proximal link (number or [left, right])
-    distal_mass: 0.7             # kg per distal link (number or [left, right])
+    proximal_mass: 1.0           # kg per proximal link (number or [left, right])
+    distal_mass: 0.8             # kg per distal link (number or [left, right])
     tip_mass: 0.5                # kg, end effector at the tip joint
     coulomb_friction: 8.0        # N·m at the output axis, while sliding
     stiction: 10.0               # N·m at the output axis, break-away (>= coulomb_friction)
@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any, Self
 
 from psmc_hil.errors import ParameterError
@@ -234,8 +234,8 @@ class PlantParams:
     geometry: FiveBarGeometry = PAPER_FIVE_BAR
     gear_ratio: float = 100.0
     rotor_inertia: float = 4.5e-5
-    proximal_mass: Pair = (0.8, 0.8)
-    distal_mass: Pair = (0.7, 0.7)
+    proximal_mass: Pair = (1.0, 1.0)
+    distal_mass: Pair = (0.8, 0.8)
     tip_mass: float = 0.5
     coulomb_friction: float = 8.0
     stiction: float = 10.0
@@ -244,7 +244,7 @@ class PlantParams:
     substep: float = 1.0e-4
     config_update_substeps: int = 10
     wall: Wall | None = None
-    external_force: ForceWindow | None = field(default=None)
+    external_force: ForceWindow | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.geometry, FiveBarGeometry):
