@@ -206,16 +206,21 @@ def test_send_runs_the_reply_chain_and_recv_never_jumps_to_a_timer() -> None:
     medium = Medium(timing="worst")
     host = Port(medium, name="host")
     fired: list[int] = []
+    seen_by_device: list[int] = []
 
     def reply(msg: can.Message) -> None:
+        seen_by_device.append(device.now_ns())   # inside a callback: the event's time
         device.send(std(0x580, bytes(msg.data)))
 
     device = Port(medium, reply, name="device")
-    host.send(std(0x600, b"\x40"))           # request + reply complete within the send
-    assert medium.now_ns() == 2 * 65_000
+    host.send(std(0x600, b"\x40"))           # request + reply are simulated within the send
+    assert seen_by_device == [65_000]
+    assert medium.event_time_ns == 2 * 65_000
+    assert medium.now_ns() == 0               # ...but the clock does not move on a send
     reply_msg = host.recv(timeout=0)
     assert reply_msg is not None and reply_msg.arbitration_id == 0x580
     assert reply_msg.timestamp == pytest.approx(2 * 65e-6)
+    assert medium.now_ns() == 2 * 65_000      # a receive moves it to the frame's end
     # with the bus quiescent, a receive does not run a timer: time does not jump
     medium.schedule(medium.now_ns() + 1_000_000, lambda: fired.append(medium.now_ns()))
     assert host.recv(timeout=0) is None
@@ -224,10 +229,22 @@ def test_send_runs_the_reply_chain_and_recv_never_jumps_to_a_timer() -> None:
     medium.schedule(medium.now_ns() + 10_000, lambda: fired.append(medium.now_ns()))
     host.send(std(0x600, b"\x41"))
     assert fired == [2 * 65_000 + 10_000]
-    assert medium.now_ns() == 4 * 65_000
-    assert host.recv(timeout=0) is not None
+    assert host.recv(timeout=0) is not None and medium.now_ns() == 4 * 65_000
     medium.advance_to(medium.now_ns() + 1_000_000)
     assert fired == [2 * 65_000 + 10_000, 2 * 65_000 + 1_000_000]
+
+
+def test_advance_after_a_send_does_not_drift() -> None:
+    medium = Medium(timing="worst")
+    echo = Port(medium)
+    echo.on_frame = lambda msg: echo.send(std(0x181))
+    host = Port(medium)
+    for k in range(1, 4):
+        host.send(std(0x080))
+        medium.advance_to(medium.now_ns() + 1_000_000)
+        assert medium.now_ns() == k * 1_000_000
+    assert [round(m.timestamp * 1e9) for m in host.queue] == [
+        k * 1_000_000 + 55_000 + 55_000 for k in range(3)]
 
 
 def test_frames_left_on_the_bus_by_advance_to_complete_in_order() -> None:

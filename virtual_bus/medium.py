@@ -414,6 +414,7 @@ class Medium:
         self._bit_cache: dict[tuple[int, bool, bool, int, bytes], int] = {}
         self._wall = clock == "wall"
         self._now = time.monotonic_ns() if self._wall else 0
+        self._clock = self._now  # lockstep: the time others see (see now_ns)
         self._epoch_offset_ns = time.time_ns() - self._now if self._wall else 0
         self.origin_ns = self._now
         self._meter = LoadMeter(self._now, history_seconds)
@@ -431,12 +432,20 @@ class Medium:
     # -- clock ---------------------------------------------------------------------------------
 
     def now_ns(self) -> int:
-        """Current medium time, ns (simulated, or ``time.monotonic_ns()`` in wall mode). RT-safe."""
-        return time.monotonic_ns() if self._wall else self._now
+        """Current medium time, ns. RT-safe.
+
+        Lockstep: inside a medium callback, the time of the event being processed; elsewhere
+        the clock, which moves only in :meth:`advance_to` and when a receive returns a frame
+        (to that frame's end time). A send does not move it, although the frame chain it
+        starts is simulated at once. Wall mode: ``time.monotonic_ns()``.
+        """
+        if self._wall:
+            return time.monotonic_ns()
+        return self._now if self._depth else self._clock
 
     @property
     def event_time_ns(self) -> int:
-        """Time of the event being processed (or of the last one), ns; use inside callbacks."""
+        """Time of the event being processed, or of the last one processed, ns."""
         return self._now
 
     def timestamp(self, t_ns: int) -> float:
@@ -446,10 +455,10 @@ class Medium:
     def advance_to(self, t_ns: int) -> None:
         """Lockstep: process every frame and timer event up to and including ``t_ns``.
 
-        A target at or before the current time is a no-op (time never goes back). Frames still
-        on the bus at ``t_ns`` complete later (in a send or a receive of the calling thread);
-        until then, receivers in other threads do not process them, so the order of events
-        cannot depend on thread timing.
+        A target at or before the clock is a no-op (time never goes back). Frames still on the
+        bus at ``t_ns`` complete later (in a send or a receive of the calling thread); until
+        then, receivers in other threads do not process them, so the order of events cannot
+        depend on thread timing.
 
         :param t_ns: simulated time to reach, ns.
         :raises VirtualBusOperationError: on a wall-clock medium or a closed one.
@@ -459,7 +468,10 @@ class Medium:
         with self._lock:
             self._check_open()
             self._owner = threading.get_ident()
-            if t_ns <= self._now:
+            if t_ns <= self._clock:
+                return
+            self._clock = t_ns
+            if t_ns <= self._now:  # a send already simulated the bus this far
                 return
             events = self._events
             while events and events[0][0] <= t_ns:
@@ -502,7 +514,8 @@ class Medium:
         (transmissions completing, the frames devices send in reaction, timers that fall before
         a frame's end) until ``port`` has a frame; once the bus is quiescent it never runs a
         timer (simulated time does not jump). Then it waits on the wall clock up to
-        ``timeout`` s for another thread to send or advance. Wall mode: waits.
+        ``timeout`` s for another thread to send or advance. The clock moves to the end of
+        the frame returned, if that is later. Wall mode: waits.
 
         :param port: a queueing port of this medium.
         :param timeout: wall-clock seconds to wait; ``None`` waits forever, 0 does not wait.
@@ -514,7 +527,12 @@ class Medium:
         with self._lock:
             while True:
                 if queue:
-                    return queue.popleft()
+                    msg = queue.popleft()
+                    if not self._wall:
+                        end = round(msg.timestamp * NS_PER_S)
+                        if end > self._clock:
+                            self._clock = end
+                    return msg
                 if port.closed or self._closed:
                     raise VirtualBusOperationError(f"port {port.name!r} is closed")
                 if (not self._wall and (not self._hold or threading.get_ident() == self._owner)
@@ -556,7 +574,8 @@ class Medium:
         heapq.heappush(self._events, (t_ns, self._seq, kind, payload))
 
     def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
-        """Run ``callback()`` at medium time ``t_ns`` (a past time means "now", in order).
+        """Run ``callback()`` at medium time ``t_ns``; a time the medium has already simulated
+        (before :attr:`event_time_ns`) means "as soon as possible", in order.
 
         :param t_ns: medium time, ns.
         :param callback: called with the medium lock held; may send and schedule.
@@ -775,7 +794,7 @@ class Medium:
     def load_report(self) -> LoadReport:
         """Bus-load statistics per second of medium time, plus totals."""
         with self._lock:
-            return self._meter.report(self.now_ns())
+            return self._meter.report(time.monotonic_ns() if self._wall else self._now)
 
     # -- wall clock ----------------------------------------------------------------------------
 
