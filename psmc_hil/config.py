@@ -432,11 +432,10 @@ class Config:
             },
             "drives": _plain(self.drives),
             "watchdogs": _plain(self.watchdogs),
-            "log": _plain(self.log),
         }
         if self.rig_section is not None:
             mapping["rig"] = _plain(self.rig_section)
-        mapping["log"] = mapping.pop("log")
+        mapping["log"] = _plain(self.log)
         return mapping
 
     def resolved_yaml(self) -> str:
@@ -477,7 +476,7 @@ class Config:
             f"{display_name(self.source_path)} (with overrides)", None, self.source_path.parent
         )
         document = Document(value=mapping, where={"": origin})
-        return _build(document, self.source_path, check_files=True, virtual=False)
+        return _build(document, self.source_path, check_files=True, force_virtual=False)
 
 
 def _absolute(path: Path) -> Path:
@@ -520,7 +519,7 @@ def load_config(path: Path | str, *, check_files: bool = True, virtual: bool = F
     source = Path(path)
     document = read_document(source, display_name(source))
     document = _with_bases(document, source.parent, (source.resolve(),))
-    return _build(document, source, check_files=check_files, virtual=virtual)
+    return _build(document, source, check_files=check_files, force_virtual=virtual)
 
 
 def parse_config(
@@ -541,7 +540,7 @@ def parse_config(
     directory = Path.cwd() if base_dir is None else base_dir
     document = parse_document(text, Where(source_name, None, directory))
     document = _with_bases(document, directory, ())
-    return _build(document, directory / source_name, check_files=check_files, virtual=False)
+    return _build(document, directory / source_name, check_files=check_files, force_virtual=False)
 
 
 def _with_bases(document: Document, directory: Path, seen: tuple[Path, ...]) -> Document:
@@ -588,10 +587,10 @@ _TOP_KEYS = (
 )
 
 
-def _build(document: Document, source: Path, *, check_files: bool, virtual: bool) -> Config:
+def _build(document: Document, source: Path, *, check_files: bool, force_virtual: bool) -> Config:
     top = Section(document, "", document.value, _TOP_KEYS)
     bus = _bus(top)
-    if virtual:
+    if force_virtual:
         bus = dataclasses.replace(bus, interface=VIRTUAL_INTERFACE, options=MappingProxyType({}))
     loop = _loop(top)
     robot = _robot(top)
@@ -606,7 +605,7 @@ def _build(document: Document, source: Path, *, check_files: bool, virtual: bool
         robot=robot,
         joints=joints,
         controller=_controller(top),
-        trajectory=_trajectory(top, robot),
+        trajectory=_trajectory(top),
         scenario=_scenario(top, virtual),
         drives=_drives(top, check_files),
         watchdogs=_watchdogs(top),
@@ -823,22 +822,22 @@ _TRAJECTORY_KEYS = {
 }
 
 
-def _trajectory(top: Section, robot: RobotConfig) -> TrajectoryConfig:
+def _trajectory(top: Section) -> TrajectoryConfig:
     every = sorted({k for keys in _TRAJECTORY_KEYS.values() for k in keys})
-    s = top.sub("trajectory", ("kind", *every))
-    kind = s.choice("kind", tuple(_TRAJECTORY_KEYS))
-    for key in s.value:
-        if key != "kind" and key not in _TRAJECTORY_KEYS[kind]:
-            raise Section(s.document, s.path, {}, ("kind", *_TRAJECTORY_KEYS[kind])).unknown_key(
-                key, f"not a parameter of kind {kind}"
-            )
+    kind = top.sub("trajectory", ("kind", *every)).choice("kind", tuple(_TRAJECTORY_KEYS))
+    s = Section(
+        top.document,
+        "trajectory",
+        top.raw("trajectory"),
+        ("kind", *_TRAJECTORY_KEYS[kind]),
+        unknown=f"not a parameter of kind {kind}",
+    )
     if kind == "figure_eight":
-        d_center = _paper_center() if not s.has("center") else None
         return FigureEightConfig(
             Ax=s.number("Ax", 0.25, ge=0.0),
             Ay=s.number("Ay", 0.15, ge=0.0),
             Lambda=s.number("Lambda", 6.0, gt=0.0),
-            center=s.point("center") if d_center is None else d_center,
+            center=s.point("center") if s.has("center") else _paper_center(),
         )
     if kind == "hold":
         return HoldConfig(point=s.point("point"))
@@ -861,7 +860,7 @@ def _scenario(top: Section, virtual: bool) -> ScenarioConfig:
         if not isinstance(entry, Mapping):
             raise s.document.error(path, f"must be a mapping with a kind, got {describe(entry)}")
         kinds = (*GATEWAY_EVENT_KINDS, *HARDWARE_EVENT_KINDS)
-        kind = Section(s.document, path, entry, entry.keys()).choice("kind", kinds)
+        kind = Section(s.document, path, entry, None).choice("kind", kinds)
         if kind == "jump":
             e = Section(s.document, path, entry, ("kind", "t", "offset"))
             events.append(JumpEvent(t=e.number("t"), offset=e.point("offset")))
@@ -950,9 +949,6 @@ def _log(top: Section) -> LogConfig:
 _WORKSPACE_STEP = 0.005
 """Spacing of the reference samples the workspace check looks at, s."""
 
-_WORKSPACE_SAMPLES = 20_000
-"""Most samples over the whole run (long runs are sampled more coarsely outside the motion)."""
-
 
 def _check_workspace(document: Document, config: Config) -> None:
     """Every point of the reference (trajectory plus jumps) over the run must be reachable in
@@ -996,18 +992,20 @@ def _check_workspace(document: Document, config: Config) -> None:
 
 
 def _sample_times(config: Config) -> list[float]:
-    """The experiment times the workspace check samples: the run evenly, plus the motion of a
-    figure-eight and the instants of steps and jumps densely."""
+    """The experiment times the workspace check samples. Outside a figure-eight's motion
+    (−Λ/8 … 9Λ/8) every reference is piecewise constant, changing only at a step or a jump:
+    the run's ends, those instants, and the motion every 5 ms cover every point it takes.
+    """
     start = config.scenario.t0
     end = start + config.scenario.duration
-    count = min(_WORKSPACE_SAMPLES, math.ceil(config.scenario.duration / _WORKSPACE_STEP))
-    times = {start + (end - start) * k / count for k in range(count + 1)}
+    times = {start, end}
     trajectory = config.trajectory
     if isinstance(trajectory, FigureEightConfig):
         lo = max(start, -trajectory.Lambda / 8.0)
         hi = min(end, 9.0 * trajectory.Lambda / 8.0)
-        steps = math.ceil((hi - lo) / _WORKSPACE_STEP) if hi > lo else 0
-        times.update(lo + (hi - lo) * k / steps for k in range(steps + 1))
+        if hi > lo:
+            steps = math.ceil((hi - lo) / _WORKSPACE_STEP)
+            times.update(lo + (hi - lo) * k / steps for k in range(steps + 1))
     instants = [j.t for j in config.scenario.jumps]
     if isinstance(trajectory, StepConfig):
         instants.append(trajectory.t_step)
@@ -1020,13 +1018,31 @@ def _rig_spec(document: Document, config: Config) -> Any:
     from virtual_bus.errors import SpecError, VirtualBusError
     from virtual_bus.spec import RigSpec
 
+    if config.robot.kinematics != "five_bar":
+        raise document.error(
+            "robot.kinematics",
+            f"the virtual rig simulates a five_bar only, got {config.robot.kinematics}",
+        )
     directory = document.locate("rig").directory
     try:
-        return RigSpec.from_config_mapping(config.to_mapping(), base_dir=directory)
+        return RigSpec.from_config_mapping(_rig_mapping(config), base_dir=directory)
     except SpecError as exc:
         raise document.error(exc.path, exc.problem) from None
     except (VirtualBusError, HilError, ValueError) as exc:
         raise document.error("rig", str(exc)) from None
+
+
+def _rig_mapping(config: Config) -> dict[str, Any]:
+    """The resolved mapping the rig is read from. The simulated robot is the configured one:
+    ``rig.plant.geometry`` defaults to ``robot.five_bar`` (set it to simulate a model mismatch).
+    """
+    mapping = config.to_mapping()
+    rig = dict(mapping.get("rig") or {})
+    plant = rig.get("plant") or {}
+    if isinstance(plant, Mapping) and "geometry" not in plant:
+        rig["plant"] = {**plant, "geometry": _plain(config.robot.geometry)}
+    mapping["rig"] = rig
+    return mapping
 
 
 def _with_absolute_eds(section: Mapping[str, Any] | None, rig: Any) -> Mapping[str, Any] | None:

@@ -286,17 +286,29 @@ class Section:
     Every getter raises :class:`ConfigError` located at the key it reads.
     """
 
-    def __init__(self, document: Document, path: str, value: Any, allowed: Iterable[str]) -> None:
+    def __init__(
+        self,
+        document: Document,
+        path: str,
+        value: Any,
+        allowed: Iterable[str] | None,
+        *,
+        unknown: str = "unknown key",
+    ) -> None:
+        """:param allowed: the keys allowed here; ``None``: any (checked elsewhere).
+        :param unknown: how the error for a key that is not allowed begins.
+        :raises ConfigError: ``value`` is not a mapping, or has a key not allowed.
+        """
         self.document = document
         self.path = path
         if not isinstance(value, Mapping):
             what = "the top level" if not path else "this section"
             raise document.error(path, f"{what} must be a mapping, got {describe(value)}")
         self.value: Mapping[str, Any] = value
-        self.allowed = tuple(allowed)
+        self.allowed = tuple(value if allowed is None else allowed)
         for key in value:
             if key not in self.allowed:
-                raise self.unknown_key(key)
+                raise self.unknown_key(key, unknown)
 
     def unknown_key(self, key: str, reason: str = "unknown key") -> ConfigError:
         """The error for a key that is not allowed here."""
@@ -435,7 +447,7 @@ def check_number(
 ) -> float:
     """``value`` as a float if it is a finite, bounded real number (bool excluded)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise document.error(path, f"must be a number, got {describe(value)}")
+        raise document.error(path, f"must be a number, got {describe(value)}{_number_hint(value)}")
     number = float(value)
     if not math.isfinite(number):
         raise document.error(path, f"must be finite, got {describe(value)}")
@@ -444,6 +456,17 @@ def check_number(
     if low_bad or high_bad:
         raise document.error(path, f"must be {_bound_text(gt, ge, lt, le)}, got {value}")
     return number
+
+
+def _number_hint(value: Any) -> str:
+    """Why a string that looks like a number is one: YAML 1.1 reads ``1e-6`` as text."""
+    if not isinstance(value, str):
+        return ""
+    try:
+        float(value)
+    except ValueError:
+        return ""
+    return " (YAML reads an exponent without a decimal point as text: write e.g. 1.0e-6)"
 
 
 def check_point(document: Document, path: str, value: Any) -> tuple[float, float]:

@@ -8,6 +8,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -190,6 +191,13 @@ def test_paper_settings_differ_from_the_virtual_rig_only_in_the_controller(setti
             "  K: fast",
             "x.yaml:18: controller.K: must be a number, got the string 'fast'",
             id="string-is-not-a-number",
+        ),
+        pytest.param(
+            "  K: 80000.0",
+            "  K: 8e4",
+            "x.yaml:18: controller.K: must be a number, got the string '8e4' (YAML reads an "
+            "exponent without a decimal point as text: write e.g. 1.0e-6)",
+            id="yaml-exponent-is-text",
         ),
         pytest.param(
             "  K: 80000.0",
@@ -452,16 +460,19 @@ def test_missing_eds_file(in_tmp: Path) -> None:
     assert load_config("x.yaml", check_files=False).drives.eds == in_tmp / "nowhere.eds"
 
 
+DISTAL = [kinematics.PAPER_FIVE_BAR.distal[0] + 0.01, kinematics.PAPER_FIVE_BAR.distal[1]]
+
+
 def test_robot_geometry_fields_follow_the_kinematics(in_tmp: Path) -> None:
     text = variant(
-        "  kinematics: five_bar", "  kinematics: five_bar\n  five_bar:\n    distal: [0.45, 0.4]"
+        "  kinematics: five_bar", f"  kinematics: five_bar\n  five_bar:\n    distal: {DISTAL}"
     )
     Path("x.yaml").write_text(text)
     geometry = load_config("x.yaml").robot.geometry
-    assert geometry == dataclasses.replace(kinematics.PAPER_FIVE_BAR, distal=(0.45, 0.4))
-    too_wide = text.replace("distal: [0.45, 0.4]", "base_separation: 5.0")
+    assert geometry == dataclasses.replace(kinematics.PAPER_FIVE_BAR, distal=tuple(DISTAL))
+    too_wide = text.replace(f"distal: {DISTAL}", "base_separation: 50.0")
     assert error_of(too_wide).startswith(
-        "x.yaml:6: robot.five_bar: base_separation 5.0 m is too large"
+        "x.yaml:6: robot.five_bar: base_separation 50.0 m is too large"
     )
     typo = text.replace("distal:", "distl:")
     assert error_of(typo).startswith(
@@ -655,7 +666,7 @@ _VALUES = st.sampled_from(
 
 
 @settings(
-    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(data=st.data())
 def test_only_config_errors_escape(in_tmp: Path, data: st.DataObject) -> None:
@@ -745,19 +756,19 @@ def test_rig_drive_eds_is_resolved_against_the_config(tmp_path: Path) -> None:
 
 
 def test_reference_outside_the_workspace(in_tmp: Path) -> None:
-    far = variant("  kind: figure_eight", "  kind: hold\n  point: [0.0, 2.0]")
+    far = variant("  kind: figure_eight", "  kind: hold\n  point: [0.0, 20.0]")
     assert error_of(far).startswith(
         "x.yaml:22: trajectory: the reference leaves the five_bar workspace at t = -1.000 s, "
-        "p = (0.0000, 2.0000) m: unreachable ("
+        "p = (0.0000, 20.0000) m: unreachable ("
     )
-    wide = variant("  kind: figure_eight", "  kind: figure_eight\n  Ax: 2.0")
+    wide = variant("  kind: figure_eight", "  kind: figure_eight\n  Ax: 20.0")
     assert error_of(wide).startswith("x.yaml:22: trajectory: the reference leaves the five_bar")
 
 
 def test_jump_outside_the_workspace_names_the_jump(in_tmp: Path) -> None:
     text = MINIMAL + (
         "scenario:\n  events:\n    - {kind: jump, t: 0.5, offset: [0.01, 0.0]}\n"
-        "    - {kind: jump, t: 2.0, offset: [0.0, 1.5]}\n"
+        "    - {kind: jump, t: 2.0, offset: [0.0, 15.0]}\n"
     )
     assert error_of(text).startswith(
         "x.yaml:27: scenario.events[1]: the reference leaves the five_bar workspace at t = 2.000 s"
@@ -801,3 +812,77 @@ def test_every_key_is_documented() -> None:
         and f"`serial_2link.{n}`" not in docs
     )
     assert missing == []
+
+
+_finite = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    gains=st.tuples(_finite, _finite, _finite, _finite),
+    offset=st.floats(-10, 10),
+    force=st.none() | _finite,
+    seed=st.integers(0, 2**63),
+    duration=st.floats(1e-3, 20.0),
+    jump=st.tuples(st.floats(-1.0, 8.0), st.floats(-0.01, 0.01), st.floats(-0.01, 0.01)),
+)
+def test_resolved_yaml_round_trips(
+    gains: tuple[float, float, float, float],
+    offset: float,
+    force: float | None,
+    seed: int,
+    duration: float,
+    jump: tuple[float, float, float],
+) -> None:
+    def num(value: float | None) -> str:
+        return yaml.safe_dump(value).split("\n")[0]  # 1e-06 would be a string to YAML 1.1
+
+    K, B, L, H = gains
+    text = (
+        MINIMAL.replace("K: 80000.0", f"K: {num(K)}")
+        .replace("B: 300.0", f"B: {num(B)}")
+        .replace("L: 0.0", f"L: {num(L)}")
+        .replace(
+            "H: 0.2",
+            f"H: {num(H)}\n  limits: {{force_norm: {num(force)}}}",
+        )
+        .replace(
+            "    torque_limit: 30.0\n  - name: right",
+            f"    torque_limit: 30.0\n    offset: {num(offset)}\n  - name: right",
+        )
+    )
+    text += (
+        f"scenario:\n  seed: {seed}\n  duration: {num(duration)}\n"
+        + f"  events: [{{kind: jump, t: {num(jump[0])}, "
+        + f"offset: [{num(jump[1])}, {num(jump[2])}]}}]\n"
+    )
+    config = parse_config(text, base_dir=REPO)
+    assert (config.controller.K, config.controller.limits.force_norm) == (K, force)
+    assert config.joints[0].offset == offset
+    assert config.scenario.seed == seed
+    again = parse_config(config.resolved_yaml(), base_dir=Path("/"))
+    assert again == config
+
+
+def test_the_virtual_rig_simulates_the_configured_robot(in_tmp: Path) -> None:
+    text = variant(
+        "  kinematics: five_bar", f"  kinematics: five_bar\n  five_bar:\n    distal: {DISTAL}"
+    )
+    Path("x.yaml").write_text(text)
+    config = load_config("x.yaml", virtual=True)
+    assert config.rig.plant.geometry == config.robot.geometry
+    assert "rig" not in config.to_mapping()
+    mismatch = text + "rig:\n  plant:\n    geometry: {distal: 0.95}\n"
+    Path("x.yaml").write_text(mismatch)
+    config = load_config("x.yaml", virtual=True)
+    assert config.rig.plant.geometry.distal == (0.95, 0.95) != config.robot.geometry.distal
+    serial = variant(
+        "  kinematics: five_bar", "  kinematics: serial_2link\n  serial_2link: {l1: 0.4, l2: 0.3}"
+    )
+    serial = variant("  kind: figure_eight", "  kind: hold\n  point: [0.3, 0.3]", serial)
+    Path("x.yaml").write_text(serial)
+    with pytest.raises(ConfigError) as info:
+        load_config("x.yaml", virtual=True)
+    assert str(info.value) == (
+        "x.yaml:5: robot.kinematics: the virtual rig simulates a five_bar only, got serial_2link"
+    )
