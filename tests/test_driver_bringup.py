@@ -413,6 +413,30 @@ def test_state_that_is_never_reached_times_out() -> None:
         rig.close()
 
 
+def test_mode_that_is_never_displayed_times_out() -> None:
+    rig = make_rig(interceptors={0: {"fake_upload": {(0x6061, 0): 0}}})
+    try:
+        with pytest.raises(BringUpTimeout, match=r"node 1: no mode display 10 within 0\.05 s"):
+            rig.group.bring_up()
+    finally:
+        rig.close()
+
+
+def test_drive_in_fault_at_bring_up_is_reset_and_times_out_when_the_fault_stays() -> None:
+    rig = make_rig(faults=[Overtemperature(0.0, 1000.0, joint=1)])
+    rig.start_scenario()
+    rig.medium.advance_to(rig.medium.now_ns() + 1)
+    try:
+        with pytest.raises(BringUpTimeout, match=r"node 2: no fault cleared within 0\.05 s"):
+            rig.group.bring_up()
+        assert any(
+            "shows a fault: fault reset" in t for t in rig.events.texts(Level.INFO, "cia402.node2")
+        )
+        assert all(d.state in DISABLED for d in rig.drives)
+    finally:
+        rig.close()
+
+
 def test_bus_load_above_ceiling_is_refused_before_any_frame() -> None:
     rig = make_rig()
     try:
