@@ -469,7 +469,7 @@ def test_robot_geometry_fields_follow_the_kinematics(in_tmp: Path) -> None:
     )
     Path("x.yaml").write_text(text)
     geometry = load_config("x.yaml").robot.geometry
-    assert geometry == dataclasses.replace(kinematics.PAPER_FIVE_BAR, distal=tuple(DISTAL))
+    assert geometry == dataclasses.replace(kinematics.PAPER_FIVE_BAR, distal=(DISTAL[0], DISTAL[1]))
     too_wide = text.replace(f"distal: {DISTAL}", "base_separation: 50.0")
     assert error_of(too_wide).startswith(
         "x.yaml:6: robot.five_bar: base_separation 50.0 m is too large"
