@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from mcap.writer import Writer
 from replay_fixtures import Expected, write_law_log, write_pulse_log
 
@@ -16,6 +20,13 @@ from psmc_hil.replay.table import SCHEMA
 
 E = Expected()
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    path = tmp_path_factory.mktemp("fuzz") / "small.mcap"
+    write_pulse_log(path, Expected(cycles=600))
+    return path.read_bytes()
 
 
 @pytest.fixture(scope="module")
@@ -181,6 +192,22 @@ def test_export(logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFix
     assert out.stat().st_size > 0
 
 
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_on_a_terminal(logs: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([str(logs["law"]), "--verify", "--json"]) == 0
+    text = terminal.getvalue()
+    assert "\rreading law.mcap: 100.0 %" in text
+    assert "\rverifying law.mcap:   0.0 %" in text
+    assert "\r\033[K" in text
+
+
 # ----------------------------------------------------------------------------- usage errors
 
 
@@ -275,6 +302,33 @@ def test_corrupt_chunk_prints_the_rest_then_fails(
     assert "bad chunk" in err
     assert err.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
     assert "Traceback" not in err
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    cut=st.floats(0.0, 1.0),
+    at=st.floats(0.0, 1.0),
+    junk=st.binary(min_size=1, max_size=64),
+)
+def test_mutated_logs_give_a_summary_or_one_error_line(
+    small_log: bytes, tmp_path: Path, cut: float, at: float, junk: bytes
+) -> None:
+    data = bytearray(small_log[: max(1, int(len(small_log) * cut))])
+    where = int(len(data) * at)
+    data[where : where + len(junk)] = junk
+    path = tmp_path / "mutated.mcap"
+    path.write_bytes(bytes(data))
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main([str(path), "--json"])
+    assert code in (0, 2)
+    assert "Traceback" not in stderr.getvalue()
+    if code == 0:
+        json.loads(stdout.getvalue())
+    else:
+        assert stderr.getvalue().strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
 
 
 def test_console_script_bad_file_in_a_subprocess(tmp_path: Path) -> None:

@@ -130,10 +130,17 @@ def _run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     damaged = [log for log in logs if log.report.chunks_bad or log.report.bad_messages]
     code = EXIT_OK
+    tty = sys.stderr.isatty()
     if args.verify:
         for path, log in zip(paths, logs, strict=True):
             try:
-                result = verify(log, tolerance=args.verify_tolerance)
+                result = verify(
+                    log,
+                    tolerance=args.verify_tolerance,
+                    progress=_progress(f"verifying {path.name}") if tty else None,
+                )
+                if tty:
+                    sys.stderr.write("\r\033[K")
             except HilError as exc:
                 return _fail(f"{path}: cannot verify: {exc}")
             prefix = f"{path.name}: " if len(paths) > 1 else ""
@@ -166,7 +173,7 @@ def _read(path: Path) -> Any:
     from psmc_hil.replay.reader import LogReadError, read_log
 
     tty = sys.stderr.isatty()
-    log = read_log(path, progress=_progress(path) if tty else None)
+    log = read_log(path, progress=_progress(f"reading {path.name}") if tty else None)
     if tty:
         sys.stderr.write("\r\033[K")
     report = log.report
@@ -179,10 +186,12 @@ def _read(path: Path) -> Any:
     return log
 
 
-def _progress(path: Path) -> Callable[[int, int], None]:
+def _progress(what: str) -> Callable[[int, int], None]:
+    """A progress line on stderr (a terminal), rewritten in place."""
+
     def show(done: int, total: int) -> None:
         share = 100.0 * done / total if total else 100.0
-        sys.stderr.write(f"\rreading {path.name}: {share:5.1f} %")
+        sys.stderr.write(f"\r{what}: {share:5.1f} %")
         sys.stderr.flush()
 
     return show

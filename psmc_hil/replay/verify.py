@@ -40,6 +40,9 @@ OUTPUTS = ("f_star", "f", "kappa", "tau_star", "tau", "a", "da")
 DEFAULT_TOLERANCE = 1e-9
 
 
+_PROGRESS_EVERY = 20_000
+
+
 class VerifyError(HilError, ValueError):
     """The log cannot be verified (no configuration, law or kinematics not rebuildable)."""
 
@@ -149,13 +152,17 @@ def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
 
 
 def verify(
-    log: Any, tolerance: float = DEFAULT_TOLERANCE, rebuilt: Rebuilt | None = None
+    log: Any,
+    tolerance: float = DEFAULT_TOLERANCE,
+    rebuilt: Rebuilt | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> VerifyResult:
     """Re-run the law over every logged cycle (see the module doc).
 
     :param log: a ``LogData`` with ``states`` and ``metadata``.
     :param tolerance: largest acceptable absolute deviation.
     :param rebuilt: the law and kinematics; rebuilt from the log's metadata when None.
+    :param progress: called as ``progress(cycles_done, cycles_total)`` now and then.
     :raises VerifyError: no configuration in the log.
     :raises ConfigError: the logged configuration does not validate.
     """
@@ -175,6 +182,8 @@ def verify(
     checked = skipped = resets = extra = 0
     need_reset = True
     for k in range(flags.size):
+        if progress is not None and k % _PROGRESS_EVERY == 0:
+            progress(k, flags.size)
         if _law_idle(k, flags, logged):
             skipped += 1
             need_reset = True
