@@ -201,11 +201,17 @@ def test_corrupt_chunk_is_skipped_and_reported(log_file: Path, tmp_path: Path) -
     assert any("skipped" in p for p in report.problems)
 
 
-def test_corrupt_record_length_resyncs_to_the_next_chunk(log_file: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("grow", [2**62, 30_000, -1])
+def test_corrupt_record_length_resyncs_to_the_next_chunk(
+    log_file: Path, tmp_path: Path, grow: int
+) -> None:
     raw = bytearray(log_file.read_bytes())
     chunks = _chunks(log_file)
-    start, _end, counts = chunks[2]
-    raw[start + 1 : start + 9] = (2**62).to_bytes(8, "little")  # absurd chunk length
+    start, end, counts = chunks[2]
+    length = end - start - 9
+    # beyond the file, inside it (would swallow the next chunks), or one byte short
+    new_length = grow if grow > 2**32 else length + grow
+    raw[start + 1 : start + 9] = new_length.to_bytes(8, "little")
     path = tmp_path / "len.mcap"
     path.write_bytes(bytes(raw))
     data = read_log(path)

@@ -416,6 +416,7 @@ class _CdrReader:
         self._pos = 4
 
     def get(self, code: str, size: int) -> int:
+        """One aligned integer primitive (struct code, size in bytes)."""
         self._pos += -(self._pos - 4) % size
         end = self._pos + size
         if end > len(self._data):
@@ -423,6 +424,12 @@ class _CdrReader:
         (value,) = struct.unpack_from("<" + code, self._data, self._pos)
         self._pos = end
         return int(value)
+
+    def skip(self, size: int) -> None:
+        """Skip one aligned primitive of ``size`` bytes (e.g. a float64)."""
+        self._pos += -(self._pos - 4) % size + size
+        if self._pos > len(self._data):
+            raise CdrError("CDR payload ends early")
 
     def string(self) -> str:
         length = self.get("I", 4)
@@ -522,8 +529,8 @@ def probe_cycle_state(data: bytes | memoryview) -> tuple[str, int, int]:
     r.get("i", 4)
     r.get("I", 4)
     frame_id = r.string()
-    r.get("Q", 8)
-    r.get("d", 8)
+    r.skip(8)  # cycle
+    r.skip(8)  # t
     m = r.skip_sequence(8)
     n = r.skip_sequence(8)
     return frame_id, n, m

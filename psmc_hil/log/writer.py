@@ -10,19 +10,14 @@ mode a full queue drops the message and counts it (the loop never waits); in ``l
 mode the call waits for room, so a lockstep log never loses anything and is byte-identical
 for identical input.
 
-Disk side: a writer thread drains the queue in batches and owns the file. It does not use
-``mcap.writer.Writer``: that spends about 9 µs of Python per message (a dataclass, a
-``BytesIO`` and a message-index tuple each), which alone would take half of the budget of a
-lockstep run at 10× real time. It builds the chunks from the ready-made records instead
-and writes every other record with ``mcap.records``, so the file is plain MCAP (checked
-by ``mcap``'s own readers in the tests). Chunks are kept per channel, so each chunk holds
-records of one channel and one fixed size that a reader slices with numpy
-(``psmc_hil.replay.reader``). A chunk closes when it holds
-``chunk_size`` bytes or when its first message is ``flush_interval_s`` of log time old
-(the check is made on every message, so chunk boundaries depend on the log only, never on
-thread timing); in ``realtime`` mode, also after ``flush_interval_s`` of wall time without
-any message. Each chunk is written and flushed to the OS at once, so a ``kill -9`` loses at
-most the open chunks: ≤ 2 × flush_interval_s of log time counting the queue's latency.
+Disk side: a writer thread drains the queue in batches of at most 256 items (then yields
+the GIL: it holds it well under a millisecond at a time, and the compression and the file
+writes release it) and owns the file, a
+``psmc_hil.log.mcapfile.ChunkedMcapFile``: chunks per channel, closed every
+``flush_interval_s`` of log time or ``chunk_size`` bytes, each flushed to the OS at once;
+in ``realtime`` mode the open chunks are also written after ``flush_interval_s`` of wall
+time without any message. A ``kill -9`` loses the open chunks and the queue: at most
+``flush_interval_s`` plus the writer's latency (a few ms) of log time.
 
 A write error (full disk, I/O error) stops the writing: the file is cut back to the end of
 its last complete record (readable by the salvaging reader), :attr:`McapLogger.failed`
@@ -34,33 +29,14 @@ programming error (a record that does not fit the layout).
 from __future__ import annotations
 
 import collections
-import contextlib
 import threading
 import time
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import IO, Any, Final, Literal
 
 import can
-import numpy as np
-from mcap.data_stream import RecordBuilder
-from mcap.opcode import Opcode
-from mcap.records import (
-    Channel,
-    Chunk,
-    ChunkIndex,
-    DataEnd,
-    Footer,
-    Header,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
-from mcap.writer import MCAP0_MAGIC
 
 from psmc_hil import __version__
 from psmc_hil.errors import HilError, ParameterError
@@ -73,35 +49,24 @@ from psmc_hil.log.cdr import (
     FrameEncoder,
     encode_log,
 )
+from psmc_hil.log.mcapfile import ChunkedMcapFile, Compression, choose_compression
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag, LogLevel
 
-try:
-    import lz4.frame as _lz4
-except ImportError:  # optional
-    _lz4 = None
-try:
-    import zstandard as _zstd
-except ImportError:  # optional
-    _zstd = None  # type: ignore[assignment]
-
 Mode = Literal["lockstep", "realtime"]
-Compression = Literal["auto", "lz4", "zstd", "none"]
 
 #: Channel ids, in registration order (fixed, so files of identical runs are identical).
 CHANNEL_RX: Final = 1
 CHANNEL_TX: Final = 2
 CHANNEL_STATE: Final = 3
 CHANNEL_EVENTS: Final = 4
-_TOPICS: Final = {
-    CHANNEL_RX: schemas.TOPIC_CAN_RX,
-    CHANNEL_TX: schemas.TOPIC_CAN_TX,
-    CHANNEL_STATE: schemas.TOPIC_STATE,
-    CHANNEL_EVENTS: schemas.TOPIC_EVENTS,
+_CHANNELS: Final = {
+    CHANNEL_RX: (schemas.TOPIC_CAN_RX, schemas.FRAME_SCHEMA),
+    CHANNEL_TX: (schemas.TOPIC_CAN_TX, schemas.FRAME_SCHEMA),
+    CHANNEL_STATE: (schemas.TOPIC_STATE, schemas.CYCLE_STATE_SCHEMA),
+    CHANNEL_EVENTS: (schemas.TOPIC_EVENTS, schemas.LOG_SCHEMA),
 }
-# chunk group of each channel: one per channel, so that a chunk is one run of records of
-# one size and one channel for the reader's numpy path
-_GROUP: Final = {CHANNEL_RX: 0, CHANNEL_TX: 1, CHANNEL_STATE: 2, CHANNEL_EVENTS: 3}
+_TOPICS: Final = {channel_id: topic for channel_id, (topic, _schema) in _CHANNELS.items()}
 #: Items the writer thread handles before it lets other threads have the GIL.
 _BATCH: Final = 256
 #: Writer-thread poll period when the queue is empty, s.
@@ -138,300 +103,6 @@ class LogStats:
     def dropped_total(self) -> int:
         """All messages not written."""
         return sum(self.dropped.values())
-
-
-def choose_compression(requested: Compression) -> str:
-    """The chunk compression to use: ``"lz4"``, ``"zstd"`` or ``""`` (none).
-
-    ``auto`` takes lz4 when the optional package is installed (it compresses and, above
-    all, decompresses several times faster than zstd; the replay benchmark is bound by
-    decompression), else zstd, else none.
-
-    :raises ParameterError: the requested codec's package is not installed, or unknown.
-    """
-    if requested == "auto":
-        return "lz4" if _lz4 is not None else "zstd" if _zstd is not None else ""
-    if requested == "lz4":
-        if _lz4 is None:
-            raise ParameterError("log compression lz4 requested but the lz4 package is missing")
-        return "lz4"
-    if requested == "zstd":
-        if _zstd is None:
-            raise ParameterError(
-                "log compression zstd requested but the zstandard package is missing"
-            )
-        return "zstd"
-    if requested == "none":
-        return ""
-    raise ParameterError(f"unknown log compression {requested!r} (auto, lz4, zstd, none)")
-
-
-def _compress(codec: str, data: bytes) -> bytes:
-    if codec == "lz4":
-        return bytes(_lz4.compress(data))
-    if codec == "zstd":
-        return bytes(_zstd.compress(data, 1))
-    return data
-
-
-class _OpenChunk:
-    """The records of one chunk being built, with their per-channel message index."""
-
-    __slots__ = ("count", "end", "index", "parts", "size", "start")
-
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
-        self.size = self.count = self.start = self.end = 0
-        self.index: dict[int, tuple[list[int], list[int]]] = {}
-
-    def reset(self) -> None:
-        """Empty again, after the chunk was written."""
-        self.parts = []
-        self.size = 0
-        self.count = 0
-        self.start = 0
-        self.end = 0
-        self.index = {}
-
-    def add(self, channel_id: int, t_ns: int, record: bytes) -> None:
-        if self.count == 0:
-            self.start = self.end = t_ns
-        elif t_ns < self.start:
-            self.start = t_ns
-        elif t_ns > self.end:
-            self.end = t_ns
-        entry = self.index.get(channel_id)
-        if entry is None:
-            entry = self.index[channel_id] = ([], [])
-        entry[0].append(t_ns)
-        entry[1].append(self.size)
-        self.parts.append(record)
-        self.size += len(record)
-        self.count += 1
-
-
-class _McapFile:
-    """A chunked MCAP file written record by record (writer-thread side only).
-
-    Keeps what the summary section needs (schemas, channels, statistics, chunk and
-    metadata indexes) and the offset of the end of the last complete record, to which
-    the file is cut back after a failed write.
-    """
-
-    def __init__(
-        self,
-        stream: IO[bytes],
-        codec: str,
-        chunk_size: int,
-        flush_interval_ns: int,
-        *,
-        owns_stream: bool,
-    ) -> None:
-        self._stream = stream
-        self._owns_stream = owns_stream
-        self._codec = codec
-        self._chunk_size = chunk_size
-        self._interval = flush_interval_ns
-        self._schemas: list[Schema] = []
-        self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
-        self._metadata_indexes: list[MetadataIndex] = []
-        self._counts: dict[int, int] = collections.defaultdict(int)
-        self._first_time: int | None = None
-        self._last_time = 0
-        self._groups = [_OpenChunk() for _ in _GROUP]
-        self._deadline: int | None = None  # earliest log time at which an open chunk expires
-        self.good_offset = 0
-        self.chunks = 0
-        self.last_log_time = 0
-
-    def _emit(self, data: bytes) -> None:
-        self._stream.write(data)
-        self._stream.flush()
-        self.good_offset += len(data)
-
-    def start(self, profile: str, library: str) -> None:
-        rb = RecordBuilder()
-        Header(profile, library).write(rb)
-        self._emit(MCAP0_MAGIC + rb.end())
-
-    def add_schema(self, name: str, text: str) -> int:
-        schema = Schema(
-            id=len(self._schemas) + 1,
-            name=name,
-            encoding=schemas.SCHEMA_ENCODING,
-            data=text.encode(),
-        )
-        rb = RecordBuilder()
-        schema.write(rb)
-        self._emit(rb.end())
-        self._schemas.append(schema)
-        return schema.id
-
-    def add_channel(self, channel_id: int, topic: str, schema_id: int) -> None:
-        channel = Channel(
-            id=channel_id,
-            topic=topic,
-            message_encoding=schemas.MESSAGE_ENCODING,
-            schema_id=schema_id,
-            metadata={},
-        )
-        rb = RecordBuilder()
-        channel.write(rb)
-        self._emit(rb.end())
-        self._channels.append(channel)
-
-    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        offset = self.good_offset
-        rb = RecordBuilder()
-        Metadata(name=name, metadata=dict(data)).write(rb)
-        blob = rb.end()
-        self._emit(blob)
-        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(blob), name=name))
-
-    def add_message(self, channel_id: int, t_ns: int, record: bytes) -> None:
-        """Append one ready MCAP Message record; closes chunks by log time and size."""
-        if self._deadline is not None and t_ns >= self._deadline:
-            self._close_expired(t_ns)
-        chunk = self._groups[_GROUP[channel_id]]
-        if chunk.count == 0:
-            expiry = t_ns + self._interval
-            if self._deadline is None or expiry < self._deadline:
-                self._deadline = expiry
-        chunk.add(channel_id, t_ns, record)
-        self._counts[channel_id] += 1
-        if self._first_time is None or t_ns < self._first_time:
-            self._first_time = t_ns
-        if t_ns > self._last_time:
-            self._last_time = t_ns
-        self.last_log_time = t_ns
-        if chunk.size >= self._chunk_size:
-            self._write_chunk(chunk)
-            self._update_deadline()
-
-    def _close_expired(self, t_ns: int) -> None:
-        for chunk in self._groups:
-            if chunk.count and chunk.start + self._interval <= t_ns:
-                self._write_chunk(chunk)
-        self._update_deadline()
-
-    def _update_deadline(self) -> None:
-        starts = [c.start for c in self._groups if c.count]
-        self._deadline = min(starts) + self._interval if starts else None
-
-    def close_open_chunks(self) -> None:
-        for chunk in self._groups:
-            if chunk.count:
-                self._write_chunk(chunk)
-        self._deadline = None
-
-    def _write_chunk(self, chunk: _OpenChunk) -> None:
-        records = b"".join(chunk.parts)
-        data = _compress(self._codec, records)
-        rb = RecordBuilder()
-        Chunk(
-            compression=self._codec,
-            data=data,
-            message_start_time=chunk.start,
-            message_end_time=chunk.end,
-            uncompressed_crc=zlib.crc32(records),
-            uncompressed_size=len(records),
-        ).write(rb)
-        chunk_blob = rb.end()
-        chunk_offset = self.good_offset
-        index_offset = chunk_offset + len(chunk_blob)
-        index_blobs = []
-        offsets: dict[int, int] = {}
-        position = index_offset
-        for channel_id in sorted(chunk.index):
-            times, where = chunk.index[channel_id]
-            blob = _message_index(channel_id, times, where)
-            offsets[channel_id] = position
-            position += len(blob)
-            index_blobs.append(blob)
-        self._emit(chunk_blob + b"".join(index_blobs))
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=chunk.start,
-                message_end_time=chunk.end,
-                chunk_start_offset=chunk_offset,
-                chunk_length=len(chunk_blob),
-                message_index_offsets=offsets,
-                message_index_length=position - index_offset,
-                compression=self._codec,
-                compressed_size=len(data),
-                uncompressed_size=len(records),
-            )
-        )
-        self.chunks += 1
-        chunk.reset()
-
-    def finish(self) -> None:
-        """Close the open chunks and write DataEnd, the summary section and the footer."""
-        self.close_open_chunks()
-        rb = RecordBuilder()
-        DataEnd(0).write(rb)
-        self._emit(rb.end())
-        summary_start = self.good_offset
-        sb = RecordBuilder()
-        offsets: list[SummaryOffset] = []
-
-        def group(opcode: Opcode, records: list[Any]) -> None:
-            begin = sb.count
-            for record in records:
-                record.write(sb)
-            if records:
-                offsets.append(SummaryOffset(opcode, summary_start + begin, sb.count - begin))
-
-        group(Opcode.SCHEMA, self._schemas)
-        group(Opcode.CHANNEL, self._channels)
-        stats = Statistics(
-            message_count=sum(self._counts.values()),
-            schema_count=len(self._schemas),
-            channel_count=len(self._channels),
-            attachment_count=0,
-            metadata_count=len(self._metadata_indexes),
-            chunk_count=self.chunks,
-            message_start_time=self._first_time or 0,
-            message_end_time=self._last_time,
-            channel_message_counts=dict(self._counts),
-        )
-        group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
-        group(Opcode.METADATA_INDEX, self._metadata_indexes)
-        summary_offset_start = summary_start + sb.count
-        for offset in offsets:
-            offset.write(sb)
-        summary = sb.end()
-        footer_prefix = Opcode.FOOTER.to_bytes(1, "little") + (20).to_bytes(8, "little")
-        footer_prefix += summary_start.to_bytes(8, "little")
-        footer_prefix += summary_offset_start.to_bytes(8, "little")
-        crc = zlib.crc32(footer_prefix, zlib.crc32(summary))
-        fb = RecordBuilder()
-        Footer(summary_start, summary_offset_start, crc).write(fb)
-        self._emit(summary + fb.end() + MCAP0_MAGIC)
-
-    def cut_back(self) -> None:
-        """After a failed write: drop the partial record (best effort)."""
-        with contextlib.suppress(OSError, ValueError):
-            self._stream.seek(self.good_offset)
-            self._stream.truncate(self.good_offset)
-            self._stream.flush()
-
-    def close_stream(self) -> None:
-        if self._owns_stream:
-            with contextlib.suppress(OSError, ValueError):
-                self._stream.close()
-
-
-def _message_index(channel_id: int, times: list[int], offsets: list[int]) -> bytes:
-    """A MessageIndex record (opcode 0x07): channel id, then (log time, offset) pairs."""
-    pairs = np.empty((len(times), 2), dtype="<u8")
-    pairs[:, 0] = times
-    pairs[:, 1] = offsets
-    body = pairs.tobytes()
-    head = bytes([Opcode.MESSAGE_INDEX]) + (2 + 4 + len(body)).to_bytes(8, "little")
-    return head + channel_id.to_bytes(2, "little") + len(body).to_bytes(4, "little") + body
 
 
 class McapLogger:
@@ -503,27 +174,24 @@ class McapLogger:
         self._close_lock = threading.Lock()
         try:
             if isinstance(path, str) or hasattr(path, "__fspath__"):
-                stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by _McapFile
+                stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by ChunkedMcapFile
                 owns = True
             else:
                 stream, owns = path, False
         except OSError as exc:
             raise LogWriteError(f"cannot create log {self._path}: {exc.strerror or exc}") from None
-        self._file = _McapFile(
+        self._file = ChunkedMcapFile(
             stream, codec, chunk_size, int(flush_interval_s * 1e9), owns_stream=owns
         )
         self._idle_s = flush_interval_s
         try:
             self._file.start("ros2", f"psmc-hil/{__version__}")
-            frame_schema = self._file.add_schema(schemas.FRAME_SCHEMA, schemas.FRAME_TEXT)
-            state_schema = self._file.add_schema(
-                schemas.CYCLE_STATE_SCHEMA, schemas.CYCLE_STATE_TEXT
-            )
-            log_schema = self._file.add_schema(schemas.LOG_SCHEMA, schemas.LOG_TEXT)
-            self._file.add_channel(CHANNEL_RX, schemas.TOPIC_CAN_RX, frame_schema)
-            self._file.add_channel(CHANNEL_TX, schemas.TOPIC_CAN_TX, frame_schema)
-            self._file.add_channel(CHANNEL_STATE, schemas.TOPIC_STATE, state_schema)
-            self._file.add_channel(CHANNEL_EVENTS, schemas.TOPIC_EVENTS, log_schema)
+            ids = {
+                name: self._file.add_schema(name, schemas.SCHEMA_ENCODING, text)
+                for name, text in schemas.SCHEMAS.items()
+            }
+            for channel_id, (topic, schema) in _CHANNELS.items():
+                self._file.add_channel(channel_id, topic, schemas.MESSAGE_ENCODING, ids[schema])
             for name, data in checked.items():
                 self._file.add_metadata(name, data)
         except OSError as exc:
@@ -756,6 +424,10 @@ class McapLogger:
             self._closing = True
             self._wake.set()
             self._thread.join()
+            while self._queue:  # put by another thread after the writer's last look
+                kind, channel_id, _t_ns, _payload = self._queue.popleft()
+                if kind == _ITEM_MESSAGE:
+                    self._lost(channel_id)
             size = self._file.good_offset
             self._stats = LogStats(
                 written={_TOPICS[c]: k for c, k in self._written.items()},

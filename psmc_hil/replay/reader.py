@@ -66,19 +66,27 @@ except ImportError:  # optional
 
 _MAGIC: Final = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
-_OP_CHUNK, _OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x06, 0x0B, 0x0C, 0x0F
+_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_STATISTICS = 0x06, 0x07, 0x0B
+_OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
+#: Bytes read at each record: its opcode and length, and a chunk's header.
+_HEAD_READ: Final = 64
+#: Records whose body the reader needs.
+_BODIES_READ: Final = frozenset((0x03, 0x04, 0x05, 0x06, 0x0C))
+#: Largest record other than a chunk this reader accepts (schemas, metadata), bytes.
+_MAX_OTHER_RECORD: Final = 64 << 20
 _KNOWN_OPCODES: Final = frozenset(range(0x01, 0x11))
 _U64 = struct.Struct("<Q")
 _U32 = struct.Struct("<I")
 _U16 = struct.Struct("<H")
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 _READ_BLOCK: Final = 1 << 20
-_PARSE_ERRORS: Final = (struct.error, ValueError, IndexError, UnicodeDecodeError)
+_PARSE_ERRORS: Final = (struct.error, ValueError, IndexError, OverflowError, UnicodeDecodeError)
 #: Problems listed verbatim in the report; more are only counted.
 _MAX_PROBLEMS: Final = 20
 
-# channel kinds
+# channel kinds (0: not the gateway's); and staged items that are not rows
 _RX, _TX, _STATE, _EVENTS = 1, 2, 3, 4
+_OTHER, _BAD = 0, -1
 _KIND_OF_TOPIC: Final = {
     (schemas.TOPIC_CAN_RX, schemas.FRAME_SCHEMA): _RX,
     (schemas.TOPIC_CAN_TX, schemas.FRAME_SCHEMA): _TX,
@@ -86,8 +94,13 @@ _KIND_OF_TOPIC: Final = {
     (schemas.TOPIC_EVENTS, schemas.LOG_SCHEMA): _EVENTS,
 }
 
-#: Record fields copied into the result rows, in the result's field order.
-_FRAME_SOURCE_FIELDS: Final = ["log_time", "id", "is_rtr", "is_extended", "is_error", "dlc", "data"]
+#: Offset of the log time in a Message record.
+_LOG_TIME: Final = 15
+#: Index of ``id`` in a frame layout's fields, and the bytes from ``id`` to the end of
+#: ``data`` (u32, 3 bools, u8, 8 bytes: contiguous in CDR and in FRAME_DTYPE).
+_FRAME_ID_FIELD: Final = 2
+_FRAME_BODY: Final = 16
+#: Record fields copied into the state rows, in the rows' field order.
 _STATE_SOURCE_FIELDS: Final = ["cycle", "t", "log_time"] + [
     name for name, _t, _k, _u in schemas.CYCLE_STATE_FIELDS if name not in ("cycle", "t")
 ]
@@ -345,19 +358,17 @@ class _Walker:
         pos = 8
         ended = False
         chunks_since_progress = 0
-        while pos < size:
+        while pos + 9 <= size:
             f.seek(pos)
-            prefix = f.read(9)
-            if len(prefix) < 9:
-                break
-            opcode = prefix[0]
-            (length,) = _U64.unpack_from(prefix, 1)
+            head = f.read(_HEAD_READ)
+            opcode = head[0]
+            (length,) = _U64.unpack_from(head, 1)
             end = pos + 9 + length
-            if opcode not in _KNOWN_OPCODES or end > size:
+            if not self._plausible(head, pos, size):
                 # corrupt, or cut by the end of the file: an intact chunk further on tells
                 found = self._resync(pos + 1)
                 if found is None:
-                    if opcode not in _KNOWN_OPCODES:
+                    if end <= size:
                         self.report.problem(f"bad record at offset {pos}; nothing readable after")
                     break
                 self.report.problem(
@@ -365,20 +376,22 @@ class _Walker:
                 )
                 pos = found
                 continue
-            body = f.read(length)
-            if len(body) < length:
-                break
-            if opcode == _OP_CHUNK:
-                self._chunk(pos, body)
-                chunks_since_progress += 1
-                if self._progress is not None and chunks_since_progress >= 64:
-                    chunks_since_progress = 0
-                    self._progress(end, size)
+            if opcode in _BODIES_READ:
+                f.seek(pos + 9)
+                body = f.read(length)
+                if opcode == _OP_CHUNK:
+                    self._chunk(pos, body)
+                    chunks_since_progress += 1
+                    if self._progress is not None and chunks_since_progress >= 64:
+                        chunks_since_progress = 0
+                        self._progress(end, size)
+                else:
+                    self._top_record(opcode, body, pos)
             else:
-                self._top_record(opcode, body, pos)
-                if opcode in (_OP_DATA_END, _OP_FOOTER):
-                    ended = True
-                    break
+                self.report.bytes_read += 9 + length  # indexes: not needed
+            if opcode in (_OP_DATA_END, _OP_FOOTER):
+                ended = True
+                break
             pos = end
         self.report.truncated = not ended
         if self._progress is not None:
@@ -391,36 +404,45 @@ class _Walker:
         pos = start
         while pos < size:
             f.seek(pos)
-            block = f.read(_READ_BLOCK + 64)
+            block = f.read(_READ_BLOCK + _HEAD_READ)
             if not block:
                 return None
             i = block.find(b"\x06")
             while i != -1 and i < _READ_BLOCK:
-                if self._plausible_chunk(pos + i):
+                if self._plausible(block[i : i + _HEAD_READ], pos + i, size):
                     return pos + i
                 i = block.find(b"\x06", i + 1)
             pos += _READ_BLOCK
         return None
 
-    def _plausible_chunk(self, pos: int) -> bool:
-        f = self._f
-        f.seek(pos)
-        head = f.read(9 + _CHUNK_HEAD.size + 4)
+    @staticmethod
+    def _plausible(head: bytes, pos: int, size: int) -> bool:
+        """Does the record whose first bytes are ``head`` look intact: a known opcode, inside
+        the file, and for a Chunk or MessageIndex, lengths that agree with each other?
+        Checked before the body is read, so that a damaged length neither makes the reader
+        skip the rest of the file nor allocate it."""
+        if len(head) < 9 or head[0] not in _KNOWN_OPCODES:
+            return False
+        opcode = head[0]
+        (length,) = _U64.unpack_from(head, 1)
+        if pos + 9 + length > size:
+            return False
+        if opcode == _OP_MESSAGE_INDEX:
+            if len(head) < 15:
+                return False
+            (records_len,) = _U32.unpack_from(head, 11)
+            return length == 6 + records_len and records_len % 16 == 0
+        if opcode != _OP_CHUNK:
+            return length <= _MAX_OTHER_RECORD
         if len(head) < 9 + _CHUNK_HEAD.size:
             return False
-        (length,) = _U64.unpack_from(head, 1)
-        if pos + 9 + length > self._size:
+        clen = _CHUNK_HEAD.unpack_from(head, 9)[-1]
+        rest = 9 + _CHUNK_HEAD.size
+        if clen > 4 or len(head) < rest + clen + 8:
             return False
-        _start, _end, _usize, _crc, clen = _CHUNK_HEAD.unpack_from(head, 9)
-        if clen > 4:
+        if head[rest : rest + clen] not in (b"", b"lz4", b"zstd"):
             return False
-        f.seek(pos + 9 + _CHUNK_HEAD.size)
-        rest = f.read(clen + 8)
-        if len(rest) < clen + 8:
-            return False
-        if rest[:clen] not in (b"", b"lz4", b"zstd"):
-            return False
-        (records_len,) = _U64.unpack_from(rest, clen)
+        (records_len,) = _U64.unpack_from(head, rest + clen)
         return _CHUNK_HEAD.size + clen + 8 + records_len == length
 
     def _read_summary(self) -> None:
@@ -432,11 +454,14 @@ class _Walker:
         tail = f.read(37)
         if tail[-8:] != _MAGIC or tail[0] != _OP_FOOTER:
             return
-        summary_start, _offsets, _crc = struct.unpack_from("<QQI", tail, 9)
+        summary_start, _offsets, crc = struct.unpack_from("<QQI", tail, 9)
         if not 8 <= summary_start < size - 37:
             return
         f.seek(summary_start)
         summary = f.read(size - 37 - summary_start)
+        if crc and zlib.crc32(tail[:25], zlib.crc32(summary)) != crc:
+            self.report.problem("summary section fails its CRC; read without it")
+            return
         try:
             self._parse_summary(memoryview(summary))
         except LogReadError:
@@ -533,26 +558,27 @@ class _Walker:
         if len(compressed) != records_len:
             self._bad_chunk(pos, "records run past the chunk")
             return
-        when = f"t {start / 1e9:.3f}–{end / 1e9:.3f} s"
         try:
             records = _decompress(compression, compressed, usize)
         except _CodecMissing:
             self.report.chunks_skipped += 1
-            self.report.problem(f"chunk at offset {pos} ({when}): {compression} not installed")
+            self.report.problem(f"chunk at offset {pos}: {compression} not installed")
             return
         except Exception:  # codec errors are codec-specific types
-            self._bad_chunk(pos, f"{when}: does not decompress", start, end)
+            self._bad_chunk(pos, "does not decompress", start, end)
             return
         if len(records) != usize:
-            self._bad_chunk(pos, f"{when}: wrong uncompressed size", start, end)
+            self._bad_chunk(pos, "wrong uncompressed size", start, end)
             return
         if crc and zlib.crc32(records) != crc:
-            self._bad_chunk(pos, f"{when}: CRC mismatch", start, end)
+            self._bad_chunk(pos, "CRC mismatch", start, end)
             return
         try:
             self._records(records, prefixed=True)
-        except _BadChunk as exc:
-            self._bad_chunk(pos, f"{when}: {exc}", start, end)
+        except LogReadError:
+            raise
+        except (_BadChunk, *_PARSE_ERRORS) as exc:
+            self._bad_chunk(pos, str(exc), start, end)
             return
         self.report.chunks_ok += 1
         self.report.bytes_read += 9 + len(body)
@@ -560,7 +586,8 @@ class _Walker:
 
     def _bad_chunk(self, pos: int, why: str, start: int = 0, end: int = 0) -> None:
         self.report.chunks_bad += 1
-        self.report.problem(f"chunk at offset {pos} skipped: {why}")
+        when = f" (t {start / 1e9:.3f}–{end / 1e9:.3f} s)" if end else ""
+        self.report.problem(f"chunk at offset {pos}{when} skipped: {why}")
         if 0 < start <= end and end - start < 3600 * 10**9:
             self._times.extend((start, end))
 
@@ -595,11 +622,11 @@ class _Walker:
                     if taken:
                         pos += taken
                         continue
-                    self.report.bad_messages += 1
+                    staged.append((_BAD, None))
                 elif kind == _EVENTS:
                     self._event(buf, pos, rec_end, staged)
                 else:
-                    self._count(channel_id, 1)
+                    staged.append((_OTHER, channel_id))
             elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
                 try:
                     (self._schema if opcode == _OP_SCHEMA else self._channel)(
@@ -618,7 +645,7 @@ class _Walker:
         try:
             entry = decode_log(buf[pos + RECORD_PREFIX_SIZE : rec_end])
         except CdrError:
-            self.report.bad_messages += 1
+            staged.append((_BAD, None))
             return
         staged.append((_EVENTS, (channel_id, Event(log_time, entry.level, entry.name, entry.msg))))
 
@@ -703,6 +730,12 @@ class _Walker:
     def _commit(self, staged: list[tuple[int, Any]]) -> None:
         sinks = self._sinks
         for kind, item in staged:
+            if kind == _BAD:
+                self.report.bad_messages += 1
+                continue
+            if kind == _OTHER:
+                self._count(item, 1)
+                continue
             if kind == _EVENTS:
                 channel_id, event = item
                 sinks.events.append(event)
@@ -713,42 +746,52 @@ class _Walker:
                 if self._commit_states(layout, rows):
                     self._count(channel_id, len(rows))
             elif not mixed:
-                self._commit_frames(kind, channel_id, rows)
+                self._commit_frames(kind, channel_id, layout, rows)
             else:
                 channels = rows["channel"]
                 for one in np.unique(channels):
                     code = int(self._kind_lut[one])
-                    self._commit_frames(code, int(one), rows[channels == one])
+                    self._commit_frames(code, int(one), layout, rows[channels == one])
 
-    def _commit_frames(self, kind: int, channel_id: int, rows: np.ndarray[Any, Any]) -> None:
+    def _commit_frames(
+        self, kind: int, channel_id: int, layout: FixedLayout, rows: np.ndarray[Any, Any]
+    ) -> None:
         sinks = self._sinks
         if kind == _RX:
             if sinks.rx is None:
-                sinks.rx = _Rows(FRAME_DTYPE, self._expected(_RX))
+                sinks.rx = _Rows(FRAME_DTYPE, self._expected(_RX, FRAME_DTYPE.itemsize))
             dst = sinks.rx.reserve(len(rows))
         else:
             if sinks.tx is None:
-                sinks.tx = _Rows(FRAME_DTYPE, self._expected(_TX))
+                sinks.tx = _Rows(FRAME_DTYPE, self._expected(_TX, FRAME_DTYPE.itemsize))
             dst = sinks.tx.reserve(len(rows))
-        dst[...] = rows[_FRAME_SOURCE_FIELDS]  # by field position
+        # FRAME_DTYPE is the log time followed by the record's id..data bytes, verbatim
+        src = rows.view(np.uint8).reshape(len(rows), layout.record_size)
+        out = dst.view(np.uint8).reshape(len(rows), FRAME_DTYPE.itemsize)
+        out[:, :8] = src[:, _LOG_TIME : _LOG_TIME + 8]
+        start = RECORD_PREFIX_SIZE + layout.fields[_FRAME_ID_FIELD].offset
+        out[:, 8:] = src[:, start : start + _FRAME_BODY]
         self._count(channel_id, len(rows))
 
-    def _expected(self, kind: int) -> int:
-        """Messages of this kind the summary announces (0 when unknown)."""
+    def _expected(self, kind: int, itemsize: int) -> int:
+        """Rows of this kind to preallocate: the summary's count, 0 when unknown or when it
+        is more than the file could hold (a damaged summary must not allocate terabytes)."""
         if self._stat_counts is None:
             return 0
-        return sum(
+        count = sum(
             count
             for channel_id, count in self._stat_counts.items()
             if channel_id in self._channels and self._channels[channel_id].kind == kind
         )
+        return count if count * itemsize <= 16 * self._size else 0
 
     def _commit_states(self, layout: FixedLayout, rows: np.ndarray[Any, Any]) -> bool:
         shape = (int(rows.dtype["p"].shape[0]), int(rows.dtype["q"].shape[0]))
         sinks = self._sinks
         if sinks.states is None:
             sinks.state_shape = shape
-            sinks.states = _Rows(state_dtype(*shape), self._expected(_STATE))
+            dtype = state_dtype(*shape)
+            sinks.states = _Rows(dtype, self._expected(_STATE, dtype.itemsize))
         elif shape != sinks.state_shape:
             self.report.bad_messages += len(rows)
             self.report.problem(
