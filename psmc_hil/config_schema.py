@@ -126,6 +126,8 @@ def read_document(path: Path, shown_as: str) -> Document:
         raw = path.read_bytes()
     except OSError as exc:
         raise located_error(origin, "", f"cannot read the file: {exc.strerror or exc}") from None
+    except ValueError as exc:  # e.g. a NUL byte in the name
+        raise located_error(origin, "", f"cannot read the file: {exc}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -141,6 +143,8 @@ def parse_document(text: str, origin: Where) -> Document:
     """
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except RecursionError:
+        raise located_error(origin, "", "nested too deeply to be a configuration") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = None if mark is None else mark.line + 1
@@ -151,12 +155,19 @@ def parse_document(text: str, origin: Where) -> Document:
     if root is None:
         raise located_error(origin, "", "the file is empty (expected a mapping of sections)")
     document = Document(value=None, where={"": origin})
-    document.value = _Builder(document, origin).plain(root, "")
+    try:
+        document.value = _Builder(document, origin).plain(root, "")
+    except RecursionError:
+        raise located_error(origin, "", "nested too deeply to be a configuration") from None
     return document
 
 
 def _at(origin: Where, line: int | None) -> Where:
     return Where(origin.file, line, origin.directory)
+
+
+_MAX_VALUES = 20_000
+"""Most values (after alias expansion) a configuration may hold."""
 
 
 class _Builder:
@@ -166,8 +177,12 @@ class _Builder:
         self._document = document
         self._origin = origin
         self._constructor = SafeConstructor()
+        self._budget = _MAX_VALUES
 
     def plain(self, node: Node, path: str) -> Any:
+        self._budget -= 1
+        if self._budget < 0:  # aliases can expand a small file exponentially ("billion laughs")
+            raise self._fail(node, path, f"more than {_MAX_VALUES} values: not a configuration")
         if isinstance(node, MappingNode):
             return self._mapping(node, path)
         if isinstance(node, SequenceNode):

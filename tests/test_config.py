@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import os
+import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -886,3 +888,24 @@ def test_the_virtual_rig_simulates_the_configured_robot(in_tmp: Path) -> None:
     assert str(info.value) == (
         "x.yaml:5: robot.kinematics: the virtual rig simulates a five_bar only, got serial_2link"
     )
+
+
+def test_hostile_yaml_is_refused_in_one_line(in_tmp: Path) -> None:
+    laughs = "a: &a [x, x, x, x, x, x, x, x, x, x]\n"
+    for level in "bcdefgh":
+        previous = chr(ord(level) - 1)
+        laughs += (
+            f"{level}: &{level} [*{previous}, *{previous}, *{previous}, *{previous}, "
+            f"*{previous}, *{previous}, *{previous}, *{previous}, *{previous}, *{previous}]\n"
+        )
+    assert "more than 20000 values: not a configuration" in error_of(laughs)
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(len(inspect.stack(0)) + 250)  # so that 400 levels are too deep, fast
+    try:
+        deep = error_of("[" * 400 + "]" * 400)
+    finally:
+        sys.setrecursionlimit(limit)
+    assert deep == "x.yaml: nested too deeply to be a configuration"
+    with pytest.raises(ConfigError) as info:
+        load_config("bad\0name.yaml")
+    assert str(info.value).startswith("bad\0name.yaml: cannot read the file: ")
