@@ -326,6 +326,9 @@ def test_from_mapping_defaults_and_overrides() -> None:
     assert params.proximal_mass == (0.9, 1.0)
     assert params.wall == Wall(point=(0.0, 0.3), normal=(0.0, 1.0), stiffness=1e5)
     assert params.external_force == ForceWindow(1.0, 1.5, (5.0, -5.0))
+    assert PlantParams.from_mapping({"joint_limits": None}, "p").joint_limits is None
+    limits = PlantParams.from_mapping({"joint_limits": [[1, 3], [-1, 2]]}, "p").joint_limits
+    assert limits == ((1.0, 3.0), (-1.0, 2.0))
 
 
 @pytest.mark.parametrize(
@@ -341,6 +344,9 @@ def test_from_mapping_defaults_and_overrides() -> None:
         ({"viscous_friction": math.nan}, "rig.plant.viscous_friction"),
         ({"substep": 1e-3}, "rig.plant.substep"),
         ({"config_update_substeps": 0}, "rig.plant.config_update_substeps"),
+        ({"joint_limits": [[1.0, 0.5], [0.0, 1.0]]}, "rig.plant.joint_limits[0]"),
+        ({"joint_limits": [[0.0, 1.0]]}, "rig.plant.joint_limits"),
+        ({"joint_limits": [[0.0, 1.0], [0.0, "x"]]}, "rig.plant.joint_limits[1][1]"),
         ({"geometry": {"base_separation": 5.0}}, "rig.plant.geometry"),
         ({"geometry": {"elbow": 1}}, "rig.plant.geometry.elbow"),
         ({"geometry": [1, 2]}, "rig.plant.geometry"),
@@ -393,9 +399,12 @@ def test_bad_start_pose_is_a_spec_error() -> None:
         with pytest.raises(SpecError) as info:
             FiveBarPlant(PlantParams(), q0)  # type: ignore[arg-type]
         assert info.value.path == "q0"
-    wide = PlantParams(geometry=FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3)))
+    wide = PlantParams(geometry=FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3)), joint_limits=None)
     with pytest.raises(SpecError):
         FiveBarPlant(wide, (math.pi, 0.0))  # does not close
+    with pytest.raises(SpecError, match="stops") as info:
+        FiveBarPlant(PlantParams(), (Q_CENTER[0], 1.7))  # beyond the right joint's 90° stop
+    assert info.value.path == "q0"
 
 
 def test_call_errors() -> None:
@@ -413,8 +422,24 @@ def test_call_errors() -> None:
     assert plant.time_ns == 2 * MS
 
 
-def test_leaving_the_working_mode_jams_the_plant() -> None:
+def test_hard_stops_keep_the_mechanism_in_its_working_mode() -> None:
     plant = FiveBarPlant(FREE, Q_CENTER)
+    (lo0, hi0), (lo1, hi1) = PlantParams().joint_limits or ((0.0, 0.0), (0.0, 0.0))
+    plant.set_joint_torque(0, 30.0)
+    plant.set_joint_torque(1, 30.0)
+    for k in range(1, 3001):
+        plant.advance_to(k * MS)
+        assert lo0 <= plant.joint_position(0) <= hi0
+        assert lo1 <= plant.joint_position(1) <= hi1
+    assert plant.joint_position(0) == hi0  # pushed onto its upper stop, resting there
+    assert plant.joint_velocity(0) == 0.0
+    plant.set_joint_torque(0, -30.0)
+    plant.advance_to(3100 * MS)
+    assert plant.joint_position(0) < hi0  # leaves the stop when pushed back
+
+
+def test_leaving_the_working_mode_jams_the_plant() -> None:
+    plant = FiveBarPlant(replace(FREE, joint_limits=None), Q_CENTER)
     plant.set_joint_torque(0, 30.0)
     plant.set_joint_torque(1, 30.0)
     with pytest.raises(PlantError, match="left its working mode") as info:

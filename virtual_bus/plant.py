@@ -25,6 +25,9 @@ Model (lumped masses; docs/plant.md has the parameters and the error figures):
   both stuck). A stuck joint has velocity exactly 0 and its angle does not change; there is no
   velocity window and no chatter. F_i is the stiction for a joint at rest at the start of the
   sub-step and the Coulomb level otherwise.
+- Hard stops: each joint has mechanical stops (``params.joint_limits``); a joint reaching one
+  rests on it (inelastic impact: its velocity drops to 0, the other joint's does not change).
+  The default stops keep the paper's five-bar at least 0.17 away from any singularity.
 - Environment: walls (spring-damper half-planes) and external force windows act at the tip
   through Jᵀ.
 
@@ -76,7 +79,8 @@ class PlantError(VirtualBusOperationError):
     """The plant was driven outside what it models, or called with a bad argument.
 
     Raised for time going backwards, a bad joint index, a non-finite torque, and a pose where
-    the mechanism leaves its working mode (singular or not closing). In the last case the
+    the mechanism leaves its working mode (singular or not closing; possible only with stops
+    that do not exclude singular poses, or without stops). In the last case the
     plant keeps its state at the last good sub-step and raises again on every further
     :meth:`FiveBarPlant.advance_to`: a jammed mechanism.
     """
@@ -120,6 +124,15 @@ class FiveBarPlant:
         except (KinematicsError, NonFiniteInputError, TypeError, ValueError) as err:
             raise SpecError("q0", f"not a pose the plant can model: {err}") from None
         self._q0, self._q1 = float(q0[0]), float(q0[1])
+        inf = math.inf
+        self._limits = params.joint_limits or ((-inf, inf), (-inf, inf))
+        for i, (lo, hi) in enumerate(self._limits):
+            if not lo <= (self._q0, self._q1)[i] <= hi:
+                raise SpecError(
+                    "q0",
+                    f"joint {i} at {(self._q0, self._q1)[i]!r} rad is outside its "
+                    f"stops [{lo!r}, {hi!r}] rad",
+                )
         self._v0 = self._v1 = 0.0
         self._cmd0 = self._cmd1 = 0.0
         self._ta0 = self._ta1 = 0.0
@@ -267,6 +280,7 @@ class FiveBarPlant:
         qm0, qm1, pmx, pmy, j00, j01, j10, j11, m00, m01, m11, c00, c01, c02, c10, c11, c12 = (
             self._terms
         )
+        (lo0, hi0), (lo1, hi1) = self._limits
         walls = self._active_walls
         fx_ext, fy_ext = self._active_force
         next_event = self._next_event
@@ -350,21 +364,24 @@ class FiveBarPlant:
                         if u0 * v0 > 0.0 and u1 * v1 > 0.0:
                             v0 = u0
                             v1 = u1
-                            q0 += h * u0
-                            q1 += h * u1
-                            continue
-                    v0, v1 = _friction_solve(
-                        p0,
-                        p1,
-                        f_stick if v0 == 0.0 else f_slide,
-                        f_stick if v1 == 0.0 else f_slide,
-                        k00,
-                        k11,
-                        m01,
-                        kdet,
-                    )
+                        else:
+                            v0, v1 = _friction_solve(p0, p1, f_slide, f_slide, k00, k11, m01, kdet)
+                    else:
+                        v0, v1 = _friction_solve(
+                            p0,
+                            p1,
+                            f_stick if v0 == 0.0 else f_slide,
+                            f_stick if v1 == 0.0 else f_slide,
+                            k00,
+                            k11,
+                            m01,
+                            kdet,
+                        )
                     q0 += h * v0
                     q1 += h * v1
+                    if q0 < lo0 or q0 > hi0 or q1 < lo1 or q1 > hi1:
+                        q0, v0 = _hard_stop(q0, v0, lo0, hi0)
+                        q1, v1 = _hard_stop(q1, v1, lo1, hi1)
                 ta0 = cmd0 + e0
                 ta1 = cmd1 + e1
         except PlantError as err:
@@ -476,6 +493,15 @@ class FiveBarPlant:
         self._active_force = (fx, fy)
         i = bisect.bisect_right(self._boundaries, t)
         self._next_event = self._boundaries[i] if i < len(self._boundaries) else _NEVER
+
+
+def _hard_stop(q: float, v: float, lo: float, hi: float) -> tuple[float, float]:
+    """A joint that passed its stop rests on it (inelastic impact); others are unchanged."""
+    if q < lo:
+        return lo, 0.0
+    if q > hi:
+        return hi, 0.0
+    return q, v
 
 
 def _friction_solve(

@@ -20,6 +20,8 @@ Keys of ``rig.plant``::
     torque_time_constant: 5.0e-4 # s, first-order rise of the drive's torque (current loop)
     substep: 1.0e-4              # s, integration sub-step (<= 1e-4: at least 10 kHz)
     config_update_substeps: 10   # sub-steps between evaluations of M(q), J(q), J̇q̇ terms
+    joint_limits: [[1.5708, 3.4907], [-0.3491, 1.5708]]   # rad, mechanical stops [low, high]
+                                 #   per joint (90°…200°, −20°…90°); null: none
     wall: {...}                  # optional, a Wall (below), present for the whole run
     external_force: {...}        # optional, a ForceWindow (below)
 
@@ -221,6 +223,15 @@ def plant_event_from_mapping(mapping: Any, path: str) -> PlantEvent:
     return spec_type.from_mapping(mapping, path)
 
 
+#: Mechanical stops of the paper's five-bar, rad: q0 ∈ [90°, 200°], q1 ∈ [−20°, 90°]. The
+#: figure-eight uses q0 ∈ [120°, 167°], q1 ∈ [13°, 60°]; inside the box the singularity
+#: measure stays ≥ 0.17 (its minimum is both proximal links vertical).
+PAPER_JOINT_LIMITS: tuple[Pair, Pair] = (
+    (math.radians(90.0), math.radians(200.0)),
+    (math.radians(-20.0), math.radians(90.0)),
+)
+
+
 @dataclass(frozen=True, slots=True)
 class PlantParams:
     """Rigid-body, actuator and friction parameters of the simulated five-bar.
@@ -243,6 +254,7 @@ class PlantParams:
     torque_time_constant: float = 5.0e-4
     substep: float = 1.0e-4
     config_update_substeps: int = 10
+    joint_limits: tuple[Pair, Pair] | None = PAPER_JOINT_LIMITS
     wall: Wall | None = None
     external_force: ForceWindow | None = None
 
@@ -281,6 +293,8 @@ class PlantParams:
         n = self.config_update_substeps
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 100:
             raise SpecError("config_update_substeps", f"must be an integer in [1, 100], got {n!r}")
+        if self.joint_limits is not None:
+            set_(self, "joint_limits", _limits(self.joint_limits, "joint_limits"))
         if self.wall is not None and not isinstance(self.wall, Wall):
             raise SpecError("wall", "must be a Wall")
         if self.external_force is not None and not isinstance(self.external_force, ForceWindow):
@@ -317,6 +331,18 @@ class PlantParams:
             return cls(**kwargs)
         except SpecError as err:
             raise _rebase(err, path) from None
+
+
+def _limits(value: Any, path: str) -> tuple[Pair, Pair]:
+    if isinstance(value, str | bytes | Mapping) or not hasattr(value, "__len__") or len(value) != 2:
+        raise SpecError(path, f"must be two [low, high] pairs (rad), got {value!r}")
+    pairs = []
+    for i, pair in enumerate(value):
+        lo, hi = _vector(pair, f"{path}[{i}]")
+        if hi <= lo:
+            raise SpecError(f"{path}[{i}]", f"high stop must exceed low stop, got [{lo}, {hi}]")
+        pairs.append((lo, hi))
+    return pairs[0], pairs[1]
 
 
 _PLANT_KEYS = frozenset(f.name for f in fields(PlantParams))
