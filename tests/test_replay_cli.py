@@ -143,6 +143,25 @@ def test_verify(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> No
     assert "at cycle 650" in out
 
 
+def test_a_lockstep_gateway_log_replays_bit_exactly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from psmc_hil.cli import main as psmc_hil_main
+
+    log = tmp_path / "virtual.mcap"
+    config = Path(__file__).resolve().parent.parent / "configs" / "virtual.yaml"
+    assert (
+        psmc_hil_main(["run", "--config", str(config), "--duration", "0.5", "--out", str(log)]) == 0
+    )
+    capsys.readouterr()
+    code, out, _ = _run([log, "--verify"], capsys)
+    assert code == 0
+    assert "verify: bit-exact: max deviation 0 (tolerance 1e-09) over 500 cycles" in out
+    rows = {line[:28].strip(): line[28:].strip() for line in out.splitlines()[2:]}
+    assert rows["cycles"] == "500"
+    assert rows["missed deadlines"] == "0"
+
+
 def test_verify_with_json_keeps_stdout_json(
     logs: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -162,7 +181,7 @@ def test_verify_without_a_usable_configuration(
 
 def test_plot(logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     png = tmp_path / "fig7.png"
-    code, _, err = _run(["--compare", logs["pulse"], logs["law"], "--plot", png], capsys)
+    code, _, err = _run(["--compare", logs["law"], logs["tampered"], "--plot", png], capsys)
     assert code == 0
     assert png.read_bytes()[:8] == PNG_MAGIC
     assert png.stat().st_size > 10_000

@@ -11,6 +11,8 @@ from replay_fixtures import CHANNEL, Expected, write_pulse_log
 from psmc_hil.replay.export import ExportError, channel_name, export_frames, messages
 from psmc_hil.replay.reader import LogData, read_log
 
+#: 600 cycles, 3000 frames: enough for every format, quick to write and read back.
+SHORT = Expected(cycles=600)
 READERS = {
     "log": can.CanutilsLogReader,
     "asc": can.ASCReader,
@@ -29,7 +31,7 @@ RESOLUTION = {"log": 1e-6, "asc": 1e-6, "blf": 1e-6, "trc": 1e-6, "csv": 1e-6}
 @pytest.fixture(scope="module")
 def pulse(tmp_path_factory: pytest.TempPathFactory) -> LogData:
     path = tmp_path_factory.mktemp("export") / "pulse.mcap"
-    write_pulse_log(path)
+    write_pulse_log(path, SHORT)
     return read_log(path)
 
 
@@ -39,7 +41,7 @@ def originals(pulse: LogData) -> list[can.Message]:
 
 
 def test_messages_merge_both_directions_in_time_order(originals: list[can.Message]) -> None:
-    assert len(originals) == Expected().frames
+    assert len(originals) == SHORT.cycles * 5
     times = [m.timestamp for m in originals]
     assert times == sorted(times)
     first = originals[:5]
@@ -83,7 +85,7 @@ def test_export_round_trip(
 
 
 def test_format_name_is_case_insensitive_and_may_have_a_dot(pulse: LogData, tmp_path: Path) -> None:
-    assert export_frames(pulse, ".LOG", tmp_path / "x.log") == Expected().frames
+    assert export_frames(pulse, ".LOG", tmp_path / "x.log") == SHORT.cycles * 5
 
 
 def test_unknown_format_names_the_known_ones(pulse: LogData, tmp_path: Path) -> None:

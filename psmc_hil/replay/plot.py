@@ -83,7 +83,7 @@ def write_plot(runs: Sequence[tuple[str, Any, Summary]], out: str | Path) -> Non
     ax_e.set_ylabel("|p - p_d| [m]")
     ax_e.set_title("(b) position error")
     ax_tau.set_ylabel("tau [N m]")
-    ax_tau.set_title("(c) joint torques and limits (eq. 30)")
+    ax_tau.set_title("(c) joint torques commanded by the law, and their limits (eq. 30)")
     ax_k.set_ylabel("kappa")
     ax_k.set_title("(d) kappa (eq. 31)")
     ax_k.set_xlabel("t [s]")
