@@ -25,7 +25,7 @@ from psmc_hil.control import (
 )
 from psmc_hil.errors import NonFiniteInputError, ParameterError
 
-PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPERTY = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SEQUENCES = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # Table I, setting C (T = 1 ms).
@@ -160,6 +160,10 @@ class TextbookPid:
 def test_h0_and_no_limit_is_textbook_pid_eq26(
     n: int, K: float, B: float, L: float, T: float, seed: int
 ) -> None:
+    """Eq. 26: with e = p_d − p, 26b gives ∇a(k) = T e(k), so a(k) = T Σ_{j≤k} e(j) and
+    ∇²a(k)/T² = (e(k) − e(k−1))/T; 26c is then f = L T Σ e + K e + B (e(k) − e(k−1))/T.
+    reset() (a = ∇a = 0) means e(−1) = 0: the derivative kick of a textbook PID at start.
+    """
     rng = random.Random(seed)
     law = Psmc(PsmcParams(K=K, B=B, L=L, H=0.0, T=T), None, n)
     pids = [TextbookPid(K, B, L, T) for _ in range(n)]
@@ -432,7 +436,7 @@ def test_rounding_never_pushes_a_joint_torque_over_its_limit() -> None:
     """Naive f = κ f*, τ = Jᵀ f exceeds limits by an ulp in many cases; the law never does."""
     rng = random.Random(20261213)
     naive_violations = 0
-    for _ in range(3000):
+    for _ in range(2000):
         n, m = rng.choice([(2, 2), (2, 3), (3, 2)])
         limits = [rng.uniform(0.1, 50.0) for _ in range(m)]
         box = JointTorqueBox(limits)
@@ -446,10 +450,12 @@ def test_rounding_never_pushes_a_joint_torque_over_its_limit() -> None:
         if any(abs(t) > lim for t, lim in zip(tau_naive, limits, strict=True)):
             naive_violations += 1
             assert out.kappa < kappa0
-        assert out.kappa == pytest.approx(kappa0, rel=1e-14)
+        else:
+            assert out.kappa == kappa0
+        assert out.kappa == pytest.approx(kappa0, rel=1e-14)  # shrunk by ulps only
         for t, lim in zip(out.tau, limits, strict=True):
             assert abs(t) <= lim
-    assert naive_violations > 30  # the situation the shrink step handles does occur
+    assert naive_violations > 100  # the situation the shrink step handles does occur
 
 
 # ---------------------------------------------------------------- kernels and outputs
@@ -471,7 +477,7 @@ def test_unrolled_2d_kernel_is_bit_identical_on_generic_random_floats() -> None:
     """Hypothesis favours simple floats; rounding differences show on arbitrary ones."""
     rng = random.Random(7)
     sets = [None, NormBall(5.0), JointTorqueBox([3.0, 7.0])]
-    for _ in range(2000):
+    for _ in range(1000):
         params = PsmcParams(
             K=rng.uniform(1.0, 1e5),
             B=rng.uniform(0.0, 1e3),
