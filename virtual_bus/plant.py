@@ -95,7 +95,8 @@ class FiveBarPlant:
     :param q0: initial joint angles at the output axes, rad.
     :param events: walls and force windows of the scenario, added to ``params.wall`` and
         ``params.external_force``.
-    :raises SpecError: ``q0`` is not two finite angles of a pose the plant can model.
+    :raises SpecError: ``q0`` is not two finite angles of a pose the plant can model, within
+        the joint stops; or an event is neither a :class:`Wall` nor a :class:`ForceWindow`.
     """
 
     def __init__(
@@ -117,21 +118,20 @@ class FiveBarPlant:
         )
         #: Point mass at the tip, kg.
         self.tip_mass = params.tip_mass + 0.5 * (md0 + md1)
-        if len(q0) != 2:
-            raise SpecError("q0", f"must hold two joint angles, got {len(q0)}")
         try:
-            self._kin.forward_and_jacobian((float(q0[0]), float(q0[1])))
+            if len(q0) != 2:
+                raise ValueError(f"{len(q0)} angles, not 2")
+            start = (float(q0[0]), float(q0[1]))
+            self._kin.forward_and_jacobian(start)
         except (KinematicsError, NonFiniteInputError, TypeError, ValueError) as err:
             raise SpecError("q0", f"not a pose the plant can model: {err}") from None
-        self._q0, self._q1 = float(q0[0]), float(q0[1])
+        self._q0, self._q1 = start
         inf = math.inf
         self._limits = params.joint_limits or ((-inf, inf), (-inf, inf))
         for i, (lo, hi) in enumerate(self._limits):
-            if not lo <= (self._q0, self._q1)[i] <= hi:
+            if not lo <= start[i] <= hi:
                 raise SpecError(
-                    "q0",
-                    f"joint {i} at {(self._q0, self._q1)[i]!r} rad is outside its "
-                    f"stops [{lo!r}, {hi!r}] rad",
+                    "q0", f"joint {i} at {start[i]!r} rad is outside its stops [{lo!r}, {hi!r}] rad"
                 )
         self._v0 = self._v1 = 0.0
         self._cmd0 = self._cmd1 = 0.0
@@ -288,9 +288,16 @@ class FiveBarPlant:
             while t < t_ns:
                 k, rem = divmod(t, h_ns)
                 if rem == 0 and k % period == 0:
-                    # Evaluate at the predicted midpoint of the interval (second order).
+                    # Evaluate at the predicted midpoint of the interval (second order),
+                    # which cannot lie beyond the stops.
                     half = 0.5 * period * h_full
-                    self._terms = self._config_terms(q0 + half * v0, q1 + half * v1, v0, v1, t)
+                    self._terms = self._config_terms(
+                        min(max(q0 + half * v0, lo0), hi0),
+                        min(max(q1 + half * v1, lo1), hi1),
+                        v0,
+                        v1,
+                        t,
+                    )
                     (qm0, qm1, pmx, pmy, j00, j01, j10, j11, m00, m01, m11,
                      c00, c01, c02, c10, c11, c12) = self._terms  # fmt: skip
                 if t >= next_event:
