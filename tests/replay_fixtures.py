@@ -124,6 +124,7 @@ def write_pulse_log(path: Path, expected: Expected = Expected()) -> None:
         log.event(LogLevel.INFO, "loop", "started", BASE_NS)
         log.event(LogLevel.WARN, "drive.1", "voltage lost", BASE_NS + 1000 * T_NS)
         log.event(LogLevel.ERROR, "drive.2", "undervoltage", BASE_NS + 1001 * T_NS)
+        log.event(LogLevel.FATAL, "watchdog.test", "safe stop: test", BASE_NS + 2999 * T_NS)
         for k in range(expected.cycles):
             t = k * 1e-3
             t_k = BASE_NS + k * T_NS

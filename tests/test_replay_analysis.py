@@ -74,8 +74,9 @@ def test_summary_of_the_pulse_log(pulse: LogData) -> None:
     assert s.rest is not None
     assert s.rest.mean == pytest.approx(E.rest)
     assert s.rest.end == pytest.approx(2.999)
-    assert s.log_events == {"info": 1, "warn": 1, "error": 1}
+    assert s.log_events == {"info": 1, "warn": 1, "error": 1, "fatal": 1}
     assert s.first_error == "drive.2: undervoltage"
+    assert s.stop_reason == "watchdog.test: safe stop: test"
 
 
 def test_abnormal_event_metrics(pulse: LogData) -> None:

@@ -78,6 +78,8 @@ def test_table(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> Non
     assert rows["recovery to 1 mm [s]"] == "0.300"
     assert rows["peak speed [m/s]"] == "0.500"
     assert rows["rest error mean / max [mm]"] == "0.200 / 0.200"
+    assert rows["log events warn / error"] == "1 / 2"
+    assert rows["safe stop"] == "watchdog.test: safe stop: test"
 
 
 def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
@@ -89,7 +91,7 @@ def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None
     assert doc["read_report"].startswith("read 3.0 s of 3.0 s")
     assert set(doc) >= {
         "duration", "cycles", "period", "deadline_missed", "flags", "bus", "torques", "kappa",
-        "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error",
+        "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error", "stop_reason",
     }  # fmt: skip
     assert doc["cycles"] == E.cycles and doc["tolerance"] == 0.005
     assert doc["bus"]["peak"] == pytest.approx(E.bus_peak)
@@ -131,6 +133,16 @@ def test_compare(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> N
     assert doc["schema"] == SCHEMA
     assert [log["file"] for log in doc["logs"]] == ["pulse.mcap", "law.mcap"]
     assert [log["cycles"] for log in doc["logs"]] == [3000, 800]
+
+
+def test_compare_logs_of_the_same_name(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = tmp_path / "pulse.mcap"
+    other.write_bytes(logs["pulse"].read_bytes())
+    code, out, _ = _run(["--compare", logs["pulse"], other], capsys)
+    assert code == 0
+    assert out.splitlines()[0].split() == [str(logs["pulse"]), str(other)]
 
 
 def test_verify(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -195,6 +195,9 @@ class Summary:
     :param period: loop period [s].
     :param deadline_missed: cycles flagged DEADLINE_MISSED.
     :param flags: cycles per CycleFlag name (only those that occurred).
+    :param log_events: ``/events`` messages per level name.
+    :param first_error: the first event at level ERROR or above, ``"name: text"``.
+    :param stop_reason: the first FATAL event (the gateway's safe stop), ``"name: text"``.
     """
 
     duration: float
@@ -212,6 +215,7 @@ class Summary:
     tolerance: float
     log_events: dict[str, int] = field(default_factory=dict)
     first_error: str | None = None
+    stop_reason: str | None = None
 
 
 def summarize(log: Any, options: AnalysisOptions | None = None) -> Summary:
@@ -255,7 +259,8 @@ def summarize(log: Any, options: AnalysisOptions | None = None) -> Summary:
         rest=_rest(t, error_norm, config, opts.rest_window),
         tolerance=opts.tolerance,
         log_events=_count_levels(log.events),
-        first_error=_first_error(log.events),
+        first_error=_first_event(log.events, 40),
+        stop_reason=_first_event(log.events, 50),
     )
 
 
@@ -598,8 +603,9 @@ def _count_levels(events: Sequence[tuple[int, int, str, str]]) -> dict[str, int]
     return counts
 
 
-def _first_error(events: Sequence[tuple[int, int, str, str]]) -> str | None:
-    for _, level, name, msg in events:
-        if int(level) >= 40:
+def _first_event(events: Sequence[tuple[int, int, str, str]], level: int) -> str | None:
+    """``"name: text"`` of the first event at ``level`` or above."""
+    for _, event_level, name, msg in events:
+        if int(event_level) >= level:
             return f"{name}: {msg}"
     return None

@@ -122,9 +122,10 @@ def _run(args: argparse.Namespace) -> int:
         tolerance=args.tolerance, rest_window=args.rest_window, bus_window=args.bus_window
     )
     logs = [_read(path) for path in paths]
+    labels = _labels(paths)
     items = [
-        LabelledSummary(path.name, summarize(log, options), log.report.describe())
-        for path, log in zip(paths, logs, strict=True)
+        LabelledSummary(label, summarize(log, options), log.report.describe())
+        for label, log in zip(labels, logs, strict=True)
     ]
     sys.stdout.write(to_json(items) + "\n" if args.json else render_table(items))
     sys.stdout.flush()
@@ -162,6 +163,12 @@ def _run(args: argparse.Namespace) -> int:
         # The summary of what was recovered is out; the damage still makes the run fail.
         return _fail(f"{damaged[0].path}: damaged log: {damaged[0].report.describe()}")
     return code
+
+
+def _labels(paths: list[Path]) -> list[str]:
+    """Column headings: the file names, or the paths as given when names repeat."""
+    names = [path.name for path in paths]
+    return names if len(set(names)) == len(names) else [str(path) for path in paths]
 
 
 def _read(path: Path) -> Any:

@@ -19,7 +19,8 @@ JSON layout (``SCHEMA``)::
      "events": [{"kind", "start", "end", "source", "error_at_end", "overshoot",
                  "overshoot_y", "recovery_time", "peak_speed"}],
      "rest": {"start", "end", "mean", "max"} | null,
-     "tolerance": m, "log_events": {level: count}, "first_error": str | null}
+     "tolerance": m, "log_events": {level: count}, "first_error": str | null,
+     "stop_reason": str | null}
 
 ``--compare`` prints ``{"schema": ..., "logs": [one object per log]}``.
 """
@@ -157,6 +158,8 @@ def _rows(summaries: Sequence[Summary]) -> list[Row]:
     ]
     if any(s.first_error for s in summaries):
         rows.append(row("first error", lambda s: s.first_error or "-"))
+    if any(s.stop_reason for s in summaries):
+        rows.append(row("safe stop", lambda s: s.stop_reason or "-"))
     return rows
 
 
