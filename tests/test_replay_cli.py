@@ -91,7 +91,8 @@ def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None
     assert doc["read_report"].startswith("read 3.0 s of 3.0 s")
     assert set(doc) >= {
         "duration", "cycles", "period", "deadline_missed", "flags", "bus", "torques", "kappa",
-        "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error", "stop_reason",
+        "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error",
+        "stop_reason",
     }  # fmt: skip
     assert doc["cycles"] == E.cycles and doc["tolerance"] == 0.005
     assert doc["bus"]["peak"] == pytest.approx(E.bus_peak)
