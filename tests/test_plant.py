@@ -12,6 +12,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from psmc_hil.kinematics import PAPER_CENTER, PAPER_FIVE_BAR, FiveBar, FiveBarGeometry
 from virtual_bus.errors import SpecError
@@ -21,6 +23,7 @@ from virtual_bus.plant import (
     PlantError,
     PlantParams,
     Wall,
+    _friction_solve,
     plant_event_from_mapping,
 )
 
@@ -160,6 +163,30 @@ def test_one_joint_stuck_while_the_other_slides() -> None:
         assert plant.joint_velocity(0) == 0.0
         assert plant.joint_position(0) == Q_CENTER[0]
     assert plant.joint_velocity(1) > 1.0
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(0.3, 2.0),
+    st.floats(0.3, 2.0),
+    st.floats(-0.9, 0.9),
+    st.floats(-5e-3, 5e-3),
+    st.floats(-5e-3, 5e-3),
+    st.floats(0.0, 2e-3),
+    st.floats(0.0, 2e-3),
+)
+def test_friction_solve_satisfies_the_optimality_conditions(
+    k00: float, k11: float, coupling: float, p0: float, p1: float, f0: float, f1: float
+) -> None:
+    """v minimises ½ vᵀKv − pᵀv + f0|v0| + f1|v1|: (Kv − p)_i = −f_i sgn v_i, or |·| ≤ f_i at 0."""
+    k01 = coupling * math.sqrt(k00 * k11)  # K symmetric positive definite
+    v = _friction_solve(p0, p1, f0, f1, k00, k11, k01, 1.0 / (k00 * k11 - k01 * k01))
+    residual = (k00 * v[0] + k01 * v[1] - p0, k01 * v[0] + k11 * v[1] - p1)
+    for vi, ri, fi in zip(v, residual, (f0, f1), strict=True):
+        if vi == 0.0:
+            assert abs(ri) <= fi + 1e-15
+        else:
+            assert ri == pytest.approx(-math.copysign(fi, vi), abs=1e-15)
 
 
 # ---------------------------------------------------------------- actuator lag
