@@ -354,3 +354,37 @@ def test_mcap_validates_the_writers_crcs(log_file: Path) -> None:
     with log_file.open("rb") as f:
         reader = make_reader(f, validate_crcs=True)
         assert sum(1 for _ in reader.iter_messages(log_time_order=False)) == 4 * CYCLES + 2
+
+
+def test_fast_path_equals_mcap_ros2_on_every_message(tmp_path: Path) -> None:
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = tmp_path / "small.mcap"
+    _write(path, 150)
+    data = read_log(path)
+    seen = {"/psmc/state": 0, "/can/rx": 0, "/can/tx": 0}
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _s, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
+            topic = channel.topic
+            if topic == "/psmc/state":
+                row = data.states[seen[topic]]
+                assert row["stamp_ns"] == message.log_time
+                for name, _typ, kind, _unit in CYCLE_STATE_FIELDS:
+                    want = getattr(msg, name)
+                    assert row[name].tolist() == (want if kind == "1" else list(want)), name
+            elif topic in ("/can/rx", "/can/tx"):
+                frames = data.frames_rx if topic == "/can/rx" else data.frames_tx
+                row = frames[seen[topic]]
+                assert row["t_ns"] == message.log_time
+                assert (row["id"], row["dlc"]) == (msg.id, msg.dlc)
+                assert (bool(row["is_rtr"]), bool(row["is_extended"]), bool(row["is_error"])) == (
+                    msg.is_rtr,
+                    msg.is_extended,
+                    msg.is_error,
+                )
+                assert bytes(row["data"]) == bytes(msg.data)
+            else:
+                continue
+            seen[topic] += 1
+    assert seen == {"/psmc/state": 150, "/can/rx": 300, "/can/tx": 150}

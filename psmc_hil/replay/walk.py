@@ -1,0 +1,751 @@
+"""One front-to-back pass over an MCAP log, with the numpy fast path and the salvage.
+
+The file is walked without seeking back (a killed run has no summary), one record at a
+time, holding one chunk in memory. Each record's head is checked for plausibility before
+its body is read (a known opcode, inside the file, and for a Chunk or MessageIndex,
+lengths that agree), so a damaged length neither swallows the rest of the file nor
+allocates it: the walk then searches forward for the next intact chunk. Each chunk is
+decompressed and its CRC checked; its records are walked, and a run of fixed-size records
+(``can_msgs/msg/Frame``, ``psmc_hil/msg/CycleState``: see ``psmc_hil.log.cdr``) is sliced
+with one ``np.frombuffer`` and validated by its constant bytes (opcode, length, channel,
+the sequence and string lengths) instead of being decoded message by message. The
+gateway writes one chunk per channel, so a whole chunk is usually one run. A chunk's rows
+are staged and committed only when the whole chunk parsed. Rows go straight into arrays
+preallocated from the summary's message counts when the file has a summary (else grown
+by doubling), so the peak memory is about the size of the result. Events (strings) are
+decoded one by one; they are few.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from typing import IO, Any, Final, NamedTuple
+
+import numpy as np
+
+from psmc_hil.log import schemas
+from psmc_hil.log.cdr import (
+    OPCODE_MESSAGE,
+    RECORD_PREFIX_SIZE,
+    CdrError,
+    FixedLayout,
+    cycle_state_layout,
+    decode_log,
+    frame_layout,
+    probe_cycle_state,
+    probe_frame,
+)
+from psmc_hil.replay.logdata import (
+    FRAME_DTYPE,
+    Event,
+    LogData,
+    LogReadError,
+    Progress,
+    ReadReport,
+    state_dtype,
+)
+
+try:
+    import lz4.frame as _lz4
+except ImportError:  # optional
+    _lz4 = None
+try:
+    import zstandard as _zstd
+except ImportError:  # optional
+    _zstd = None  # type: ignore[assignment]
+
+_MAGIC: Final = b"\x89MCAP0\r\n"
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
+_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_STATISTICS = 0x06, 0x07, 0x0B
+_OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
+#: Bytes read at each record: its opcode and length, and a chunk's header.
+_HEAD_READ: Final = 64
+#: Records whose body the reader needs.
+_BODIES_READ: Final = frozenset((0x03, 0x04, 0x05, 0x06, 0x0C))
+#: Largest record other than a chunk this reader accepts (schemas, metadata), bytes.
+_MAX_OTHER_RECORD: Final = 64 << 20
+_KNOWN_OPCODES: Final = frozenset(range(0x01, 0x11))
+_U64 = struct.Struct("<Q")
+_U32 = struct.Struct("<I")
+_U16 = struct.Struct("<H")
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
+_READ_BLOCK: Final = 1 << 20
+_PARSE_ERRORS: Final = (struct.error, ValueError, IndexError, OverflowError, UnicodeDecodeError)
+
+# channel kinds (0: not the gateway's); and staged items that are not rows
+_RX, _TX, _STATE, _EVENTS = 1, 2, 3, 4
+_OTHER, _BAD = 0, -1
+_KIND_OF_TOPIC: Final = {
+    (schemas.TOPIC_CAN_RX, schemas.FRAME_SCHEMA): _RX,
+    (schemas.TOPIC_CAN_TX, schemas.FRAME_SCHEMA): _TX,
+    (schemas.TOPIC_STATE, schemas.CYCLE_STATE_SCHEMA): _STATE,
+    (schemas.TOPIC_EVENTS, schemas.LOG_SCHEMA): _EVENTS,
+}
+
+#: Offset of the log time in a Message record.
+_LOG_TIME: Final = 15
+#: Index of ``id`` in a frame layout's fields, and the bytes from ``id`` to the end of
+#: ``data`` (u32, 3 bools, u8, 8 bytes: contiguous in CDR and in FRAME_DTYPE).
+_FRAME_ID_FIELD: Final = 2
+_FRAME_BODY: Final = 16
+#: Record fields copied into the state rows, in the rows' field order.
+_STATE_SOURCE_FIELDS: Final = ["cycle", "t", "log_time"] + [
+    name for name, _t, _k, _u in schemas.CYCLE_STATE_FIELDS if name not in ("cycle", "t")
+]
+
+
+class _Channel(NamedTuple):
+    topic: str
+    kind: int  # 0 unknown
+
+
+class _Rows:
+    """A growing array of rows: preallocated when the count is known, else doubled."""
+
+    def __init__(self, dtype: np.dtype[Any], expected: int) -> None:
+        self.dtype = dtype
+        self._buf = np.empty(max(expected, 0), dtype=dtype)
+        self._exact = expected > 0
+        self.count = 0
+
+    def reserve(self, k: int) -> np.ndarray[Any, Any]:
+        """A view of the next k rows, to fill."""
+        need = self.count + k
+        if need > len(self._buf):
+            grown = np.empty(max(need, 2 * len(self._buf), 1024), dtype=self.dtype)
+            grown[: self.count] = self._buf[: self.count]
+            self._buf = grown
+            self._exact = False
+        view = self._buf[self.count : need]
+        self.count = need
+        return view
+
+    def result(self) -> np.ndarray[Any, Any]:
+        """The rows; trimmed (a copy) when the preallocation was not exact."""
+        if self.count == len(self._buf):
+            return self._buf
+        out = self._buf[: self.count].copy()
+        self._buf = np.empty(0, dtype=self.dtype)
+        return out
+
+
+class _Sinks:
+    """Where decoded rows go, per kind."""
+
+    def __init__(self) -> None:
+        self.rx: _Rows | None = None
+        self.tx: _Rows | None = None
+        self.states: _Rows | None = None
+        self.state_shape: tuple[int, int] | None = None
+        self.events: list[Event] = []
+
+
+class LogWalker:
+    """One pass over an open log file (module docstring); :meth:`run` once.
+
+    :param f: the file, binary. :param size: its size, bytes. :param name: its path.
+    :param strict: raise :class:`LogReadError` on an unknown schema.
+    :param progress: called now and then with (bytes done, bytes total).
+    """
+
+    def __init__(
+        self, f: IO[bytes], size: int, name: str, strict: bool, progress: Progress | None
+    ) -> None:
+        self._f = f
+        self._size = size
+        self._name = name
+        self._strict = strict
+        self._progress = progress
+        self.report = ReadReport(bytes_total=size)
+        self._schemas: dict[int, tuple[str, str, bytes]] = {}
+        self._channels: dict[int, _Channel] = {}
+        self._kind_lut = np.zeros(1 << 16, dtype=np.uint8)
+        self._frame_layouts: dict[int, tuple[FixedLayout, np.dtype[Any]]] = {}
+        self._state_layouts: dict[tuple[int, int, int], tuple[FixedLayout, np.dtype[Any]]] = {}
+        self._sinks = _Sinks()
+        self._templates: dict[tuple[int, int | None], tuple[Any, Any]] = {}
+        self._last_layout: dict[int, tuple[FixedLayout, np.dtype[Any]]] = {}
+        self._metadata: dict[str, dict[str, str]] = {}
+        self._counts: dict[int, int] = {}
+        self._times: list[int] = []  # message time bounds seen (chunk headers, statistics)
+        self._stat_counts: dict[int, int] | None = None
+
+    # ------------------------------------------------------------------ top level
+
+    def run(self) -> LogData:
+        f, size = self._f, self._size
+        head = f.read(8)
+        if head != _MAGIC:
+            raise LogReadError(f"{self._name}: not an MCAP file (bad magic)")
+        self._read_summary()
+        pos = 8
+        ended = False
+        chunks_since_progress = 0
+        while pos + 9 <= size:
+            f.seek(pos)
+            head = f.read(_HEAD_READ)
+            opcode = head[0]
+            (length,) = _U64.unpack_from(head, 1)
+            end = pos + 9 + length
+            if not self._plausible(head, pos, size):
+                # corrupt, or cut by the end of the file: an intact chunk further on tells
+                found = self._resync(pos + 1)
+                if found is None:
+                    if end <= size:
+                        self.report.problem(f"bad record at offset {pos}; nothing readable after")
+                    break
+                self.report.problem(
+                    f"bad record at offset {pos}; resumed at the next chunk at {found}"
+                )
+                pos = found
+                continue
+            if opcode in _BODIES_READ:
+                f.seek(pos + 9)
+                body = f.read(length)
+                if opcode == _OP_CHUNK:
+                    self._chunk(pos, body)
+                    chunks_since_progress += 1
+                    if self._progress is not None and chunks_since_progress >= 64:
+                        chunks_since_progress = 0
+                        self._progress(end, size)
+                else:
+                    self._top_record(opcode, body, pos)
+            else:
+                self.report.bytes_read += 9 + length  # indexes: not needed
+            if opcode in (_OP_DATA_END, _OP_FOOTER):
+                ended = True
+                break
+            pos = end
+        self.report.truncated = not ended
+        if self._progress is not None:
+            self._progress(size, size)
+        return self._finish()
+
+    def _resync(self, start: int) -> int | None:
+        """Offset of the next plausible Chunk record at or after ``start``, or None."""
+        f, size = self._f, self._size
+        pos = start
+        while pos < size:
+            f.seek(pos)
+            block = f.read(_READ_BLOCK + _HEAD_READ)
+            if not block:
+                return None
+            i = block.find(b"\x06")
+            while i != -1 and i < _READ_BLOCK:
+                if self._plausible(block[i : i + _HEAD_READ], pos + i, size):
+                    return pos + i
+                i = block.find(b"\x06", i + 1)
+            pos += _READ_BLOCK
+        return None
+
+    @staticmethod
+    def _plausible(head: bytes, pos: int, size: int) -> bool:
+        """Does the record whose first bytes are ``head`` look intact: a known opcode, inside
+        the file, and for a Chunk or MessageIndex, lengths that agree with each other?
+        Checked before the body is read, so that a damaged length neither makes the reader
+        skip the rest of the file nor allocate it."""
+        if len(head) < 9 or head[0] not in _KNOWN_OPCODES:
+            return False
+        opcode = head[0]
+        (length,) = _U64.unpack_from(head, 1)
+        if pos + 9 + length > size:
+            return False
+        if opcode == _OP_MESSAGE_INDEX:
+            if len(head) < 15:
+                return False
+            (records_len,) = _U32.unpack_from(head, 11)
+            return length == 6 + records_len and records_len % 16 == 0
+        if opcode != _OP_CHUNK:
+            return length <= _MAX_OTHER_RECORD
+        if len(head) < 9 + _CHUNK_HEAD.size:
+            return False
+        clen = _CHUNK_HEAD.unpack_from(head, 9)[-1]
+        rest = 9 + _CHUNK_HEAD.size
+        if clen > 4 or len(head) < rest + clen + 8:
+            return False
+        if head[rest : rest + clen] not in (b"", b"lz4", b"zstd"):
+            return False
+        (records_len,) = _U64.unpack_from(head, rest + clen)
+        return _CHUNK_HEAD.size + clen + 8 + records_len == length
+
+    def _read_summary(self) -> None:
+        """Statistics and channels from the summary section, when the file has one."""
+        f, size = self._f, self._size
+        if size < 8 + 8 + 9 + 20:
+            return
+        f.seek(size - 8 - 29)
+        tail = f.read(37)
+        if tail[-8:] != _MAGIC or tail[0] != _OP_FOOTER:
+            return
+        summary_start, _offsets, crc = struct.unpack_from("<QQI", tail, 9)
+        if not 8 <= summary_start < size - 37:
+            return
+        f.seek(summary_start)
+        summary = f.read(size - 37 - summary_start)
+        if crc and zlib.crc32(tail[:25], zlib.crc32(summary)) != crc:
+            self.report.problem("summary section fails its CRC; read without it")
+            return
+        try:
+            self._parse_summary(memoryview(summary))
+        except LogReadError:
+            raise
+        except _PARSE_ERRORS:
+            self.report.problem("summary section damaged; read without it")
+            return
+        self.report.summary_present = True
+
+    def _parse_summary(self, data: memoryview) -> None:
+        pos = 0
+        while pos + 9 <= len(data):
+            opcode = data[pos]
+            (length,) = _U64.unpack_from(data, pos + 1)
+            body = data[pos + 9 : pos + 9 + length]
+            if len(body) < length:
+                raise ValueError("summary record runs past the section")
+            if opcode == _OP_STATISTICS:
+                start, end = struct.unpack_from("<QQ", body, 26)
+                self._times.extend((start, end))
+                (counts_len,) = _U32.unpack_from(body, 42)
+                counts = {}
+                for i in range(counts_len // 10):
+                    channel_id, count = struct.unpack_from("<HQ", body, 46 + 10 * i)
+                    counts[channel_id] = count
+                self._stat_counts = counts
+            elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
+                self._top_record(opcode, bytes(body), -1)
+            pos += 9 + length
+
+    def _top_record(self, opcode: int, body: bytes, pos: int) -> None:
+        try:
+            if opcode == _OP_SCHEMA:
+                self._schema(body)
+            elif opcode == _OP_CHANNEL:
+                self._channel(body)
+            elif opcode == _OP_METADATA:
+                name, used = _string(body, 0)
+                self._metadata[name] = _string_map(body, used)
+            elif opcode == OPCODE_MESSAGE:
+                self._records(bytes(body), prefixed=False)
+        except LogReadError:
+            raise
+        except (*_PARSE_ERRORS, _BadChunk):
+            self.report.problem(f"damaged record (opcode {opcode:#04x}) at offset {pos}, skipped")
+            return
+        self.report.bytes_read += 9 + len(body)
+
+    def _schema(self, body: bytes) -> None:
+        (schema_id,) = _U16.unpack_from(body, 0)
+        name, pos = _string(body, 2)
+        encoding, pos = _string(body, pos)
+        (length,) = _U32.unpack_from(body, pos)
+        data = body[pos + 4 : pos + 4 + length]
+        if len(data) != length:
+            raise ValueError("schema data runs past its record")
+        self._schemas.setdefault(schema_id, (name, encoding, bytes(data)))
+
+    def _channel(self, body: bytes) -> None:
+        channel_id, schema_id = struct.unpack_from("<HH", body, 0)
+        topic, pos = _string(body, 4)
+        encoding, pos = _string(body, pos)
+        if channel_id in self._channels:
+            return
+        schema = self._schemas.get(schema_id)
+        kind = 0
+        schema_name = schema[0] if schema else "(no schema)"
+        if schema and encoding == schemas.MESSAGE_ENCODING:
+            kind = _KIND_OF_TOPIC.get((topic, schema[0]), 0)
+            if kind == _STATE and schema[2].decode("utf-8", "replace") != schemas.CYCLE_STATE_TEXT:
+                kind = 0
+                schema_name += " (another version)"
+        if kind == 0:
+            self.report.unknown[topic] = schema_name
+            if self._strict:
+                raise LogReadError(
+                    f"{self._name}: channel {topic} has unknown schema {schema_name}"
+                )
+        self._channels[channel_id] = _Channel(topic, kind)
+        self._kind_lut[channel_id] = kind
+
+    # ------------------------------------------------------------------ chunks
+
+    def _chunk(self, pos: int, body: bytes) -> None:
+        try:
+            start, end, usize, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+            compression = body[_CHUNK_HEAD.size : _CHUNK_HEAD.size + clen].decode()
+            (records_len,) = _U64.unpack_from(body, _CHUNK_HEAD.size + clen)
+        except (struct.error, UnicodeDecodeError):
+            self._bad_chunk(pos, "header damaged")
+            return
+        offset = _CHUNK_HEAD.size + clen + 8
+        compressed = memoryview(body)[offset : offset + records_len]
+        if len(compressed) != records_len:
+            self._bad_chunk(pos, "records run past the chunk")
+            return
+        try:
+            records = _decompress(compression, compressed, usize)
+        except _CodecMissing:
+            self.report.chunks_skipped += 1
+            self.report.problem(f"chunk at offset {pos}: {compression} not installed")
+            return
+        except Exception:  # codec errors are codec-specific types
+            self._bad_chunk(pos, "does not decompress", start, end)
+            return
+        if len(records) != usize:
+            self._bad_chunk(pos, "wrong uncompressed size", start, end)
+            return
+        if crc and zlib.crc32(records) != crc:
+            self._bad_chunk(pos, "CRC mismatch", start, end)
+            return
+        try:
+            self._records(records, prefixed=True)
+        except LogReadError:
+            raise
+        except (_BadChunk, *_PARSE_ERRORS) as exc:
+            self._bad_chunk(pos, str(exc), start, end)
+            return
+        self.report.chunks_ok += 1
+        self.report.bytes_read += 9 + len(body)
+        self._times.extend((start, end))
+
+    def _bad_chunk(self, pos: int, why: str, start: int = 0, end: int = 0) -> None:
+        self.report.chunks_bad += 1
+        when = f" (t {start / 1e9:.3f}–{end / 1e9:.3f} s)" if end else ""
+        self.report.problem(f"chunk at offset {pos}{when} skipped: {why}")
+        if 0 < start <= end and end - start < 3600 * 10**9:
+            self._times.extend((start, end))
+
+    def _records(self, buf: bytes, *, prefixed: bool) -> None:
+        """Walk the records of one chunk; whole runs of fixed-size records at once.
+
+        All of the chunk's rows are staged and committed only if the chunk parses to its
+        end, so a damaged chunk contributes nothing.
+
+        :raises _BadChunk: a record runs past the chunk or does not parse.
+        """
+        if not prefixed:  # a top-level Message record: re-add its opcode and length
+            buf = bytes([OPCODE_MESSAGE]) + _U64.pack(len(buf)) + buf
+        staged: list[tuple[int, Any]] = []
+        pos, end = 0, len(buf)
+        window = 0  # 0: try the whole remaining chunk first
+        while pos < end:
+            if pos + 9 > end:
+                raise _BadChunk("record header cut")
+            opcode = buf[pos]
+            (length,) = _U64.unpack_from(buf, pos + 1)
+            rec_end = pos + 9 + length
+            if rec_end > end:
+                raise _BadChunk(f"record at {pos} runs past the chunk")
+            if opcode == OPCODE_MESSAGE:
+                if length < RECORD_PREFIX_SIZE - 9:
+                    raise _BadChunk(f"message record at {pos} too short")
+                (channel_id,) = _U16.unpack_from(buf, pos + 9)
+                kind = int(self._kind_lut[channel_id])
+                if kind in (_RX, _TX, _STATE):
+                    taken, window = self._run(buf, pos, kind, length, window, staged)
+                    if taken:
+                        pos += taken
+                        continue
+                    staged.append((_BAD, None))
+                elif kind == _EVENTS:
+                    self._event(buf, pos, rec_end, staged)
+                else:
+                    staged.append((_OTHER, channel_id))
+            elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
+                try:
+                    (self._schema if opcode == _OP_SCHEMA else self._channel)(
+                        buf[pos + 9 : rec_end]
+                    )
+                except LogReadError:
+                    raise
+                except _PARSE_ERRORS as exc:
+                    raise _BadChunk(f"damaged schema/channel record at {pos}") from exc
+            pos = rec_end
+        self._commit(staged)
+
+    def _event(self, buf: bytes, pos: int, rec_end: int, staged: list[tuple[int, Any]]) -> None:
+        (channel_id,) = _U16.unpack_from(buf, pos + 9)
+        (log_time,) = _U64.unpack_from(buf, pos + 15)
+        try:
+            entry = decode_log(buf[pos + RECORD_PREFIX_SIZE : rec_end])
+        except CdrError:
+            staged.append((_BAD, None))
+            return
+        staged.append((_EVENTS, (channel_id, Event(log_time, entry.level, entry.name, entry.msg))))
+
+    def _layout(self, kind: int, payload: bytes) -> tuple[FixedLayout, np.dtype[Any]] | None:
+        """The fixed layout of one message payload (cached by its variable sizes)."""
+        try:
+            if kind == _STATE:
+                frame_id, n, m = probe_cycle_state(payload)
+                key = (len(frame_id.encode()), n, m)
+                if key not in self._state_layouts:
+                    layout = cycle_state_layout(n, m, frame_id)
+                    self._state_layouts[key] = (layout, layout.record_dtype())
+                return self._state_layouts[key]
+            frame_id = probe_frame(payload)
+            flen = len(frame_id.encode())
+            if flen not in self._frame_layouts:
+                layout = frame_layout(frame_id)
+                self._frame_layouts[flen] = (layout, layout.record_dtype())
+            return self._frame_layouts[flen]
+        except CdrError:
+            return None
+
+    def _run(
+        self,
+        buf: bytes,
+        pos: int,
+        kind: int,
+        length: int,
+        window: int,
+        staged: list[tuple[int, Any]],
+    ) -> tuple[int, int]:
+        """Take the run of same-layout records of one kind starting at ``pos``.
+
+        A run of frames may mix ``/can/rx`` and ``/can/tx`` (files of other writers).
+
+        :return: (bytes taken, next window); 0 bytes when the first record does not fit.
+        """
+        (channel_id,) = _U16.unpack_from(buf, pos + 9)
+        found = self._last_layout.get(channel_id)
+        if found is None or found[0].record_size != 9 + length:
+            # probe the variable sizes; the constants check below validates every record
+            found = self._layout(kind, buf[pos + RECORD_PREFIX_SIZE : pos + 9 + length])
+            if found is None or found[0].record_size != 9 + length:
+                return 0, window
+            self._last_layout[channel_id] = found
+        layout, dtype = found
+        size = layout.record_size
+        available = (len(buf) - pos) // size
+        count = available if window == 0 else min(window, available)
+        matrix = np.frombuffer(buf, dtype=np.uint8, count=count * size, offset=pos)
+        matrix = matrix.reshape(count, size)
+        good = _leading(self._check(matrix, layout, channel_id))
+        mixed = False
+        if good < count and kind != _STATE:
+            # maybe /can/rx and /can/tx interleaved in one chunk (another writer's file)
+            ok = self._check(matrix, layout, None)
+            channels = matrix[:, 9].astype(np.uint16) | (matrix[:, 10].astype(np.uint16) << 8)
+            codes = self._kind_lut[channels]
+            ok &= (codes == _RX) | (codes == _TX)
+            good_mixed = _leading(ok)
+            if good_mixed > good:
+                good, mixed = good_mixed, True
+        if good == 0:
+            return 0, window
+        rows = np.frombuffer(buf, dtype=dtype, count=good, offset=pos)
+        staged.append((kind, (channel_id, layout, rows, mixed)))
+        next_window = (window * 2 if window else 0) if good == count else 64
+        return good * size, min(next_window, 1 << 16)
+
+    def _check(
+        self, matrix: np.ndarray[Any, Any], layout: FixedLayout, channel_id: int | None
+    ) -> np.ndarray[Any, Any]:
+        """Per record: do its constant bytes (opcode, length, channel unless None, the
+        layout's constants) hold the layout's values?"""
+        key = (id(layout), channel_id)
+        template = self._templates.get(key)
+        if template is None:
+            template = self._templates[key] = _template(layout, channel_id)
+        columns, expected = template
+        return np.asarray((matrix[:, columns] == expected).all(axis=1))
+
+    def _commit(self, staged: list[tuple[int, Any]]) -> None:
+        sinks = self._sinks
+        for kind, item in staged:
+            if kind == _BAD:
+                self.report.bad_messages += 1
+                continue
+            if kind == _OTHER:
+                self._count(item, 1)
+                continue
+            if kind == _EVENTS:
+                channel_id, event = item
+                sinks.events.append(event)
+                self._count(channel_id, 1)
+                continue
+            channel_id, layout, rows, mixed = item
+            if kind == _STATE:
+                if self._commit_states(layout, rows):
+                    self._count(channel_id, len(rows))
+            elif not mixed:
+                self._commit_frames(kind, channel_id, layout, rows)
+            else:
+                channels = rows["channel"]
+                for one in np.unique(channels):
+                    code = int(self._kind_lut[one])
+                    self._commit_frames(code, int(one), layout, rows[channels == one])
+
+    def _commit_frames(
+        self, kind: int, channel_id: int, layout: FixedLayout, rows: np.ndarray[Any, Any]
+    ) -> None:
+        sinks = self._sinks
+        if kind == _RX:
+            if sinks.rx is None:
+                sinks.rx = _Rows(FRAME_DTYPE, self._expected(_RX, FRAME_DTYPE.itemsize))
+            dst = sinks.rx.reserve(len(rows))
+        else:
+            if sinks.tx is None:
+                sinks.tx = _Rows(FRAME_DTYPE, self._expected(_TX, FRAME_DTYPE.itemsize))
+            dst = sinks.tx.reserve(len(rows))
+        # FRAME_DTYPE is the log time followed by the record's id..data bytes, verbatim
+        src = rows.view(np.uint8).reshape(len(rows), layout.record_size)
+        out = dst.view(np.uint8).reshape(len(rows), FRAME_DTYPE.itemsize)
+        out[:, :8] = src[:, _LOG_TIME : _LOG_TIME + 8]
+        start = RECORD_PREFIX_SIZE + layout.fields[_FRAME_ID_FIELD].offset
+        out[:, 8:] = src[:, start : start + _FRAME_BODY]
+        self._count(channel_id, len(rows))
+
+    def _expected(self, kind: int, itemsize: int) -> int:
+        """Rows of this kind to preallocate: the summary's count, 0 when unknown or when it
+        is more than the file could hold (a damaged summary must not allocate terabytes)."""
+        if self._stat_counts is None:
+            return 0
+        count = sum(
+            count
+            for channel_id, count in self._stat_counts.items()
+            if channel_id in self._channels and self._channels[channel_id].kind == kind
+        )
+        return count if count * itemsize <= 16 * self._size else 0
+
+    def _commit_states(self, layout: FixedLayout, rows: np.ndarray[Any, Any]) -> bool:
+        shape = (int(rows.dtype["p"].shape[0]), int(rows.dtype["q"].shape[0]))
+        sinks = self._sinks
+        if sinks.states is None:
+            sinks.state_shape = shape
+            dtype = state_dtype(*shape)
+            sinks.states = _Rows(dtype, self._expected(_STATE, dtype.itemsize))
+        elif shape != sinks.state_shape:
+            self.report.bad_messages += len(rows)
+            self.report.problem(
+                f"{len(rows)} states with n, m = {shape} unlike the first {sinks.state_shape}"
+            )
+            return False
+        # assignment between structured arrays goes by field position
+        sinks.states.reserve(len(rows))[...] = rows[_STATE_SOURCE_FIELDS]
+        return True
+
+    def _count(self, channel_id: int, k: int) -> None:
+        self._counts[channel_id] = self._counts.get(channel_id, 0) + k
+
+    # ------------------------------------------------------------------ result
+
+    def _finish(self) -> LogData:
+        sinks, report = self._sinks, self.report
+        n, m = sinks.state_shape or (0, 0)
+        states = sinks.states.result() if sinks.states else np.empty(0, state_dtype(n, m))
+        frames_rx = sinks.rx.result() if sinks.rx else np.empty(0, FRAME_DTYPE)
+        frames_tx = sinks.tx.result() if sinks.tx else np.empty(0, FRAME_DTYPE)
+        sinks.states = sinks.rx = sinks.tx = None
+        for channel_id, count in sorted(self._counts.items()):
+            topic = (
+                self._channels[channel_id].topic
+                if channel_id in self._channels
+                else (f"channel {channel_id}")
+            )
+            report.messages[topic] = report.messages.get(topic, 0) + count
+        if self._stat_counts is not None:
+            for channel_id, count in sorted(self._stat_counts.items()):
+                channel = self._channels.get(channel_id)
+                if channel is not None:
+                    report.expected_messages[channel.topic] = count
+        self._durations(states, frames_rx, frames_tx)
+        return LogData(
+            states=states,
+            frames_rx=frames_rx,
+            frames_tx=frames_tx,
+            events=sinks.events,
+            metadata=self._metadata,
+            report=report,
+            path=self._name,
+        )
+
+    def _durations(
+        self,
+        states: np.ndarray[Any, Any],
+        frames_rx: np.ndarray[Any, Any],
+        frames_tx: np.ndarray[Any, Any],
+    ) -> None:
+        report = self.report
+        stamps = states["stamp_ns"]
+        period = 0.0
+        if len(stamps) >= 2:
+            period = float(np.median(np.diff(stamps[: min(len(stamps), 10000)]))) / 1e9
+            period = max(period, 0.0)
+            expected = report.expected_messages.get(schemas.TOPIC_STATE)
+            report.recovered_s = len(stamps) * period
+            if expected:
+                report.total_s = expected * period
+                return
+        elif len(frames_rx) + len(frames_tx):
+            times = np.concatenate([frames_rx["t_ns"], frames_tx["t_ns"]])
+            report.recovered_s = float(times.max() - times.min()) / 1e9
+        if self._times:
+            report.total_s = (max(self._times) - min(self._times)) / 1e9 + period
+        if report.truncated:
+            report.total_s = 0.0  # the end is unknown
+
+
+class _BadChunk(Exception):
+    """A chunk's records do not parse."""
+
+
+class _CodecMissing(Exception):
+    """The chunk's codec is not installed."""
+
+
+def _leading(ok: np.ndarray[Any, Any]) -> int:
+    """Number of leading True values."""
+    return len(ok) if bool(ok.all()) else int(np.argmin(ok))
+
+
+def _template(layout: FixedLayout, channel_id: int | None) -> tuple[Any, Any]:
+    """(byte columns, expected bytes) of the constant part of a layout's records."""
+    head = bytes([OPCODE_MESSAGE]) + _U64.pack(layout.record_size - 9)
+    columns = list(range(9))
+    values = list(head)
+    if channel_id is not None:
+        columns += [9, 10]
+        values += list(_U16.pack(channel_id))
+    for offset, _dtype, value in layout.constants:
+        start = RECORD_PREFIX_SIZE + offset
+        columns += range(start, start + 4)
+        values += list(_U32.pack(value))
+    return np.array(columns, dtype=np.intp), np.array(values, dtype=np.uint8)
+
+
+def _decompress(compression: str, data: memoryview, size: int) -> bytes:
+    if compression == "":
+        return data.tobytes()
+    if compression == "lz4":
+        if _lz4 is None:
+            raise _CodecMissing(compression)
+        return bytes(_lz4.decompress(data))
+    if compression == "zstd":
+        if _zstd is None:
+            raise _CodecMissing(compression)
+        return bytes(_zstd.ZstdDecompressor().decompress(data, max_output_size=size))
+    raise ValueError(f"unknown compression {compression!r}")
+
+
+def _string(data: bytes | memoryview, pos: int) -> tuple[str, int]:
+    (length,) = _U32.unpack_from(data, pos)
+    raw = data[pos + 4 : pos + 4 + length]
+    if len(raw) != length:
+        raise ValueError("string runs past its record")
+    return bytes(raw).decode("utf-8"), pos + 4 + length
+
+
+def _string_map(data: bytes | memoryview, pos: int) -> dict[str, str]:
+    (length,) = _U32.unpack_from(data, pos)
+    pos += 4
+    end = pos + length
+    if end > len(data):
+        raise ValueError("map runs past its record")
+    out: dict[str, str] = {}
+    while pos < end:
+        key, pos = _string(data, pos)
+        value, pos = _string(data, pos)
+        out[key] = value
+    return out
