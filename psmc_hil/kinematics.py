@@ -13,6 +13,9 @@ end-effector position p; the joint-torque limit of eq. 30 needs τ = Jᵀ f):
   (0 at a singularity of either kind, 1 when J is isotropic). Both rows and both columns of J
   have the same unit (m/rad), so the ratio is unit-consistent.
 
+``FiveBar.forward_jacobian_and_rate(q)`` adds the velocity-product term J̇q̇ for the plant's
+dynamics (:mod:`virtual_bus.plant`); the loop does not need it.
+
 A pose whose measure is at or below the ``singular_threshold`` given at construction raises
 :class:`~psmc_hil.errors.SingularPoseError` from ``jacobian``, ``forward_and_jacobian`` and
 ``inverse``; a pose where the mechanism cannot close raises
