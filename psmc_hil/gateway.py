@@ -207,10 +207,10 @@ def _realtime_clock(config: Config) -> RealTimeClock:
     )
 
 
-def _realtime_virtual_rig(config: Config) -> _Rig:
+def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
     from psmc_hil.virtual_rig import RealtimeRig
 
-    processes = RealtimeRig(config.source_path, [j.node_id for j in config.joints])
+    processes = RealtimeRig(config.resolved_yaml(), [j.node_id for j in config.joints], start)
     try:
         processes.start_broker()
         bus = can.Bus(interface="virtual_bus", channel=processes.socket)
@@ -276,11 +276,12 @@ def run_gateway(config: Config, options: RunOptions) -> int:
     trajectory = build_trajectory(config)
     law = build_law(config)
     lockstep = config.is_virtual and not options.realtime
+    first = trajectory.position(config.scenario.t0)
+    start = (first[0], first[1])
     if lockstep:
-        start = trajectory.position(config.scenario.t0)
-        rig = _lockstep_rig(config, (start[0], start[1]))
+        rig = _lockstep_rig(config, start)
     elif config.is_virtual:
-        rig = _realtime_virtual_rig(config)
+        rig = _realtime_virtual_rig(config, start)
     else:
         rig = _hardware_rig(config)
     clock = rig.clock

@@ -16,13 +16,13 @@ trip ends the loop and the caller performs the safe stop.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
 import can
 
+from drivers.cia402.drive import Health, HealthStatus
 from psmc_hil.clock import Clock
 from psmc_hil.control import Psmc, PsmcState
 from psmc_hil.errors import KinematicsError, NonFiniteInputError
@@ -64,6 +64,9 @@ class Logger(Protocol):
 
     def event(self, level: int, name: str, text: str, t_ns: int) -> None: ...
 
+    @property
+    def failed(self) -> bool: ...
+
 
 class Drives(Protocol):
     """The host side of the drives (``drivers.cia402.group.DriveGroup``)."""
@@ -98,7 +101,7 @@ class Drives(Protocol):
 
     def write_torques(self, tau: Sequence[float], t_ns: int) -> None: ...
 
-    def health(self, t_ns: int) -> object: ...
+    def health(self, t_ns: int) -> Health: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,7 +113,8 @@ class LoopSettings:
     :param t0: experiment time of the first cycle, s (the trajectory's time axis).
     :param cycles: number of cycles to run.
     :param produce_sync: the gateway sends SYNC itself (``loop.sync: gateway``).
-    :param t_start_ns: clock time of the first cycle (a period boundary), ns.
+    :param t_start_ns: clock time of the first cycle (a period boundary), ns; if the clock is
+        already past it when the loop starts, the next period boundary.
     :param stamp_offset_ns: added to clock time for log stamps (epoch offset in real time).
     """
 
@@ -235,12 +239,19 @@ class ControlLoop:
         timing = self.timing
         state: PsmcState = law.reset()
         need_reset = True
-        q_prev: tuple[float, ...] | None = None
+        m = len(names)
+        q_last = [0.0] * m  # each joint's last fresh angle
+        k_last = [-1] * m  # ... and its cycle; -1: never reported
+        gap = [1] * m
+        check = [False] * m
         p_prev: tuple[float, ...] | None = None
         p_d_prev = self._traj.position(s.t0 - T)
-        k_prev = -1
+        k_prev = k_prev_d = -1
         zero_tau = (0.0,) * len(names)
         t_start = s.t_start_ns
+        now = clock.now_ns()
+        if now >= t_start:  # set-up ran past the planned start: begin at the next boundary
+            t_start = (now // period + 1) * period
         k = 0
         trip: Trip | None = None
         interrupted = False
@@ -284,39 +295,53 @@ class ControlLoop:
             if not drives.feedback_complete:
                 flags |= CycleFlag.FEEDBACK_MISSING
             health = drives.health(t_fb)
-            if health.status.name == "STOP":  # type: ignore[attr-defined]
-                trip = Trip(health.reason, t_fb, health.detail)  # type: ignore[attr-defined]
+            if health.status is HealthStatus.STOP:
+                trip = Trip(health.reason, t_fb, health.detail)
                 break
-            enabled = health.status.name == "OK"  # type: ignore[attr-defined]
+            enabled = health.status is HealthStatus.OK
             q = tuple(drives.q)
-            if q_prev is not None:
-                trip = wd.encoder(q, q_prev, names, t_fb)
-                if trip is not None:
-                    break
-            elif not all(math.isfinite(x) for x in q):
-                trip = Trip("non_finite", t_fb, f"joint angles {q}")
-                break
-            try:
-                p, J = self._kin.forward_and_jacobian(q)
-                conditioning = self._kin.singularity(q)
-            except KinematicsError as exc:
-                trip = Trip("workspace", t_fb, str(exc))
-                break
-            trip = wd.singularity(conditioning, t_fb)
+            fresh = drives.fresh
+            for i in range(m):
+                # A joint's step is checked against its previous fresh angle, if it had one.
+                check[i] = fresh[i] and k_last[i] >= 0
+                gap[i] = k - k_last[i]
+            trip = wd.encoder(q, q_last, gap, check, names, t_fb)
             if trip is not None:
                 break
+            for i in range(m):
+                if fresh[i]:
+                    q_last[i] = q[i]
+                    k_last[i] = k
+            # Before every joint has reported once there is no measured pose to control.
+            pose_known = min(k_last) >= 0
+            p: tuple[float, ...]
+            if pose_known:
+                try:
+                    p, J = self._kin.forward_and_jacobian(q)
+                    conditioning = self._kin.singularity(q)
+                except NonFiniteInputError as exc:
+                    trip = Trip("non_finite", t_fb, str(exc))
+                    break
+                except KinematicsError as exc:
+                    trip = Trip("workspace", t_fb, str(exc))
+                    break
+                trip = wd.singularity(conditioning, t_fb)
+                if trip is not None:
+                    break
+            else:
+                p = p_prev if p_prev is not None else (0.0,) * len(p_d_prev)
             # v and v_d by the time difference of p and p_d, as in the paper (Sec. IV); over the
             # real gap when cycles were skipped.
-            dt = (k - k_prev) * T
             v = (
-                tuple((a - b) / dt for a, b in zip(p, p_prev, strict=True))
-                if p_prev is not None
+                tuple((a - b) / ((k - k_prev) * T) for a, b in zip(p, p_prev, strict=True))
+                if p_prev is not None and pose_known
                 else (0.0,) * len(p)
             )
             t_exp = s.t0 + k * T
             p_d = self._traj.position(t_exp)
-            v_d = tuple((a - b) / dt for a, b in zip(p_d, p_d_prev, strict=True))
-            if enabled:
+            dt_d = (k - k_prev_d) * T
+            v_d = tuple((a - b) / dt_d for a, b in zip(p_d, p_d_prev, strict=True))
+            if enabled and pose_known:
                 if need_reset:
                     state = law.reset()
                     need_reset = False
@@ -363,10 +388,14 @@ class ControlLoop:
             rec.feedback_ns = t_fb - t_k
             rec.flags = flags
             self._log.state(rec, t_k + s.stamp_offset_ns)
-            q_prev = q
-            p_prev = p
+            if self._log.failed:
+                trip = Trip("log_failed", t_done, "the MCAP writer failed (disk full?)")
+                break
+            if pose_known:
+                p_prev = p
+                k_prev = k
             p_d_prev = p_d
-            k_prev = k
+            k_prev_d = k
             trip = wd.overrun(missed, t_done)
             if trip is not None:
                 break

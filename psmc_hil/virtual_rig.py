@@ -32,14 +32,18 @@ class RigStartError(HilError, RuntimeError):
 class RealtimeRig:
     """Broker + simulated drives as child processes, for one run (a context manager).
 
-    :param config_path: the gateway's configuration file (the drives process reads its rig).
+    :param resolved_yaml: the gateway's resolved configuration (every default and override
+        filled in); the drives process builds its rig from it.
     :param node_ids: the drives to wait for.
+    :param start: where the plant's tool starts, m (the trajectory's first point).
     """
 
-    def __init__(self, config_path: Path, node_ids: list[int]) -> None:
-        self._config = config_path
+    def __init__(self, resolved_yaml: str, node_ids: list[int], start: tuple[float, float]) -> None:
         self._nodes = node_ids
+        self._start = start
         self._dir = tempfile.mkdtemp(prefix="psmc-hil-")
+        self._config = Path(self._dir) / "config.yaml"
+        self._config.write_text(resolved_yaml, encoding="utf-8")
         #: the broker's Unix socket: the python-can channel of the gateway's bus.
         self.socket = os.path.join(self._dir, "bus.sock")
         self._procs: list[subprocess.Popen[bytes]] = []
@@ -66,8 +70,15 @@ class RealtimeRig:
         return proc
 
     def _fail(self, proc: subprocess.Popen[bytes], what: str) -> RigStartError:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            _, err_bytes = proc.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err_bytes = proc.communicate()
         self.stop()
-        err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+        err = err_bytes.decode(errors="replace").strip() if err_bytes else ""
         last = err.splitlines()[-1] if err else f"exit code {proc.returncode}"
         return RigStartError(f"{what} did not start: {last}")
 
@@ -88,7 +99,16 @@ class RealtimeRig:
 
         :raises RigStartError: the drives process exited or a drive stayed silent.
         """
-        drives = self._spawn("drives", "--config", str(self._config), "--socket", self.socket)
+        drives = self._spawn(
+            "drives",
+            "--config",
+            str(self._config),
+            "--socket",
+            self.socket,
+            "--start",
+            repr(self._start[0]),
+            repr(self._start[1]),
+        )
         waiting = {_NMT_BOOTUP_BASE + n for n in self._nodes}
         deadline = time.monotonic() + _START_TIMEOUT_S
         while waiting:
@@ -112,7 +132,7 @@ class RealtimeRig:
             if proc.stderr:
                 proc.stderr.close()
         self._procs.clear()
-        for name in ("bus.sock",):
+        for name in ("bus.sock", "config.yaml"):
             path = os.path.join(self._dir, name)
             if os.path.exists(path):
                 os.unlink(path)

@@ -67,19 +67,34 @@ class Watchdogs:
         return None
 
     def encoder(
-        self, q: Sequence[float], q_prev: Sequence[float], names: Sequence[str], t_ns: int
+        self,
+        q: Sequence[float],
+        q_last: Sequence[float],
+        gap: Sequence[int],
+        fresh: Sequence[bool],
+        names: Sequence[str],
+        t_ns: int,
     ) -> Trip | None:
-        """An encoder jump no motor can make in one period, or a non-finite angle."""
-        for i, (now, before) in enumerate(zip(q, q_prev, strict=True)):
+        """An encoder jump no motor can make, or a non-finite angle, in a fresh sample.
+
+        :param q: this cycle's angles, rad.
+        :param q_last: each joint's previous fresh angle, rad.
+        :param gap: cycles since that previous fresh angle (≥ 1).
+        :param fresh: which joints reported this cycle (only those are checked).
+        """
+        for i, now in enumerate(q):
+            if not fresh[i]:
+                continue
             if not math.isfinite(now):
                 return Trip("non_finite", t_ns, f"joint {names[i]}: angle is {now}")
-            step = abs(now - before)
-            if step > self._limits.max_joint_step[i]:
+            step = abs(now - q_last[i])
+            limit = self._limits.max_joint_step[i] * gap[i]
+            if step > limit:
                 return Trip(
                     "encoder_jump",
                     t_ns,
-                    f"joint {names[i]}: {step:.4g} rad in one period "
-                    f"(limit {self._limits.max_joint_step[i]:.4g} rad)",
+                    f"joint {names[i]}: {step:.4g} rad in {gap[i]} period(s) "
+                    f"(limit {limit:.4g} rad)",
                 )
         return None
 
