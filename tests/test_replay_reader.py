@@ -54,7 +54,10 @@ def _frame(k: int) -> can.Message:
 
 
 def _write(path: Path, cycles: int = CYCLES, **kwargs: object) -> None:
-    meta = {"psmc_hil.run": {"version": "0.1.0"}, "psmc_hil.drives": {"node1.sign": "-1"}}
+    meta = {
+        "psmc_hil.run": {"version": "0.1.0", "duration": repr(cycles / 1000)},
+        "psmc_hil.drives": {"node1.sign": "-1"},
+    }
     with McapLogger(str(path), n=2, m=2, channel_name="vcan0", metadata=meta, **kwargs) as log:  # type: ignore[arg-type]
         log.event(LogLevel.INFO, "loop", "bring-up done", 0)
         for k in range(cycles):
@@ -175,7 +178,10 @@ def test_truncated_file_gives_every_complete_chunk(log_file: Path, tmp_path: Pat
             assert np.array_equal(data.states, full.states[:want_states])
         assert data.report.truncated and data.report.chunks_bad == 0
         if want_states:
-            assert data.report.describe().startswith(f"recovered {want_states / 1000:.1f} s")
+            share = round(100 * want_states / CYCLES)
+            assert data.report.describe().startswith(
+                f"recovered {want_states / 1000:.1f} s of 1.2 s planned ({share:.0f} %)"
+            )
 
 
 def _corrupt(raw: bytes, offset: int) -> bytes:

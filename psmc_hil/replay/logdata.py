@@ -112,6 +112,8 @@ class ReadReport:
     recovered_s: float = 0.0
     #: seconds the run lasted as far as the file tells (summary, chunk headers).
     total_s: float = 0.0
+    #: total_s is the planned duration of a truncated run (``psmc_hil.run`` ``duration``).
+    total_is_planned: bool = False
 
     @property
     def complete(self) -> bool:
@@ -127,7 +129,8 @@ class ReadReport:
         """One line, e.g. ``recovered 8.6 s of 9.0 s (95 %), 1 bad chunk skipped``."""
         if self.total_s > 0:
             share = 100.0 * min(self.recovered_s / self.total_s, 1.0)
-            head = f"of {self.total_s:.1f} s ({share:.0f} %)"
+            planned = " planned" if self.total_is_planned else ""
+            head = f"of {self.total_s:.1f} s{planned} ({share:.0f} %)"
         else:
             head = ""
         verb = "read" if self.complete else "recovered"

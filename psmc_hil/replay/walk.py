@@ -684,7 +684,9 @@ class LogWalker:
         if self._times:
             report.total_s = (max(self._times) - min(self._times)) / 1e9 + period
         if report.truncated:
-            report.total_s = 0.0  # the end is unknown
+            # the end is unknown; the run's planned duration is the best guess there is
+            report.total_s = _planned_duration(self._metadata)
+            report.total_is_planned = report.total_s > 0
 
 
 class _BadChunk(Exception):
@@ -693,6 +695,15 @@ class _BadChunk(Exception):
 
 class _CodecMissing(Exception):
     """The chunk's codec is not installed."""
+
+
+def _planned_duration(metadata: dict[str, dict[str, str]]) -> float:
+    """``duration`` of the ``psmc_hil.run`` metadata, s (0 when absent or not a number)."""
+    try:
+        value = float(metadata.get(schemas.METADATA_RUN, {}).get("duration", "0"))
+    except ValueError:
+        return 0.0
+    return value if 0.0 < value < float("inf") else 0.0
 
 
 def _leading(ok: np.ndarray[Any, Any]) -> int:
