@@ -31,7 +31,7 @@ from psmc_hil.replay.analysis import (
 )
 from psmc_hil.replay.reader import FRAME_DTYPE, LogData, read_log
 from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants, joint_order
-from psmc_hil.replay.verify import VerifyError, verify
+from psmc_hil.replay.verify import Deviation, VerifyError, verify
 
 E = Expected()
 
@@ -306,6 +306,14 @@ def test_verify_finds_a_changed_output(tmp_path: Path) -> None:
     assert result.deviations["f"].cycle == 650
     assert result.deviations["tau"].max_abs == 0.0
     assert "DEVIATES" in result.describe()
+
+
+def test_verify_counts_a_nan_output_as_a_deviation(law_log: LogData) -> None:
+    states = law_log.states.copy()
+    states["kappa"][700] = np.nan
+    result = verify(dataclasses.replace(law_log, states=states))
+    assert result.deviations["kappa"] == Deviation(math.inf, 700)
+    assert not result.ok
 
 
 def test_verify_detects_an_unflagged_reset(law_log: LogData) -> None:

@@ -61,6 +61,8 @@ CONFIG_RECORD = "psmc_hil.config"
 #: Default bit rate when the configuration does not say [bit/s].
 DEFAULT_BITRATE = 1_000_000
 _CONTACT_KINDS = ("wall", "force")
+#: Slack on time comparisons [s]: the logged t = t0 + kT carries rounding of ~1e-15 s.
+_EPS = 1e-9
 _EVENT_LEVELS = {10: "debug", 20: "info", 30: "warn", 40: "error", 50: "fatal"}
 
 
@@ -416,7 +418,7 @@ def _recovery(
 ) -> _Window:
     kind, start, end, source = event
     horizon = events[index + 1][1] if index + 1 < len(events) else math.inf
-    span = np.flatnonzero((t >= end) & (t < horizon))
+    span = np.flatnonzero((t >= end - _EPS) & (t < horizon - _EPS))
     nan = math.nan
     if span.size == 0:
         return _Window(AbnormalEvent(kind, start, end, source, nan, nan, nan, None, nan), end)
@@ -456,7 +458,7 @@ def _normal_mask(
 ) -> npt.NDArray[np.bool_]:
     normal = (flags & (CycleFlag.DRIVES_NOT_ENABLED | CycleFlag.SAFE_STOP)) == 0
     for (_, start, _, _), window in zip(events, windows, strict=True):
-        normal &= ~((t >= start) & (t <= window.until))
+        normal &= ~((t >= start - _EPS) & (t <= window.until + _EPS))
     return normal
 
 
@@ -504,7 +506,7 @@ def _rest(
     if t.size == 0:
         return None
     start = max(float(t[-1]) - window, trajectory_end(config))
-    mask = t >= start
+    mask = t >= start - _EPS
     if start >= float(t[-1]) or not np.any(mask):
         return None
     return RestError(

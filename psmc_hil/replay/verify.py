@@ -172,34 +172,34 @@ def verify(
     p = np.asarray(s["p"], dtype=np.float64)
     built = rebuilt or rebuild(log.metadata, p.shape[1] if p.ndim == 2 else 1)
     law = built.law
-    columns = {
-        name: np.asarray(s[name], dtype=np.float64) for name in ("q", "p", "v", "p_d", "v_d")
-    }
-    logged = {name: np.asarray(s[name], dtype=np.float64) for name in OUTPUTS}
-    flags = np.asarray(s["flags"], dtype=np.int64)
-    cycles = np.asarray(s["cycle"], dtype=np.int64)
+    # Plain lists of floats: the law runs on Python floats, and indexing lists is cheap.
+    columns = {name: _rows(s[name]) for name in ("q", "p", "v", "p_d", "v_d")}
+    logged = {name: _rows(s[name]) for name in OUTPUTS}
+    flags = np.asarray(s["flags"], dtype=np.int64).tolist()
+    cycles = np.asarray(s["cycle"], dtype=np.int64).tolist()
     worst = {name: Deviation(0.0, None) for name in OUTPUTS}
     checked = skipped = resets = extra = 0
     need_reset = True
-    for k in range(flags.size):
+    total = len(flags)
+    for k in range(total):
         if progress is not None and k % _PROGRESS_EVERY == 0:
-            progress(k, flags.size)
+            progress(k, total)
         if _law_idle(k, flags, logged):
             skipped += 1
             need_reset = True
             continue
-        inputs = [_row(columns[name], k) for name in ("p", "v", "p_d", "v_d")]
-        jac = built.jacobian(_row(columns["q"], k))
+        p_k, v_k, p_d_k, v_d_k = (columns[name][k] for name in ("p", "v", "p_d", "v_d"))
+        jac = built.jacobian(columns["q"][k])
         if need_reset or k == 0:
-            out = law.step(law.reset(), *inputs, jac)
+            out = law.step(law.reset(), p_k, v_k, p_d_k, v_d_k, jac)
             resets += 1
             deviation = _deviations(out, logged, k)
         else:
-            state = PsmcState(a=_row(logged["a"], k - 1), da=_row(logged["da"], k - 1))
-            out = law.step(state, *inputs, jac)
+            state = PsmcState(a=logged["a"][k - 1], da=logged["da"][k - 1])
+            out = law.step(state, p_k, v_k, p_d_k, v_d_k, jac)
             deviation = _deviations(out, logged, k)
             if max(deviation.values()) > tolerance:
-                again = _deviations(law.step(law.reset(), *inputs, jac), logged, k)
+                again = _deviations(law.step(law.reset(), p_k, v_k, p_d_k, v_d_k, jac), logged, k)
                 if max(again.values()) <= tolerance:
                     deviation = again
                     resets += 1
@@ -207,41 +207,47 @@ def verify(
         need_reset = False
         checked += 1
         for name, value in deviation.items():
-            if value > worst[name].max_abs or math.isnan(value):
+            if value > worst[name].max_abs:
                 worst[name] = Deviation(value, int(cycles[k]))
     return VerifyResult(checked, skipped, resets, extra, worst, tolerance)
 
 
-def _row(column: np.ndarray, k: int) -> tuple[float, ...]:
-    return tuple(column[k].tolist()) if column.ndim == 2 else (float(column[k]),)
+def _rows(column: Any) -> list[tuple[float, ...]]:
+    """One tuple of floats per cycle (a scalar field gives 1-tuples)."""
+    array = np.asarray(column, dtype=np.float64)
+    return [tuple(row) for row in array.reshape(array.shape[0], -1).tolist()]
 
 
-def _law_idle(k: int, flags: np.ndarray, logged: dict[str, np.ndarray]) -> bool:
+def _law_idle(k: int, flags: list[int], logged: dict[str, list[tuple[float, ...]]]) -> bool:
     """The loop's "drives not enabled" branch: zero outputs, κ = 1, state held."""
     if not flags[k] & CycleFlag.DRIVES_NOT_ENABLED:
         return False
-    zero = all(not np.any(logged[name][k]) for name in ("f_star", "f", "tau_star", "tau"))
-    if not zero or logged["kappa"][k] != 1.0:
+    zero = all(not any(logged[name][k]) for name in ("f_star", "f", "tau_star", "tau"))
+    if not zero or logged["kappa"][k] != (1.0,):
         return False
     if k == 0:
-        return not np.any(logged["a"][0]) and not np.any(logged["da"][0])
-    return bool(
-        np.array_equal(logged["a"][k], logged["a"][k - 1])
-        and np.array_equal(logged["da"][k], logged["da"][k - 1])
-    )
+        return not any(logged["a"][0]) and not any(logged["da"][0])
+    return logged["a"][k] == logged["a"][k - 1] and logged["da"][k] == logged["da"][k - 1]
 
 
-def _deviations(out: Any, logged: dict[str, np.ndarray], k: int) -> dict[str, float]:
-    values: dict[str, Sequence[float] | float] = {
+def _deviations(out: Any, logged: dict[str, list[tuple[float, ...]]], k: int) -> dict[str, float]:
+    """max |recomputed − logged| per output at cycle k; inf where either side is NaN."""
+    values: dict[str, Sequence[float]] = {
         "f_star": out.f_star,
         "f": out.f,
-        "kappa": out.kappa,
+        "kappa": (out.kappa,),
         "tau_star": out.tau_star,
         "tau": out.tau,
         "a": out.state.a,
         "da": out.state.da,
     }
-    return {
-        name: float(np.max(np.abs(np.asarray(values[name], dtype=np.float64) - logged[name][k])))
-        for name in OUTPUTS
-    }
+    result = {}
+    for name in OUTPUTS:
+        worst = 0.0
+        for mine, theirs in zip(values[name], logged[name][k], strict=True):
+            d = abs(mine - theirs)
+            if d != d:
+                d = math.inf
+            worst = max(worst, d)
+        result[name] = worst
+    return result
