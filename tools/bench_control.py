@@ -14,7 +14,8 @@ repeated batches, ``time.perf_counter_ns``):
 
 and each PSMC figure's ratio to the baseline.
 
-Run: ``/tmp/venv/bin/python tools/bench_control.py [--batches 41] [--cycles 1000]``.
+Run: ``/tmp/venv/bin/python tools/bench_control.py [--batches 401] [--cycles 200]``. Batches
+are kept short so that most of them run without being preempted on a shared machine.
 """
 
 from __future__ import annotations
@@ -108,8 +109,8 @@ def saturated_fraction(inputs: list[Inputs]) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batches", type=int, default=41, help="timed batches (median taken)")
-    parser.add_argument("--cycles", type=int, default=1000, help="steps per batch")
+    parser.add_argument("--batches", type=int, default=401, help="timed batches (median taken)")
+    parser.add_argument("--cycles", type=int, default=200, help="steps per batch")
     args = parser.parse_args()
 
     tracking = make_inputs(args.cycles, error=1e-4)
