@@ -68,8 +68,12 @@ def test_record_round_trip_and_validation() -> None:
     back = decode_record(record, allow_error=False)
     assert back.equals(msg, timestamp_delta=None)
     assert back.timestamp == pytest.approx(1_700_000_000.123456789)
-    remote = decode_record(encode_record(can.Message(arbitration_id=5, is_extended_id=False,
-                                                     is_remote_frame=True, dlc=3), 0), False)
+    remote = decode_record(
+        encode_record(
+            can.Message(arbitration_id=5, is_extended_id=False, is_remote_frame=True, dlc=3), 0
+        ),
+        False,
+    )
     assert remote.is_remote_frame and remote.dlc == 3 and remote.data == bytearray()
     bad = bytearray(record)
     bad[0:2] = b"XX"
@@ -83,8 +87,10 @@ def test_record_round_trip_and_validation() -> None:
     std_big[4:8] = (0x800).to_bytes(4, "little")
     with pytest.raises(WireError, match="range"):
         decode_record(bytes(std_big), False)
-    err = encode_record(can.Message(arbitration_id=0x40, is_extended_id=False,
-                                    is_error_frame=True, data=bytes(8)), 0)
+    err = encode_record(
+        can.Message(arbitration_id=0x40, is_extended_id=False, is_error_frame=True, data=bytes(8)),
+        0,
+    )
     with pytest.raises(WireError, match="flags"):
         decode_record(err, allow_error=False)
     assert decode_record(err, allow_error=True).is_error_frame
@@ -97,8 +103,10 @@ def test_socket_is_owner_only(broker: Broker, sock_path: Path) -> None:
 
 
 def test_two_clients_exchange_frames(broker: Broker, sock_path: Path) -> None:
-    with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
-            can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
+    with (
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as a,
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as b,
+    ):
         assert "broker" in a.channel_info
         assert wait_for(lambda: broker.client_count == 2)
         before = time.time()
@@ -114,17 +122,19 @@ def test_two_clients_exchange_frames(broker: Broker, sock_path: Path) -> None:
         assert a.recv(timeout=0.02) is None  # nothing echoed back to the sender
 
 
-def test_garbage_client_is_dropped_others_continue(broker: Broker, sock_path: Path,
-                                                   caplog: pytest.LogCaptureFixture) -> None:
-    with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
-            can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
-        for garbage in (b"GARBAGE!" * 4,
-                        bytes(encode_record(std(1), 0))[:8] + b"\x09" + bytes(19)):
+def test_garbage_client_is_dropped_others_continue(
+    broker: Broker, sock_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    with (
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as a,
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as b,
+    ):
+        for garbage in (b"GARBAGE!" * 4, bytes(encode_record(std(1), 0))[:8] + b"\x09" + bytes(19)):
             rogue = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             rogue.connect(str(sock_path))
             rogue.settimeout(5.0)
             rogue.sendall(garbage)
-            assert rogue.recv(100) == b""      # the broker hung up on it
+            assert rogue.recv(100) == b""  # the broker hung up on it
             rogue.close()
         assert "garbage" in caplog.text
         assert wait_for(lambda: broker.client_count == 2)
@@ -141,7 +151,7 @@ def test_refuses_non_socket_and_live_socket_removes_stale(tmp_path: Path) -> Non
     stale = tmp_path / "stale.sock"
     dead = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     dead.bind(str(stale))
-    dead.close()                              # leaves the file behind, nobody listening
+    dead.close()  # leaves the file behind, nobody listening
     broker, medium = start_broker(stale)
     try:
         with pytest.raises(VirtualBusInitializationError, match="already"):
@@ -170,8 +180,10 @@ def test_faults_apply_to_broker_traffic(sock_path: Path) -> None:
     drop = DropFault(IdSelector(frozenset({0x181}), None), 1.0, Window())
     broker, medium = start_broker(sock_path, faults=(drop,))
     try:
-        with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
-                can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
+        with (
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as a,
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as b,
+        ):
             assert wait_for(lambda: broker.client_count == 2)
             a.send(std(0x181))
             a.send(std(0x182))
@@ -184,8 +196,10 @@ def test_faults_apply_to_broker_traffic(sock_path: Path) -> None:
 
 
 def test_busport_device_behind_the_broker(broker: Broker, sock_path: Path) -> None:
-    with can.Bus(interface="virtual_bus", channel=str(sock_path)) as dev_bus, \
-            can.Bus(interface="virtual_bus", channel=str(sock_path)) as host:
+    with (
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as dev_bus,
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as host,
+    ):
         assert wait_for(lambda: broker.client_count == 2)
         port = BusPort(dev_bus, name="echo")
         port.on_frame = lambda msg: port.send(std(msg.arbitration_id - 0x80, bytes(msg.data)))
@@ -204,14 +218,27 @@ def test_busport_device_behind_the_broker(broker: Broker, sock_path: Path) -> No
 def test_cli_serves_and_stops_cleanly_on_sigterm(sock_path: Path, tmp_path: Path) -> None:
     faults = tmp_path / "faults.yaml"
     faults.write_text("bus_faults:\n  - {kind: drop, ids: [0x181]}\n")
-    proc = subprocess.Popen([sys.executable, "-m", "virtual_bus", "serve", "--socket",
-                             str(sock_path), "--faults", str(faults)],
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "virtual_bus",
+            "serve",
+            "--socket",
+            str(sock_path),
+            "--faults",
+            str(faults),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert wait_for(sock_path.exists, timeout=20.0)
-        with can.Bus(interface="virtual_bus", channel=str(sock_path)) as a, \
-                can.Bus(interface="virtual_bus", channel=str(sock_path)) as b:
-            b.send(std(0x7FF))                # b was accepted after a: once a hears b,
+        with (
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as a,
+            can.Bus(interface="virtual_bus", channel=str(sock_path)) as b,
+        ):
+            b.send(std(0x7FF))  # b was accepted after a: once a hears b,
             assert a.recv(timeout=5.0) is not None  # both are attached
             a.send(std(0x181))
             a.send(std(0x100))
@@ -229,9 +256,21 @@ def test_cli_serves_and_stops_cleanly_on_sigterm(sock_path: Path, tmp_path: Path
 def test_cli_bad_fault_file_exits_2(sock_path: Path, tmp_path: Path) -> None:
     faults = tmp_path / "faults.yaml"
     faults.write_text("- {kind: drop, probability: 2}\n")
-    proc = subprocess.run([sys.executable, "-m", "virtual_bus", "serve", "--socket",
-                           str(sock_path), "--faults", str(faults)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "virtual_bus",
+            "serve",
+            "--socket",
+            str(sock_path),
+            "--faults",
+            str(faults),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "faults[0].probability" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

@@ -24,29 +24,42 @@ from virtual_bus.faults import (
     fault_from_mapping,
     faults_from_sequence,
 )
-from virtual_bus.medium import Medium
+from virtual_bus.medium import Medium, Timing
 from virtual_bus.port import Port
 
 Record = tuple[int, int, bool, bytes]
 IDS = (0x181, 0x182, 0x281)
 
 
-def run(faults: Sequence[dict[str, Any]], seed: int = 7, until_ms: int = 20,
-        timing: str = "worst") -> tuple[list[Record], Medium]:
+def run(
+    faults: Sequence[dict[str, Any]], seed: int = 7, until_ms: int = 20, timing: Timing = "worst"
+) -> tuple[list[Record], Medium]:
     """Every 100 µs each of IDS is sent by its own device; returns what a receiver saw."""
-    medium = Medium(timing=timing, faults=faults_from_sequence(faults, "rig.bus_faults"),  # type: ignore[arg-type]
-                    seed=seed)
+    medium = Medium(
+        timing=timing,
+        faults=faults_from_sequence(faults, "rig.bus_faults"),
+        seed=seed,
+    )
     seen: list[Record] = []
-    Port(medium, lambda m: seen.append((round(m.timestamp * 1e9), m.arbitration_id,
-                                        m.is_error_frame, bytes(m.data))))
+    Port(
+        medium,
+        lambda m: seen.append(
+            (round(m.timestamp * 1e9), m.arbitration_id, m.is_error_frame, bytes(m.data))
+        ),
+    )
     senders = {can_id: Port(medium) for can_id in IDS}
     counter = [0]
 
     def tick() -> None:
         counter[0] += 1
         for can_id, port in senders.items():
-            port.send(can.Message(arbitration_id=can_id, is_extended_id=False,
-                                  data=counter[0].to_bytes(2, "little")))
+            port.send(
+                can.Message(
+                    arbitration_id=can_id,
+                    is_extended_id=False,
+                    data=counter[0].to_bytes(2, "little"),
+                )
+            )
         medium.schedule(medium.event_time_ns + 400_000, tick)
 
     medium.schedule(0, tick)
@@ -75,7 +88,7 @@ def test_same_seed_same_outcome(faults: list[dict[str, Any]]) -> None:
     assert first == second
     assert m1.load_report() == m2.load_report()
     clean, _ = run([])
-    assert first != clean          # the fault did something
+    assert first != clean  # the fault did something
 
 
 def test_probabilistic_drop_depends_on_seed() -> None:
@@ -109,8 +122,10 @@ def test_corruption_gives_socketcan_error_frames() -> None:
     assert not data_frames(seen, 0x181)
     errors = [r for r in seen if r[2]]
     assert len(errors) == 5
-    assert all(r[1] == CAN_ERR_PROT | CAN_ERR_BUSERROR and len(r[3]) == 8 and r[3][3] == 0x08
-               for r in errors)
+    assert all(
+        r[1] == CAN_ERR_PROT | CAN_ERR_BUSERROR and len(r[3]) == 8 and r[3][3] == 0x08
+        for r in errors
+    )
     assert medium.load_report().error_frames == 5
 
 
@@ -123,8 +138,9 @@ def test_bus_off_window() -> None:
 
 
 def test_bus_off_makes_strict_send_raise_and_device_send_lose() -> None:
-    medium = Medium(faults=(BusOffFault.from_mapping({"kind": "bus_off", "start": 0.0,
-                                                      "end": 0.001}, "f"),))
+    medium = Medium(
+        faults=(BusOffFault.from_mapping({"kind": "bus_off", "start": 0.0, "end": 0.001}, "f"),)
+    )
     host = Port(medium, strict=True)
     device = Port(medium)
     medium.advance_to(1)
@@ -147,15 +163,28 @@ def test_back_to_back_babbler_starves_higher_ids() -> None:
 
 
 def test_babbler_at_a_rate() -> None:
-    seen, _ = run([{"kind": "babble", "id": 0x7F0, "rate": 5000.0, "data": [1, 2],
-                    "start": 0.001, "end": 0.003}])
+    seen, _ = run(
+        [
+            {
+                "kind": "babble",
+                "id": 0x7F0,
+                "rate": 5000.0,
+                "data": [1, 2],
+                "start": 0.001,
+                "end": 0.003,
+            }
+        ]
+    )
     babble = [r for r in seen if r[1] == 0x7F0]
     assert len(babble) == 10 and all(r[3] == b"\x01\x02" for r in babble)
 
 
 def test_error_frames_match_socketcan() -> None:
-    for kind, klass in (("crc", CAN_ERR_PROT | CAN_ERR_BUSERROR), ("bus_off", CAN_ERR_BUSOFF),
-                        ("restarted", CAN_ERR_RESTARTED)):
+    for kind, klass in (
+        ("crc", CAN_ERR_PROT | CAN_ERR_BUSERROR),
+        ("bus_off", CAN_ERR_BUSOFF),
+        ("restarted", CAN_ERR_RESTARTED),
+    ):
         msg = error_frame(kind)  # type: ignore[arg-type]
         can_id, dlc, _flags, data = dissect_can_frame(build_can_frame(msg))
         assert can_id & sc.CAN_ERR_FLAG and not can_id & sc.CAN_EFF_FLAG
@@ -164,22 +193,25 @@ def test_error_frames_match_socketcan() -> None:
         assert msg.is_error_frame and not msg.is_extended_id and msg.arbitration_id == klass
 
 
-@pytest.mark.parametrize(("entry", "path"), [
-    ({"kind": "drop", "ids": [0x181], "probabilty": 0.5}, "rig.bus_faults[0].probabilty"),
-    ({"kind": "meteor"}, "rig.bus_faults[0].kind"),
-    ({"kind": "drop", "probability": 1.5}, "rig.bus_faults[0].probability"),
-    ({"kind": "drop", "ids": [0x181, "x"]}, "rig.bus_faults[0].ids[1]"),
-    ({"kind": "drop", "id_range": [0x200, 0x100]}, "rig.bus_faults[0].id_range"),
-    ({"kind": "drop", "start": 2.0, "end": 1.0}, "rig.bus_faults[0].end"),
-    ({"kind": "delay", "ids": [1]}, "rig.bus_faults[0].delay"),
-    ({"kind": "bus_off", "start": 1.0}, "rig.bus_faults[0].end"),
-    ({"kind": "babble"}, "rig.bus_faults[0].id"),
-    ({"kind": "babble", "id": 0x800}, "rig.bus_faults[0].id"),
-    ({"kind": "babble", "id": 1, "rate": -1}, "rig.bus_faults[0].rate"),
-    ({"kind": "babble", "id": 1, "data": [256]}, "rig.bus_faults[0].data"),
-    ({"kind": "drop", "start": True}, "rig.bus_faults[0].start"),
-    ("drop", "rig.bus_faults[0]"),
-])
+@pytest.mark.parametrize(
+    ("entry", "path"),
+    [
+        ({"kind": "drop", "ids": [0x181], "probabilty": 0.5}, "rig.bus_faults[0].probabilty"),
+        ({"kind": "meteor"}, "rig.bus_faults[0].kind"),
+        ({"kind": "drop", "probability": 1.5}, "rig.bus_faults[0].probability"),
+        ({"kind": "drop", "ids": [0x181, "x"]}, "rig.bus_faults[0].ids[1]"),
+        ({"kind": "drop", "id_range": [0x200, 0x100]}, "rig.bus_faults[0].id_range"),
+        ({"kind": "drop", "start": 2.0, "end": 1.0}, "rig.bus_faults[0].end"),
+        ({"kind": "delay", "ids": [1]}, "rig.bus_faults[0].delay"),
+        ({"kind": "bus_off", "start": 1.0}, "rig.bus_faults[0].end"),
+        ({"kind": "babble"}, "rig.bus_faults[0].id"),
+        ({"kind": "babble", "id": 0x800}, "rig.bus_faults[0].id"),
+        ({"kind": "babble", "id": 1, "rate": -1}, "rig.bus_faults[0].rate"),
+        ({"kind": "babble", "id": 1, "data": [256]}, "rig.bus_faults[0].data"),
+        ({"kind": "drop", "start": True}, "rig.bus_faults[0].start"),
+        ("drop", "rig.bus_faults[0]"),
+    ],
+)
 def test_bad_specs_name_their_path(entry: object, path: str) -> None:
     with pytest.raises(SpecError) as info:
         faults_from_sequence([entry], "rig.bus_faults")
@@ -188,8 +220,17 @@ def test_bad_specs_name_their_path(entry: object, path: str) -> None:
 
 
 def test_spec_parsing() -> None:
-    drop = fault_from_mapping({"kind": "drop", "ids": [0x181], "id_range": [0x300, 0x30F],
-                               "probability": 0.25, "start": 1, "end": 2.5}, "f")
+    drop = fault_from_mapping(
+        {
+            "kind": "drop",
+            "ids": [0x181],
+            "id_range": [0x300, 0x30F],
+            "probability": 0.25,
+            "start": 1,
+            "end": 2.5,
+        },
+        "f",
+    )
     assert isinstance(drop, DropFault)
     assert drop.select.matches(0x181) and drop.select.matches(0x305)
     assert not drop.select.matches(0x182)

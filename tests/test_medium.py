@@ -28,6 +28,7 @@ def std(can_id: int, data: bytes = b"") -> can.Message:
 
 # -- an independent, bit-by-bit reference of ISO 11898-1 framing -------------------------------
 
+
 def reference_bits(can_id: int, extended: bool, remote: bool, data: bytes) -> int:
     def field(value: int, width: int) -> list[int]:
         return [(value >> (width - 1 - i)) & 1 for i in range(width)]
@@ -76,7 +77,7 @@ def test_stuffing_counts_stuff_bits_towards_next_run() -> None:
     assert stuff_bit_count(0b0000, 4) == 0
     assert stuff_bit_count(0b0101010101, 10) == 0
     assert stuff_bit_count(0b1111111111, 10) == 2
-    assert stuff_bit_count(0b011111, 6) == 1    # the leading 0 is part of the stream
+    assert stuff_bit_count(0b011111, 6) == 1  # the leading 0 is part of the stream
 
 
 def test_worst_case_formula() -> None:
@@ -120,7 +121,7 @@ def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
     Port(medium, got.append, name="rx")
     a, b, c = (Port(medium, name=n) for n in "abc")
 
-    def all_at_once() -> None:             # devices sending at the same instant
+    def all_at_once() -> None:  # devices sending at the same instant
         a.send(std(0x300))
         b.send(std(0x100))
         c.send(can.Message(arbitration_id=0x080 << 18, is_extended_id=True))
@@ -129,7 +130,11 @@ def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
     medium.schedule(1000, all_at_once)
     medium.advance_to(1_000_000)
     assert [(m.arbitration_id, m.is_extended_id) for m in got] == [
-        (0x080, False), (0x080 << 18, True), (0x100, False), (0x300, False)]
+        (0x080, False),
+        (0x080 << 18, True),
+        (0x100, False),
+        (0x300, False),
+    ]
     got.clear()
 
     def two_more() -> None:
@@ -137,7 +142,7 @@ def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
         c.send(std(0x100))
 
     def busy_then_two() -> None:
-        a.send(std(0x300))                 # starts at once on the idle bus
+        a.send(std(0x300))  # starts at once on the idle bus
         medium.schedule(medium.event_time_ns + 10_000, two_more)
 
     medium.schedule(2_000_000, busy_then_two)
@@ -152,7 +157,7 @@ def test_sends_of_one_thread_go_out_in_order() -> None:
     Port(medium, got.append)
     host = Port(medium)
     for can_id in (0x300, 0x100, 0x200):
-        host.send(std(can_id))            # like SocketCAN's FIFO transmit queue
+        host.send(std(can_id))  # like SocketCAN's FIFO transmit queue
     assert [m.arbitration_id for m in got] == [0x300, 0x100, 0x200]
     assert [round(m.timestamp * 1e9) for m in got] == [55_000, 110_000, 165_000]
 
@@ -209,18 +214,18 @@ def test_send_runs_the_reply_chain_and_recv_never_jumps_to_a_timer() -> None:
     seen_by_device: list[int] = []
 
     def reply(msg: can.Message) -> None:
-        seen_by_device.append(device.now_ns())   # inside a callback: the event's time
+        seen_by_device.append(device.now_ns())  # inside a callback: the event's time
         device.send(std(0x580, bytes(msg.data)))
 
     device = Port(medium, reply, name="device")
-    host.send(std(0x600, b"\x40"))           # request + reply are simulated within the send
+    host.send(std(0x600, b"\x40"))  # request + reply are simulated within the send
     assert seen_by_device == [65_000]
     assert medium.event_time_ns == 2 * 65_000
-    assert medium.now_ns() == 0               # ...but the clock does not move on a send
+    assert medium.now_ns() == 0  # ...but the clock does not move on a send
     reply_msg = host.recv(timeout=0)
     assert reply_msg is not None and reply_msg.arbitration_id == 0x580
     assert reply_msg.timestamp == pytest.approx(2 * 65e-6)
-    assert medium.now_ns() == 2 * 65_000      # a receive moves it to the frame's end
+    assert medium.now_ns() == 2 * 65_000  # a receive moves it to the frame's end
     # with the bus quiescent, a receive does not run a timer: time does not jump
     medium.schedule(medium.now_ns() + 1_000_000, lambda: fired.append(medium.now_ns()))
     assert host.recv(timeout=0) is None
@@ -244,7 +249,8 @@ def test_advance_after_a_send_does_not_drift() -> None:
         medium.advance_to(medium.now_ns() + 1_000_000)
         assert medium.now_ns() == k * 1_000_000
     assert [round(m.timestamp * 1e9) for m in host.queue] == [
-        k * 1_000_000 + 55_000 + 55_000 for k in range(3)]
+        k * 1_000_000 + 55_000 + 55_000 for k in range(3)
+    ]
 
 
 def test_frames_left_on_the_bus_by_advance_to_complete_in_order() -> None:
@@ -254,10 +260,10 @@ def test_frames_left_on_the_bus_by_advance_to_complete_in_order() -> None:
     Port(medium, got.append)
     ticker = Port(medium)
     ticker.schedule(990_000, lambda: ticker.send(std(0x700, b"\x05")))
-    medium.advance_to(1_000_000)           # the heartbeat is on the bus at 1 ms
+    medium.advance_to(1_000_000)  # the heartbeat is on the bus at 1 ms
     assert got == []
     host = Port(medium)
-    host.send(std(0x100))                  # queued behind it, then sent
+    host.send(std(0x100))  # queued behind it, then sent
     assert [m.arbitration_id for m in got] == [0x700, 0x100]
     assert [round(m.timestamp * 1e9) for m in got] == [990_000 + 65_000, 1_055_000 + 55_000]
     assert rx.recv(timeout=0) is not None
@@ -277,7 +283,7 @@ def test_timers_in_time_then_schedule_order() -> None:
     medium.advance_to(2000)
     assert order == ["a", "b", "c"]
     assert port.now_ns() == 2000
-    medium.advance_to(10)      # never goes back
+    medium.advance_to(10)  # never goes back
     assert medium.now_ns() == 2000
 
 
@@ -300,12 +306,12 @@ def test_load_statistics_per_second() -> None:
     tx = Port(medium)
     frame_ns = (55 + 80) * 1000
     t = 0
-    for _ in range(100):            # 100 frames of 8 bytes in the first second
+    for _ in range(100):  # 100 frames of 8 bytes in the first second
         tx.send(std(0x181, bytes(8)))
         t += 1_000_000
         medium.advance_to(t)
     medium.advance_to(1_999_950_000)
-    tx.send(std(0x181, bytes(8)))   # straddles the 2 s boundary
+    tx.send(std(0x181, bytes(8)))  # straddles the 2 s boundary
     medium.advance_to(3_500_000_000)
     report = medium.load_report()
     assert report.frames == 101 and report.error_frames == 0
@@ -378,5 +384,5 @@ def test_other_threads_leave_frames_of_advance_to_for_the_clock_thread() -> None
     worker.start()
     worker.join()
     assert result == [None] and medium.now_ns() == 1_000_000
-    msg = rx.recv(timeout=0)                # the thread that advanced the clock completes it
+    msg = rx.recv(timeout=0)  # the thread that advanced the clock completes it
     assert msg is not None and msg.arbitration_id == 0x700

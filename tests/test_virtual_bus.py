@@ -42,11 +42,14 @@ def test_entry_point_gives_our_class(channel: str) -> None:
 
 def test_back_to_back(pair: tuple[can.BusABC, can.BusABC]) -> None:
     a, b = pair
-    sent = [can.Message(arbitration_id=0x100 + i, is_extended_id=False, data=[i] * (i % 9))
-            for i in range(20)]
+    sent = [
+        can.Message(arbitration_id=0x100 + i, is_extended_id=False, data=[i] * (i % 9))
+        for i in range(20)
+    ]
     sent.append(can.Message(arbitration_id=0x1ABCDEF0, is_extended_id=True, data=[1, 2]))
-    sent.append(can.Message(arbitration_id=0x7FF, is_extended_id=False, is_remote_frame=True,
-                            dlc=4))
+    sent.append(
+        can.Message(arbitration_id=0x7FF, is_extended_id=False, is_remote_frame=True, dlc=4)
+    )
     for msg in sent:
         a.send(msg)
     got = [b.recv(timeout=5.0) for _ in sent]
@@ -57,17 +60,22 @@ def test_back_to_back(pair: tuple[can.BusABC, can.BusABC]) -> None:
         assert rx.is_rx
     stamps = [m.timestamp for m in got if m is not None]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
-    assert a.recv(timeout=0) is None       # own frames not received
+    assert a.recv(timeout=0) is None  # own frames not received
     assert b.recv(timeout=0.01) is None
 
 
 def test_filters_are_applied_by_busabc(channel: str) -> None:
-    with can.Bus(interface="virtual_bus", channel=channel) as a, \
-            can.Bus(interface="virtual_bus", channel=channel,
-                    can_filters=[{"can_id": 0x180, "can_mask": 0x780}]) as b:
+    with (
+        can.Bus(interface="virtual_bus", channel=channel) as a,
+        can.Bus(
+            interface="virtual_bus",
+            channel=channel,
+            can_filters=[{"can_id": 0x180, "can_mask": 0x780}],
+        ) as b,
+    ):
         for can_id in (0x201, 0x181, 0x702, 0x182):
             a.send(can.Message(arbitration_id=can_id, is_extended_id=False))
-        got = [b.recv(timeout=1.0) for _ in range(2)]   # frames are queued: no wait
+        got = [b.recv(timeout=1.0) for _ in range(2)]  # frames are queued: no wait
         assert [m.arbitration_id for m in got if m is not None] == [0x181, 0x182]
         assert b.recv(timeout=0) is None
 
@@ -124,10 +132,13 @@ def test_bad_channel_and_missing_broker() -> None:
 
 
 def test_recv_in_lockstep_waits_for_another_thread(channel: str) -> None:
-    with can.Bus(interface="virtual_bus", channel=channel) as a, \
-            can.Bus(interface="virtual_bus", channel=channel) as b:
-        sender = threading.Timer(0.05, lambda: a.send(
-            can.Message(arbitration_id=0x7, is_extended_id=False)))
+    with (
+        can.Bus(interface="virtual_bus", channel=channel) as a,
+        can.Bus(interface="virtual_bus", channel=channel) as b,
+    ):
+        sender = threading.Timer(
+            0.05, lambda: a.send(can.Message(arbitration_id=0x7, is_extended_id=False))
+        )
         sender.start()
         msg = b.recv(timeout=10.0)
         sender.join()
@@ -135,8 +146,10 @@ def test_recv_in_lockstep_waits_for_another_thread(channel: str) -> None:
 
 
 def test_send_periodic_on_the_simulated_clock(channel: str) -> None:
-    with can.Bus(interface="virtual_bus", channel=channel) as host, \
-            can.Bus(interface="virtual_bus", channel=channel) as rx:
+    with (
+        can.Bus(interface="virtual_bus", channel=channel) as host,
+        can.Bus(interface="virtual_bus", channel=channel) as rx,
+    ):
         assert isinstance(host, VirtualBus) and host.medium is not None
         medium = host.medium
         sync = can.Message(arbitration_id=0x80, is_extended_id=False)
@@ -158,16 +171,19 @@ def test_send_periodic_on_the_simulated_clock(channel: str) -> None:
 
 
 def test_send_periodic_duration_and_restart(channel: str) -> None:
-    with can.Bus(interface="virtual_bus", channel=channel) as host, \
-            can.Bus(interface="virtual_bus", channel=channel) as rx:
+    with (
+        can.Bus(interface="virtual_bus", channel=channel) as host,
+        can.Bus(interface="virtual_bus", channel=channel) as rx,
+    ):
         assert isinstance(host, VirtualBus) and host.medium is not None
-        task = host.send_periodic(can.Message(arbitration_id=0x1, is_extended_id=False),
-                                  0.001, duration=0.0045)
+        task = host.send_periodic(
+            can.Message(arbitration_id=0x1, is_extended_id=False), 0.001, duration=0.0045
+        )
         host.medium.advance_to(10_000_000)
         count = 0
         while rx.recv(timeout=0) is not None:
             count += 1
-        assert count == 5        # t = 0, 1, 2, 3, 4 ms
+        assert count == 5  # t = 0, 1, 2, 3, 4 ms
         assert isinstance(task, can.RestartableCyclicTaskABC)
         task.start()
         host.medium.advance_to(10_500_000)
@@ -213,8 +229,11 @@ def test_canopen_sdo_between_two_buses_in_lockstep(channel: str) -> None:
 
 
 def test_bus_off_send_raises_operation_error(channel: str) -> None:
-    bus = can.Bus(interface="virtual_bus", channel=channel,
-                  faults=[{"kind": "bus_off", "start": 0.001, "end": 0.002}])
+    bus = can.Bus(
+        interface="virtual_bus",
+        channel=channel,
+        faults=[{"kind": "bus_off", "start": 0.001, "end": 0.002}],
+    )
     try:
         assert isinstance(bus, VirtualBus) and bus.medium is not None
         bus.medium.advance_to(1_000_000)
@@ -230,8 +249,10 @@ def test_bus_off_send_raises_operation_error(channel: str) -> None:
 
 
 def test_faults_only_when_creating_the_channel(channel: str) -> None:
-    with can.Bus(interface="virtual_bus", channel=channel), \
-            pytest.raises(VirtualBusInitializationError, match="faults"):
+    with (
+        can.Bus(interface="virtual_bus", channel=channel),
+        pytest.raises(VirtualBusInitializationError, match="faults"),
+    ):
         can.Bus(interface="virtual_bus", channel=channel, faults=[])
     with pytest.raises(VirtualBusInitializationError, match=r"faults\[0\]\.kind"):
         can.Bus(interface="virtual_bus", channel=channel + "x", faults=[{"kind": "meteor"}])

@@ -69,8 +69,8 @@ def _crc15_table() -> tuple[int, ...]:
 _CRC15_TABLE: Final = _crc15_table()
 
 
-def _stuff_table() -> tuple[int, ...]:
-    """Byte-wise stuffing automaton: entry ``[state | byte]`` = ``stuffs << 16 | next_state``.
+def _stuff_table(width: int) -> tuple[int, ...]:
+    """Stuffing automaton over ``width``-bit chunks: ``[state | chunk]`` = stuffs << 16 | state.
 
     A state is ``(last wire bit v, run length c of v)``, c in 0..4, stored as ``(v*5 + c) << 8``.
     """
@@ -78,10 +78,10 @@ def _stuff_table() -> tuple[int, ...]:
     for v0 in (0, 1):
         for c0 in range(5):
             state = (v0 * 5 + c0) << 8
-            for byte in range(256):
+            for chunk in range(1 << width):
                 v, c, stuffs = v0, c0, 0
-                for i in range(7, -1, -1):
-                    bit = (byte >> i) & 1
+                for i in range(width - 1, -1, -1):
+                    bit = (chunk >> i) & 1
                     if bit == v:
                         c += 1
                     else:
@@ -89,11 +89,12 @@ def _stuff_table() -> tuple[int, ...]:
                     if c == 5:  # a complementary stuff bit, which starts the next run
                         stuffs += 1
                         v, c = 1 - v, 1
-                table[state | byte] = stuffs << 16 | (v * 5 + c) << 8
+                table[state | chunk] = stuffs << 16 | (v * 5 + c) << 8
     return tuple(table)
 
 
-_STUFF_TABLE: Final = _stuff_table()
+_STUFF8: Final = _stuff_table(8)
+_STUFF7: Final = _stuff_table(7)
 _STUFF_START: Final = (1 * 5 + 0) << 8  # nothing on the wire yet
 
 
@@ -125,16 +126,21 @@ def stuff_bit_count(value: int, nbits: int) -> int:
     :param nbits: stream length.
     :return: the number of inserted stuff bits.
     """
+    return _stuff_run(value, nbits)[0]
+
+
+def _stuff_run(value: int, nbits: int) -> tuple[int, int]:
+    """``(stuff bits, automaton state)`` after the ``nbits`` low bits of ``value``."""
     pad = (-nbits) % 8
     stream = (0x55 & ((1 << pad) - 1)) << nbits | value
-    table = _STUFF_TABLE
+    table = _STUFF8
     state = _STUFF_START
     count = 0
     for byte in stream.to_bytes((nbits + pad) // 8, "big"):
         entry = table[state | byte]
         count += entry >> 16
         state = entry & 0xFF00
-    return count
+    return count, state
 
 
 def unstuffed_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
@@ -163,6 +169,37 @@ def unstuffed_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dlc:
     return head << (8 * len(data)) | int.from_bytes(data, "big"), count + 8 * len(data)
 
 
+HeaderState = tuple[int, int, int, int]
+
+
+def header_state(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int
+                 ) -> HeaderState:
+    """SOF..DLC of a frame, digested: ``(bit count, CRC register, stuff bits, stuffing state)``.
+
+    The same for every frame with this id and DLC, so :class:`ExactTiming` caches it and only
+    the data bytes and the CRC are run per frame.
+    """
+    head, count = unstuffed_bits(arbitration_id, is_extended, is_remote, dlc, b"")
+    stuffs, state = _stuff_run(head, count)
+    return count, crc15(head, count), stuffs, state
+
+
+def bits_after_header(header: HeaderState, data: bytes | bytearray) -> int:
+    """Bit length of the frame whose SOF..DLC is ``header`` and whose data is ``data``."""
+    count, crc, stuffs, state = header
+    crc_table = _CRC15_TABLE
+    stuff = _STUFF8
+    for byte in data:
+        crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+        entry = stuff[state | byte]
+        stuffs += entry >> 16
+        state = entry & 0xFF00
+    entry = _STUFF7[state | crc >> 8]  # the CRC sequence: its top 7 bits, then the low 8
+    stuffs += entry >> 16
+    stuffs += stuff[(entry & 0xFF00) | (crc & 0xFF)] >> 16
+    return count + 8 * len(data) + 15 + stuffs + _TRAILER_BITS
+
+
 def exact_frame_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
                      data: bytes) -> int:
     """Bit length of a CAN 2.0 frame on the wire, stuffing counted from its real bits.
@@ -170,11 +207,30 @@ def exact_frame_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dl
     SOF..CRC (the CRC-15 computed for real) with stuff bits, plus CRC delimiter, ACK, EOF and
     the 3-bit interframe space.
 
+    :param data: data bytes on the wire (empty for a remote frame).
     :return: bit times the frame occupies the bus.
     """
-    bits, count = unstuffed_bits(arbitration_id, is_extended, is_remote, dlc, data)
-    stream = bits << 15 | crc15(bits, count)
-    return count + 15 + stuff_bit_count(stream, count + 15) + _TRAILER_BITS
+    return bits_after_header(header_state(arbitration_id, is_extended, is_remote, dlc),
+                             b"" if is_remote else data)
+
+
+class ExactTiming:
+    """:func:`exact_frame_bits` with the header digests of recent ids cached (bounded)."""
+
+    def __init__(self, max_headers: int = 4096) -> None:
+        self._headers: dict[tuple[int, bool, bool, int], HeaderState] = {}
+        self._max = max_headers
+
+    def bits(self, arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
+             data: bytes | bytearray) -> int:
+        """Bit length of the frame (see :func:`exact_frame_bits`). RT-safe."""
+        key = (arbitration_id, is_extended, is_remote, dlc)
+        header = self._headers.get(key)
+        if header is None:
+            if len(self._headers) >= self._max:
+                self._headers.clear()
+            header = self._headers[key] = header_state(*key)
+        return bits_after_header(header, data)
 
 
 def worst_frame_bits(is_extended: bool, is_remote: bool, nbytes: int) -> int:
@@ -281,21 +337,27 @@ class LoadMeter:
         """Account one frame that occupied the bus over ``[start_ns, end_ns)``."""
         rel, rel_end = start_ns - self._origin, end_ns - self._origin
         self.busy_ns += rel_end - rel
+        self.frames += 1
+        entry = self._ring[-1]
+        base = entry[0] * NS_PER_S
+        if not is_error and base <= rel and rel_end <= base + NS_PER_S:  # the common case
+            entry[1] += rel_end - rel
+            entry[2] += 1
+            return
         while rel < rel_end:
             second = rel // NS_PER_S
             seg_end = min(rel_end, (second + 1) * NS_PER_S)
-            entry = self._entry(second)
-            if entry is not None:
-                entry[1] += seg_end - rel
+            seg = self._entry(second)
+            if seg is not None:
+                seg[1] += seg_end - rel
             rel = seg_end
-        entry = self._entry((rel_end - 1) // NS_PER_S)
-        self.frames += 1
-        if entry is not None:
-            entry[2] += 1
+        last = self._entry((rel_end - 1) // NS_PER_S)
+        if last is not None:
+            last[2] += 1
         if is_error:
             self.error_frames += 1
-            if entry is not None:
-                entry[3] += 1
+            if last is not None:
+                last[3] += 1
 
     def report(self, now_ns: int) -> LoadReport:
         """A snapshot; seconds without traffic up to ``now_ns`` appear as zeros."""
@@ -411,7 +473,7 @@ class Medium:
         self._closed = False
         self.bus_off = False
         self.callback_errors = 0
-        self._bit_cache: dict[tuple[int, bool, bool, int, bytes], int] = {}
+        self._exact = ExactTiming()
         self._wall = clock == "wall"
         self._now = time.monotonic_ns() if self._wall else 0
         self._clock = self._now  # lockstep: the time others see (see now_ns)
@@ -498,7 +560,7 @@ class Medium:
                 if top[3].cancelled:
                     heapq.heappop(events)
                     continue
-                if not self._frames_active():
+                if not (self._busy or self._pending or self._delayed):
                     break
             if top[0] > limit_ns:
                 return False
@@ -599,18 +661,11 @@ class Medium:
         """
         if msg.is_fd or msg.dlc > 8 or len(msg.data) > 8:
             raise VirtualBusOperationError("only CAN 2.0 frames with dlc 0..8 are supported")
-        data = b"" if msg.is_remote_frame else bytes(msg.data)
+        remote = msg.is_remote_frame
         if self.timing == "worst":
-            return worst_frame_bits(msg.is_extended_id, msg.is_remote_frame, len(data))
-        key = (msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.dlc, data)
-        cache = self._bit_cache
-        bits = cache.get(key)
-        if bits is None:
-            if len(cache) >= 4096:
-                cache.clear()
-            bits = exact_frame_bits(*key)
-            cache[key] = bits
-        return bits
+            return worst_frame_bits(msg.is_extended_id, remote, 0 if remote else len(msg.data))
+        return self._exact.bits(msg.arbitration_id, msg.is_extended_id, remote, msg.dlc,
+                                b"" if remote else msg.data)
 
     def frame_time_ns(self, msg: can.Message) -> int:
         """Time ``msg`` occupies the bus, ns (interframe space included)."""
@@ -655,6 +710,10 @@ class Medium:
             if delay > 0:
                 self._delayed += 1
                 self._push(now + delay, _DELAYED, frame)
+            elif (not self._busy and not self._pending and not self._depth and not self._wall
+                  and not (self._events and self._events[0][0] <= now)):
+                # Nothing else can compete at this instant: the frame starts at once.
+                self._start(frame, now)
             else:
                 self._enqueue(frame, now)
             if self._wall:
@@ -682,32 +741,33 @@ class Medium:
         self._now = t_ns
         self._depth += 1
         try:
-            self._dispatch_event(t_ns, kind, payload)
+            if kind == _FRAME_END:
+                self._end_frame(payload, t_ns)
+            elif kind == _ARBITRATE:
+                self._arb_scheduled = False
+                if not self._busy and self._pending:
+                    self._start(heapq.heappop(self._pending)[2], t_ns)
+            elif kind == _DELAYED:
+                self._delayed -= 1
+                if self.bus_off:
+                    self._meter.lost_frames += 1
+                else:
+                    self._enqueue(payload, t_ns)
+            elif not payload.cancelled:
+                self._call(payload.callback)
         finally:
             self._depth -= 1
 
-    def _dispatch_event(self, t_ns: int, kind: int, payload: Any) -> None:
-        if kind == _FRAME_END:
-            self._end_frame(payload, t_ns)
-        elif kind == _ARBITRATE:
-            self._arb_scheduled = False
-            if not self._busy and self._pending:
-                frame = heapq.heappop(self._pending)[2]
-                frame.start_ns = t_ns
-                self._busy = True
-                self._in_flight = frame
-                duration = frame.duration_ns
-                if frame.corrupt:
-                    duration += ERROR_FRAME_BITS * NS_PER_S // self.bitrate
-                self._push(t_ns + duration, _FRAME_END, frame)
-        elif kind == _DELAYED:
-            self._delayed -= 1
-            if self.bus_off:
-                self._meter.lost_frames += 1
-            else:
-                self._enqueue(payload, t_ns)
-        elif not payload.cancelled:
-            self._call(payload.callback)
+    def _start(self, frame: _Frame, t_ns: int) -> None:
+        """The frame wins the bus at ``t_ns``."""
+        frame.start_ns = t_ns
+        self._busy = True
+        self._in_flight = frame
+        duration = frame.duration_ns
+        if frame.corrupt:
+            duration += ERROR_FRAME_BITS * NS_PER_S // self.bitrate
+        self._seq += 1
+        heapq.heappush(self._events, (t_ns + duration, self._seq, _FRAME_END, frame))
 
     def _end_frame(self, frame: _Frame, t_ns: int) -> None:
         self._busy = False
@@ -738,8 +798,15 @@ class Medium:
                 own.timestamp = msg.timestamp
                 own.is_rx = False
                 self._hand(port, own)
+                continue
+            callback = port.on_frame
+            if callback is None:
+                port.queue.append(msg)
             else:
-                self._hand(port, msg)
+                try:
+                    callback(msg)
+                except Exception:
+                    self._callback_failed()
         if self._rx_waiters:
             self._rx_cond.notify_all()
 
@@ -754,9 +821,12 @@ class Medium:
         try:
             callback(*args)
         except Exception:
-            # A broken device must not take the bus down; the traceback is kept in the log.
-            self.callback_errors += 1
-            LOG.exception("virtual bus %r: device callback failed", self.name)
+            self._callback_failed()
+
+    def _callback_failed(self) -> None:
+        # A broken device must not take the bus down; the traceback is kept in the log.
+        self.callback_errors += 1
+        LOG.exception("virtual bus %r: device callback failed", self.name)
 
     def deliver_error(self, msg: can.Message, t_ns: int) -> None:
         """Hand an error frame (SocketCAN conventions) to every attached port at ``t_ns``."""
