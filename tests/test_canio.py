@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import signal
 import subprocess
 import sys
@@ -82,6 +83,17 @@ def test_writer_channel_option_and_default(tmp_path: Path) -> None:
     log = read_log(empty)
     assert log.report.complete and len(log.frames_rx) == 0
     assert log.metadata["psmc_hil.run"]["channel"] == DEFAULT_CHANNEL
+
+
+def test_writer_on_a_stream_leaves_it_open(tmp_path: Path) -> None:
+    stream = io.BytesIO()
+    with McapFrameWriter(stream, channel="can2") as writer:
+        for msg in _sample(4):
+            writer.on_message_received(msg)
+    assert not stream.closed
+    path = tmp_path / "stream.mcap"
+    path.write_bytes(stream.getvalue())
+    assert len(list(McapFrameReader(path))) == 4
 
 
 def test_writer_keeps_time_monotonic(tmp_path: Path) -> None:

@@ -76,7 +76,8 @@ class McapFrameWriter(MessageWriter):
     others to ``/can/tx``; log time = ``round(timestamp · 1e9)`` ns (a message
     without a timestamp, or one before the previous, gets the previous time).
 
-    :param file: path of the ``.mcap`` file to create.
+    :param file: path of the ``.mcap`` file to create, or a binary stream opened for
+        writing (left open by :meth:`stop`).
     :param channel: the CAN channel name to record.
     :param append: must be false: an MCAP file cannot be appended to.
     :param kwargs: ignored (python-can passes its own options to every writer).
