@@ -168,18 +168,21 @@ def test_trajectory_end() -> None:
     assert trajectory_end({}) == -math.inf
 
 
-def test_summary_of_a_log_without_states(tmp_path: Path) -> None:
+def test_summary_and_verify_of_a_log_without_states(tmp_path: Path) -> None:
     import can
 
     path = tmp_path / "frames.mcap"
     with can.Logger(str(path)) as writer:
         for k in range(3):
             writer.on_message_received(can.Message(timestamp=1.0 + k, arbitration_id=0x80, dlc=0))
-    s = summarize(read_log(path))
+    log = read_log(path)
+    s = summarize(log)
     assert s.cycles == 0 and s.duration == 0.0
     assert s.events == [] and s.rest is None
     assert math.isnan(s.tracking.rms) and math.isnan(s.kappa.min)
     assert s.bus.frames == 3
+    with pytest.raises(VerifyError, match="no cycle states"):
+        verify(log)
 
 
 # ----------------------------------------------------------------------------- bus load

@@ -90,7 +90,8 @@ def write_plot(runs: Sequence[tuple[str, Any, Summary]], out: str | Path) -> Non
     ax_k.set_ylim(-0.05, 1.05)
     for ax in (ax_y, ax_e, ax_tau, ax_k):
         ax.grid(True, lw=0.3)
-        ax.legend(loc="upper right", fontsize="x-small")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize="x-small")
     figure.savefig(str(out), dpi=100)
 
 

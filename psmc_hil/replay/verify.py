@@ -163,12 +163,14 @@ def verify(
     :param tolerance: largest acceptable absolute deviation.
     :param rebuilt: the law and kinematics; rebuilt from the log's metadata when None.
     :param progress: called as ``progress(cycles_done, cycles_total)`` now and then.
-    :raises VerifyError: no configuration in the log.
+    :raises VerifyError: no states or no configuration in the log.
     :raises ConfigError: the logged configuration does not validate.
     """
     from psmc_hil.control import PsmcState
 
     s = log.states
+    if len(s) == 0:
+        raise VerifyError("the log has no cycle states to verify")
     p = np.asarray(s["p"], dtype=np.float64)
     built = rebuilt or rebuild(log.metadata, p.shape[1] if p.ndim == 2 else 1)
     law = built.law
