@@ -46,6 +46,8 @@ from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 EXIT_OK = 0
 EXIT_SAFE_STOP = 3
 _EVENT_SOURCE = "gateway"
+#: Simulated time the lockstep rig runs on after the gateway's shutdown, ns.
+_SETTLE_AFTER_NS = 200_000_000
 
 
 def build_law(config: Config) -> Psmc:
@@ -195,6 +197,9 @@ def _lockstep_rig(config: Config, start: tuple[float, float]) -> _Rig:
     bus = VirtualBus(channel=config.bus.channel, medium=medium)
 
     def close() -> None:
+        # On a real bus time goes on after the gateway lets go; give the simulated drives the
+        # same: their own watchdogs act on what the shutdown could not reach (a silent node).
+        medium.advance_to(medium.now_ns() + _SETTLE_AFTER_NS)
         rig.close()
         medium.close()
 

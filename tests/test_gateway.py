@@ -1,0 +1,230 @@
+"""The gateway end to end on the lockstep virtual rig: the run, its log, every watchdog's safe stop.
+
+Each watchdog is tripped on the real virtual rig (simulated drives and plant over the in-process
+virtual bus). The safe stop must leave every simulated drive disabled, exit 3, log the trip as a
+FATAL ``/events`` record naming the watchdog, and leave an MCAP file that an independent reader
+(the ``mcap`` library) reads to the end.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+import psmc_hil.gateway as gateway
+from psmc_hil.cli import main
+from psmc_hil.log.writer import McapLogger
+from psmc_hil.replay.reader import read_log
+from virtual_bus.cia402_sim import State
+
+ROOT = Path(__file__).resolve().parent.parent
+VIRTUAL = ROOT / "configs" / "virtual.yaml"
+
+
+def write_config(tmp_path: Path, body: str, name: str = "run.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(f"base: {VIRTUAL}\n{body}", encoding="utf-8")
+    return path
+
+
+class Captured:
+    """The rig of the last lockstep run (to read the simulated drives' state afterwards)."""
+
+    rig: Any = None
+
+
+@pytest.fixture
+def captured(monkeypatch: pytest.MonkeyPatch) -> Captured:
+    box = Captured()
+    build = gateway._lockstep_rig
+
+    def capture(config: Any, start: tuple[float, float]) -> Any:
+        made = build(config, start)
+        box.rig = made.rig
+        return made
+
+    monkeypatch.setattr(gateway, "_lockstep_rig", capture)
+    return box
+
+
+def run(tmp_path: Path, body: str, duration: float = 1.5) -> tuple[int, Path]:
+    config = write_config(tmp_path, body)
+    out = tmp_path / "run.mcap"
+    code = main(["run", "--config", str(config), "--virtual", "--duration", str(duration),
+                 "--out", str(out)])
+    return code, out
+
+
+def fatal_events(path: Path) -> list[tuple[str, str]]:
+    return [(name, msg) for _, level, name, msg in read_log(path).events if level == 50]
+
+
+def assert_mcap_complete(path: Path) -> None:
+    """The file has its summary and every message reads back through the mcap library."""
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        count = sum(1 for _ in reader.iter_messages())
+    assert count == summary.statistics.message_count > 0
+
+
+def assert_safe_stop(code: int, out: Path, captured: Captured, watchdog: str) -> None:
+    assert code == 3
+    events = fatal_events(out)
+    assert any(name == f"watchdog.{watchdog}" for name, _ in events), events
+    assert_mcap_complete(out)
+    for drive in captured.rig.drives:
+        assert drive.state is not State.OPERATION_ENABLED, drive.node_id
+
+
+def test_virtual_run_completes_and_logs_every_topic(
+    tmp_path: Path, captured: Captured, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out = run(tmp_path, "", duration=1.2)
+    assert code == 0
+    assert_mcap_complete(out)
+    log = read_log(out)
+    states = log.states
+    assert len(states["cycle"]) == 1200
+    assert list(states["cycle"][:3]) == [0, 1, 2]
+    assert math.isclose(float(states["t"][0]), -1.0)
+    # Every frame both ways: SYNC out, TPDOs in, RPDOs out, SDO both ways at bring-up.
+    tx_ids = set(int(i) for i in log.frames_tx["id"])
+    rx_ids = set(int(i) for i in log.frames_rx["id"])
+    assert {0x080, 0x201, 0x202, 0x601, 0x000} <= tx_ids
+    assert {0x181, 0x182, 0x581, 0x701} <= rx_ids
+    assert {"psmc_hil.config", "psmc_hil.drives", "psmc_hil.run"} <= set(log.metadata)
+    assert log.metadata["psmc_hil.run"]["clock"] == "simulated"
+    # Tracking during normal operation is accurate (the paper's setting D).
+    err = states["p_d"] - states["p"]
+    tail = err[200:]
+    assert float(max(abs(tail.ravel()))) < 5e-3
+    for drive in captured.rig.drives:
+        assert drive.state is State.SWITCH_ON_DISABLED
+    printed = capsys.readouterr().out
+    assert "tracking (normal operation)" in printed and str(out) in printed
+
+
+def test_two_lockstep_runs_log_identical_message_data(tmp_path: Path) -> None:
+    body = (
+        "scenario:\n  seed: 7\n  t0: -0.2\n  events:\n"
+        "    - {kind: power_cut, start: 0.2, end: 0.4}\n"
+        "    - {kind: jump, t: 0.6, offset: [0.02, 0.0]}\n"
+    )
+    logs = []
+    for name in ("a", "b"):
+        config = write_config(tmp_path, body, f"{name}.yaml")
+        out = tmp_path / f"{name}.mcap"
+        assert main(["run", "--config", str(config), "--virtual", "--duration", "1.2",
+                     "--out", str(out)]) == 0
+        with out.open("rb") as f:
+            logs.append(
+                [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+            )
+    assert len(logs[0]) > 6000
+    assert logs[0] == logs[1]
+
+
+def test_feedback_missing_trips(tmp_path: Path, captured: Captured) -> None:
+    body = "scenario:\n  t0: -0.2\n  events:\n    - {kind: silent, start: 0.1, end: 0.5, joint: 1}\n"
+    code, out = run(tmp_path, body)
+    assert_safe_stop(code, out, captured, "feedback_missing")
+
+
+def test_encoder_jump_trips(tmp_path: Path, captured: Captured) -> None:
+    body = (
+        "scenario:\n  t0: -0.2\n  events:\n"
+        "    - {kind: encoder_glitch, start: 0.1, increments: 5000000, joint: 0}\n"
+    )
+    code, out = run(tmp_path, body)
+    assert_safe_stop(code, out, captured, "encoder_jump")
+
+
+def test_drive_fault_and_emcy_trip(tmp_path: Path, captured: Captured) -> None:
+    body = "scenario:\n  t0: -0.2\n  events:\n    - {kind: overtemperature, start: 0.1, end: 0.5, joint: 0}\n"
+    code, out = run(tmp_path, body)
+    assert_safe_stop(code, out, captured, "drive_fault")
+    rx = read_log(out).frames_rx
+    assert 0x81 in set(int(i) for i in rx["id"])  # the EMCY of node 1 is logged
+
+
+def test_heartbeat_loss_trips(tmp_path: Path, captured: Captured) -> None:
+    body = (
+        "rig:\n  bus_faults:\n"
+        "    - {kind: drop, ids: [0x702], probability: 1.0, start: 0.5, end: 100.0}\n"
+    )
+    code, out = run(tmp_path, body)
+    assert_safe_stop(code, out, captured, "heartbeat_loss")
+
+
+def test_bus_off_trips(tmp_path: Path, captured: Captured) -> None:
+    body = "rig:\n  bus_faults:\n    - {kind: bus_off, start: 1.0, end: 1.1}\n"
+    code, out = run(tmp_path, body)
+    assert code == 3
+    names = [name for name, _ in fatal_events(out)]
+    assert "watchdog.bus_off" in names, names
+    assert_mcap_complete(out)
+
+
+def test_pose_outside_the_workspace_trips(tmp_path: Path, captured: Captured) -> None:
+    # The drives' encoder zeros differ from what the host believes: at the start pose the host
+    # computes q ≈ (3.043, −1.473) rad, where the five-bar is singular (measure < 0.001).
+    body = "rig:\n  drives:\n    - {offset: -0.2022}\n    - {offset: 2.1162}\n"
+    code, out = run(tmp_path, body)
+    names = [name for name, _ in fatal_events(out)]
+    assert code == 3
+    assert names and names[0] in ("watchdog.workspace", "watchdog.singular_pose"), names
+    assert_mcap_complete(out)
+
+
+def test_non_finite_value_trips(
+    tmp_path: Path, captured: Captured, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from psmc_hil.kinematics import FiveBar
+
+    real = FiveBar.forward_and_jacobian
+    calls = {"n": 0}
+
+    def poisoned(self: FiveBar, q: Any) -> Any:
+        calls["n"] += 1
+        p, J = real(self, q)
+        return ((math.nan, p[1]), J) if calls["n"] > 300 else (p, J)
+
+    monkeypatch.setattr(FiveBar, "forward_and_jacobian", poisoned)
+    code, out = run(tmp_path, "")
+    assert_safe_stop(code, out, captured, "non_finite")
+
+
+def test_overrun_streak_trips(
+    tmp_path: Path, captured: Captured, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    class LateClock(gateway.SimulatedClock):
+        """Every reading is 2 ms late: each cycle's commands miss the next SYNC."""
+
+        def now_ns(self) -> int:
+            return super().now_ns() + 2_000_000
+
+    monkeypatch.setattr(gateway, "SimulatedClock", LateClock)
+    code, out = run(tmp_path, "watchdogs:\n  feedback_missing_cycles: 1000\n")
+    assert_safe_stop(code, out, captured, "overrun_streak")
+
+
+def test_log_failure_trips(
+    tmp_path: Path, captured: Captured, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    states = {"n": 0}
+    real_state = McapLogger.state
+
+    def counting(self: McapLogger, rec: Any, t_ns: int) -> None:
+        states["n"] += 1
+        real_state(self, rec, t_ns)
+
+    monkeypatch.setattr(McapLogger, "state", counting)
+    monkeypatch.setattr(McapLogger, "failed", property(lambda self: states["n"] > 100))
+    code, out = run(tmp_path, "")
+    assert_safe_stop(code, out, captured, "log_failed")
