@@ -30,7 +30,7 @@ from psmc_hil.replay.analysis import (
     trajectory_end,
 )
 from psmc_hil.replay.reader import FRAME_DTYPE, LogData, read_log
-from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants, joint_order
+from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants
 from psmc_hil.replay.verify import Deviation, VerifyError, verify
 
 E = Expected()
@@ -231,7 +231,6 @@ def test_drive_constants_from_metadata() -> None:
     assert (one.node_id, one.sign, one.offset, one.torque_limit) == (1, 1, 0.0, 30.0)
     assert (two.node_id, two.sign, two.offset) == (2, -1, 0.5)
     assert two.counts_per_rev == 131072 and two.gear_ratio == 100.0
-    assert [c.node_id for c in joint_order([one, two], [2, 1])] == [2, 1]
 
 
 @pytest.mark.parametrize(
@@ -253,8 +252,8 @@ def test_bad_drive_metadata(change: dict[str, str | None], message: str) -> None
 def test_missing_drive_metadata() -> None:
     with pytest.raises(UnitsError, match=r"no psmc_hil\.drives"):
         drive_constants({})
-    with pytest.raises(UnitsError, match="no constants for node 3"):
-        joint_order(drive_constants({"psmc_hil.drives": DRIVES}), [1, 3])
+    with pytest.raises(UnitsError, match="no node<N>"):
+        drive_constants({"psmc_hil.drives": {"rated_torque_mNm": "3000"}})
 
 
 def test_units_agree_with_the_driver_bit_for_bit() -> None:

@@ -110,8 +110,7 @@ def drive_constants(metadata: Mapping[str, Mapping[str, str]]) -> list[DriveCons
     """Parse the ``psmc_hil.drives`` metadata record.
 
     :param metadata: the log's metadata records, ``{record name: {key: value}}``.
-    :returns: one entry per node, in ascending node id (the joint order when the
-        metadata does not say otherwise; see :func:`joint_order`).
+    :returns: one entry per node, in ascending node id.
     :raises UnitsError: the record is absent, a required key is missing or a value
         is not a number.
     """
@@ -126,25 +125,6 @@ def drive_constants(metadata: Mapping[str, Mapping[str, str]]) -> list[DriveCons
     if not per_node:
         raise UnitsError(f"{DRIVES_RECORD}: no node<N>.<name> keys")
     return [_constants(node, fields) for node, fields in sorted(per_node.items())]
-
-
-def joint_order(
-    constants: list[DriveConstants], node_ids: list[int] | None
-) -> list[DriveConstants]:
-    """Arrange drives in Jacobian column order.
-
-    :param constants: as returned by :func:`drive_constants`.
-    :param node_ids: the configured ``joints[].node_id`` in order, or None to keep
-        ascending node id.
-    :raises UnitsError: a configured node has no constants in the metadata.
-    """
-    if node_ids is None:
-        return list(constants)
-    by_node = {c.node_id: c for c in constants}
-    missing = [n for n in node_ids if n not in by_node]
-    if missing:
-        raise UnitsError(f"{DRIVES_RECORD}: no constants for node {missing[0]}")
-    return [by_node[n] for n in node_ids]
 
 
 def _constants(node: int, fields: Mapping[str, str]) -> DriveConstants:

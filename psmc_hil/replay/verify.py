@@ -154,14 +154,12 @@ def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
 def verify(
     log: Any,
     tolerance: float = DEFAULT_TOLERANCE,
-    rebuilt: Rebuilt | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> VerifyResult:
     """Re-run the law over every logged cycle (see the module doc).
 
     :param log: a ``LogData`` with ``states`` and ``metadata``.
     :param tolerance: largest acceptable absolute deviation.
-    :param rebuilt: the law and kinematics; rebuilt from the log's metadata when None.
     :param progress: called as ``progress(cycles_done, cycles_total)`` now and then.
     :raises VerifyError: no states or no configuration in the log.
     :raises ConfigError: the logged configuration does not validate.
@@ -172,7 +170,7 @@ def verify(
     if len(s) == 0:
         raise VerifyError("the log has no cycle states to verify")
     p = np.asarray(s["p"], dtype=np.float64)
-    built = rebuilt or rebuild(log.metadata, p.shape[1] if p.ndim == 2 else 1)
+    built = rebuild(log.metadata, p.shape[1] if p.ndim == 2 else 1)
     law = built.law
     # Plain lists of floats: the law runs on Python floats, and indexing lists is cheap.
     columns = {name: _rows(s[name]) for name in ("q", "p", "v", "p_d", "v_d")}
