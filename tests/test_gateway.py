@@ -31,6 +31,11 @@ def write_config(tmp_path: Path, body: str, name: str = "run.yaml") -> Path:
     return path
 
 
+def scenario_event(event: str) -> str:
+    """A scenario from t = −0.2 s with one event (YAML flow mapping)."""
+    return f"scenario:\n  t0: -0.2\n  events:\n    - {event}\n"
+
+
 class Captured:
     """The rig of the last lockstep run (to read the simulated drives' state afterwards)."""
 
@@ -131,22 +136,19 @@ def test_two_lockstep_runs_log_identical_message_data(tmp_path: Path) -> None:
 
 
 def test_feedback_missing_trips(tmp_path: Path, captured: Captured) -> None:
-    body = "scenario:\n  t0: -0.2\n  events:\n    - {kind: silent, start: 0.1, end: 0.5, joint: 1}\n"
+    body = scenario_event("{kind: silent, start: 0.1, end: 0.5, joint: 1}")
     code, out = run(tmp_path, body)
     assert_safe_stop(code, out, captured, "feedback_missing")
 
 
 def test_encoder_jump_trips(tmp_path: Path, captured: Captured) -> None:
-    body = (
-        "scenario:\n  t0: -0.2\n  events:\n"
-        "    - {kind: encoder_glitch, start: 0.1, increments: 5000000, joint: 0}\n"
-    )
+    body = scenario_event("{kind: encoder_glitch, start: 0.1, increments: 5000000, joint: 0}")
     code, out = run(tmp_path, body)
     assert_safe_stop(code, out, captured, "encoder_jump")
 
 
 def test_drive_fault_and_emcy_trip(tmp_path: Path, captured: Captured) -> None:
-    body = "scenario:\n  t0: -0.2\n  events:\n    - {kind: overtemperature, start: 0.1, end: 0.5, joint: 0}\n"
+    body = scenario_event("{kind: overtemperature, start: 0.1, end: 0.5, joint: 0}")
     code, out = run(tmp_path, body)
     assert_safe_stop(code, out, captured, "drive_fault")
     rx = read_log(out).frames_rx
