@@ -105,49 +105,22 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     paths = ([args.file] if args.file is not None else []) + list(args.compare)
-    if not paths:
-        return _fail("give a log file (FILE.mcap) or --compare A.mcap B.mcap ...")
-    if args.export is not None and len(paths) > 1:
-        return _fail("--export takes one log, not --compare")
-    for name, value in (
-        ("--tolerance", args.tolerance),
-        ("--rest-window", args.rest_window),
-        ("--bus-window", args.bus_window),
-    ):
-        if not value > 0:
-            return _fail(f"{name} must be > 0, got {value:g}")
-    if not args.verify_tolerance >= 0:
-        return _fail(f"--verify-tolerance must be >= 0, got {args.verify_tolerance:g}")
+    problem = _usage_problem(args, paths)
+    if problem is not None:
+        return _fail(problem)
     options = AnalysisOptions(
         tolerance=args.tolerance, rest_window=args.rest_window, bus_window=args.bus_window
     )
     logs = [_read(path) for path in paths]
-    labels = _labels(paths)
     items = [
         LabelledSummary(label, summarize(log, options), log.report.describe())
-        for label, log in zip(labels, logs, strict=True)
+        for label, log in zip(_labels(paths), logs, strict=True)
     ]
     sys.stdout.write(to_json(items) + "\n" if args.json else render_table(items))
     sys.stdout.flush()
-    damaged = [log for log in logs if log.report.chunks_bad or log.report.bad_messages]
-    code = EXIT_OK
-    tty = sys.stderr.isatty()
-    if args.verify:
-        for path, log in zip(paths, logs, strict=True):
-            try:
-                result = verify(
-                    log,
-                    tolerance=args.verify_tolerance,
-                    progress=_progress(f"verifying {path.name}") if tty else None,
-                )
-                if tty:
-                    sys.stderr.write("\r\033[K")
-            except HilError as exc:
-                return _fail(f"{path}: cannot verify: {exc}")
-            prefix = f"{path.name}: " if len(paths) > 1 else ""
-            print(prefix + result.describe(), file=sys.stderr if args.json else sys.stdout)
-            if not result.ok:
-                code = EXIT_DEVIATION
+    code = _verify_logs(items, logs, args) if args.verify else EXIT_OK
+    if code == EXIT_USAGE:
+        return code
     if args.plot is not None:
         from psmc_hil.replay.plot import write_plot
 
@@ -159,9 +132,55 @@ def _run(args: argparse.Namespace) -> int:
         fmt, out = args.export
         count = export_frames(logs[0], fmt, out)
         print(f"{count} frames written to {out} ({fmt.lower().lstrip('.')})", file=sys.stderr)
+    damaged = [log for log in logs if log.report.chunks_bad or log.report.bad_messages]
     if damaged:
         # The summary of what was recovered is out; the damage still makes the run fail.
         return _fail(f"{damaged[0].path}: damaged log: {damaged[0].report.describe()}")
+    return code
+
+
+def _usage_problem(args: argparse.Namespace, paths: list[Path]) -> str | None:
+    """What is wrong with the arguments, before any file is read (None: nothing)."""
+    if not paths:
+        return "give a log file (FILE.mcap) or --compare A.mcap B.mcap ..."
+    if args.export is not None:
+        if len(paths) > 1:
+            return "--export takes one log, not --compare"
+        fmt = args.export[0]
+        if fmt.lower().lstrip(".") not in WRITERS:
+            return f"unknown export format {fmt!r}; use one of {', '.join(WRITERS)}"
+    for name, value in (
+        ("--tolerance", args.tolerance),
+        ("--rest-window", args.rest_window),
+        ("--bus-window", args.bus_window),
+    ):
+        if not value > 0:
+            return f"{name} must be > 0, got {value:g}"
+    if not args.verify_tolerance >= 0:
+        return f"--verify-tolerance must be >= 0, got {args.verify_tolerance:g}"
+    return None
+
+
+def _verify_logs(items: list[LabelledSummary], logs: list[Any], args: argparse.Namespace) -> int:
+    """``--verify`` on every log: EXIT_OK, EXIT_DEVIATION, or EXIT_USAGE (not verifiable)."""
+    code = EXIT_OK
+    tty = sys.stderr.isatty()
+    for item, log in zip(items, logs, strict=True):
+        try:
+            result = verify(
+                log,
+                tolerance=args.verify_tolerance,
+                progress=_progress(f"verifying {item.label}") if tty else None,
+            )
+        except HilError as exc:
+            return _fail(f"{item.label}: cannot verify: {exc}")
+        finally:
+            if tty:
+                sys.stderr.write("\r\033[K")
+        prefix = f"{item.label}: " if len(logs) > 1 else ""
+        print(prefix + result.describe(), file=sys.stderr if args.json else sys.stdout)
+        if not result.ok:
+            code = EXIT_DEVIATION
     return code
 
 
