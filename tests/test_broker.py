@@ -15,6 +15,8 @@ from pathlib import Path
 import can
 import pytest
 
+from virtual_bus.__main__ import load_fault_file
+from virtual_bus.__main__ import main as cli_main
 from virtual_bus.broker import (
     RECORD_SIZE,
     Broker,
@@ -22,8 +24,8 @@ from virtual_bus.broker import (
     decode_record,
     encode_record,
 )
-from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
-from virtual_bus.faults import DropFault, IdSelector, Window
+from virtual_bus.errors import SpecError, VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.faults import CAN_ERR_BUSOFF, BusOffFault, DropFault, IdSelector, Window
 from virtual_bus.medium import Medium
 from virtual_bus.port import BusPort
 
@@ -275,3 +277,73 @@ def test_cli_bad_fault_file_exits_2(sock_path: Path, tmp_path: Path) -> None:
     assert "faults[0].probability" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not sock_path.exists()
+
+
+def test_bus_off_over_the_broker(sock_path: Path) -> None:
+    window = BusOffFault(Window(start=1.5, end=60.0))
+    broker, medium = start_broker(sock_path, faults=(window,))
+    try:
+        with can.Bus(interface="virtual_bus", channel=str(sock_path)) as bus:
+            assert bus.state == can.BusState.ACTIVE
+            err = bus.recv(timeout=30.0)         # CAN_ERR_BUSOFF at the window start
+            assert err is not None and err.is_error_frame
+            assert err.arbitration_id == CAN_ERR_BUSOFF
+            assert bus.state == can.BusState.ERROR
+            with pytest.raises(VirtualBusOperationError, match="bus-off"):
+                bus.send(std(0x1))
+    finally:
+        broker.close()
+        medium.close()
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "- {kind: drop, ids: [0x181]}\n",
+        "bus_faults:\n  - {kind: drop, ids: [0x181]}\n",
+        "rig:\n  bus_faults:\n    - {kind: drop, ids: [0x181]}\n",
+    ],
+)
+def test_fault_file_forms(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "f.yaml"
+    path.write_text(text)
+    (fault,) = load_fault_file(str(path))
+    assert isinstance(fault, DropFault) and fault.select.matches(0x181)
+
+
+def test_fault_file_errors(tmp_path: Path) -> None:
+    path = tmp_path / "f.yaml"
+    path.write_text("faults: []\n")
+    with pytest.raises(SpecError, match="unknown key"):
+        load_fault_file(str(path))
+    path.write_text("rig:\n  bus_faults:\n    - {kind: drop, ids: [0x20000000]}\n")
+    with pytest.raises(SpecError) as info:
+        load_fault_file(str(path))
+    assert info.value.path.endswith("rig.bus_faults[0].ids[0]")
+    with pytest.raises(SpecError, match="cannot read"):
+        load_fault_file(str(tmp_path / "missing.yaml"))
+
+
+def test_drives_command_is_imported_lazily(monkeypatch: pytest.MonkeyPatch,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import importlib
+
+    def refuse(name: str) -> object:
+        raise ImportError(f"No module named {name!r}")
+
+    monkeypatch.setattr(importlib, "import_module", refuse)
+    assert cli_main(["drives", "--config", "x.yaml"]) == 2
+    assert "not available" in capsys.readouterr().err
+
+
+def test_a_burst_arrives_complete_and_in_order(broker: Broker, sock_path: Path) -> None:
+    with (
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as a,
+        can.Bus(interface="virtual_bus", channel=str(sock_path)) as b,
+    ):
+        assert wait_for(lambda: broker.client_count == 2)
+        for i in range(1000):
+            a.send(std(0x300, i.to_bytes(2, "little")))
+        got = [b.recv(timeout=10.0) for _ in range(1000)]
+        assert [int.from_bytes(m.data, "little") for m in got if m is not None] == list(
+            range(1000))

@@ -218,11 +218,13 @@ class Broker:
                 if key.fileobj is self._listener:
                     self._accept()
                 elif key.fileobj is self._wake_r:
-                    with self._wake_lock:
-                        self._wake_pending = False
+                    # Drain first, then re-arm: a wake-up that comes in between sends a new
+                    # byte, and the flush below sees every record queued before it.
                     with contextlib.suppress(BlockingIOError):
                         while self._wake_r.recv(4096):
                             pass
+                    with self._wake_lock:
+                        self._wake_pending = False
                 else:
                     client: _Client = key.data
                     if events & selectors.EVENT_READ:
