@@ -7,6 +7,8 @@ announced itself on the bus, and stops both (SIGTERM, then SIGKILL) when the run
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import signal
 import subprocess
@@ -23,6 +25,13 @@ from psmc_hil.errors import HilError
 #: How long the broker and the drives get to come up, s (wall clock).
 _START_TIMEOUT_S = 15.0
 _NMT_BOOTUP_BASE = 0x700
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the gateway dies, even by ``kill -9`` (Linux prctl)."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
 class RigStartError(HilError, RuntimeError):
@@ -65,6 +74,7 @@ class RealtimeRig:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
         )
         self._procs.append(proc)
         return proc

@@ -1,0 +1,90 @@
+"""The gateway as a user runs it, in its own process: SIGINT, and ``kill -9`` in real time."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from psmc_hil.replay.reader import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+VIRTUAL = ROOT / "configs" / "virtual.yaml"
+CLI = [sys.executable, "-c", "import sys; from psmc_hil.cli import main; sys.exit(main())"]
+
+
+def start(args: list[str]) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()  # "psmc-hil: logging to PATH": bring-up is under way
+    assert "logging to" in line, line + (proc.stderr.read() if proc.stderr else "")
+    return proc
+
+
+def test_sigint_is_an_orderly_shutdown_with_exit_0(tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    proc = start(["run", "--config", str(VIRTUAL), "--virtual", "--duration", "600",
+                  "--out", str(out)])
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    with out.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    log = read_log(out)
+    assert len(log.states["cycle"]) > 100
+    assert any("stopped by signal" in msg for _, _, _, msg in log.events)
+
+
+def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
+    config = tmp_path / "rt.yaml"
+    # Generous watchdogs: this shared machine may be loaded; the test is about the log.
+    config.write_text(
+        f"base: {VIRTUAL}\n"
+        "watchdogs: {feedback_missing_cycles: 100000, overrun_streak: 100000}\n"
+        "drives: {heartbeat_timeout: 30.0}\n"
+        "rig:\n  drives:\n"
+        "    - {sync_timeout: 0, command_timeout: 0}\n"
+        "    - {sync_timeout: 0, command_timeout: 0}\n",
+        encoding="utf-8",
+    )
+    out = tmp_path / "rt.mcap"
+    proc = start(["run", "--config", str(config), "--virtual", "--realtime", "--duration",
+                  "600", "--out", str(out)])
+    try:
+        deadline = time.monotonic() + 60
+        while out.stat().st_size < 200_000 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        killed_at = time.time_ns()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if _group_alive(proc.pid):  # the broker and the drives, if they outlived the gateway
+            os.killpg(proc.pid, signal.SIGKILL)
+    log = read_log(out)
+    assert log.report.truncated
+    stamps = log.states["stamp_ns"]
+    assert len(stamps) > 500
+    lost = (killed_at - int(stamps[-1])) / 1e9
+    assert lost <= 0.5, f"the last {lost:.3f} s before the kill are missing"
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
