@@ -154,6 +154,10 @@ def test_verify(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> No
     assert code == 1
     assert "verify: DEVIATES" in out
     assert "at cycle 650" in out
+    code, out, _ = _run(["--compare", logs["law"], logs["tampered"], "--verify"], capsys)
+    assert code == 1
+    assert "law.mcap: verify: bit-exact" in out
+    assert "tampered.mcap: verify: DEVIATES" in out
 
 
 def test_a_lockstep_gateway_log_replays_bit_exactly(
@@ -175,13 +179,19 @@ def test_a_lockstep_gateway_log_replays_bit_exactly(
     assert rows["missed deadlines"] == "0"
 
 
-def test_verify_with_json_keeps_stdout_json(
+def test_verify_result_in_the_json(
     logs: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code, out, err = _run([logs["law"], "--verify", "--json"], capsys)
-    assert code == 0
-    json.loads(out)
-    assert "bit-exact" in err
+    code, out, err = _run(
+        ["--compare", logs["law"], logs["tampered"], "--verify", "--json"], capsys
+    )
+    assert code == 1 and err == ""
+    exact, tampered = (log["verify"] for log in json.loads(out)["logs"])
+    assert exact["ok"] is True and exact["max_deviation"] == 0.0
+    assert (exact["checked"], exact["skipped"], exact["resets"]) == (600, 200, 2)
+    assert tampered["ok"] is False
+    assert tampered["deviations"]["f"]["cycle"] == 650
+    assert tampered["deviations"]["f"]["max_abs"] == pytest.approx(1e-6, rel=1e-3)
 
 
 def test_verify_without_a_usable_configuration(
@@ -232,8 +242,9 @@ class _Terminal(io.StringIO):
 def test_progress_on_a_terminal(logs: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
     terminal = _Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()) as out:
         assert main([str(logs["law"]), "--verify", "--json"]) == 0
+    assert json.loads(out.getvalue())["verify"]["ok"] is True
     text = terminal.getvalue()
     assert "\rreading law.mcap: 100.0 %" in text
     assert "\rverifying law.mcap:   0.0 %" in text

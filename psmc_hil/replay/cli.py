@@ -9,14 +9,16 @@ Exit codes: 0 done; 1 ``--verify`` found a deviation above ``--verify-tolerance`
 2 a usage error or a log/config/output that cannot be used (one line on stderr,
 ``psmc-hil replay: error: ...``, never a traceback).
 
-Output: the summary table (or JSON with ``--json``) on stdout; the reader's
-recovery line of a truncated or damaged log, progress and the names of written
-files on stderr, so ``--json`` output stays machine-readable.
+Output: the summary table and the ``--verify`` lines (or one JSON document with
+``--json``, the verify result included) on stdout; the reader's recovery line of
+a truncated or damaged log, progress and the names of written files on stderr,
+so ``--json`` output stays machine-readable.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -116,11 +118,22 @@ def _run(args: argparse.Namespace) -> int:
         LabelledSummary(label, summarize(log, options), log.report.describe())
         for label, log in zip(_labels(paths), logs, strict=True)
     ]
-    sys.stdout.write(to_json(items) + "\n" if args.json else render_table(items))
+    if args.verify:
+        verified = _verify_logs(items, logs, args)
+        if verified is None:
+            return EXIT_USAGE
+        items = verified
+    if args.json:
+        sys.stdout.write(to_json(items) + "\n")
+    else:
+        sys.stdout.write(render_table(items))
+        for item in items:
+            if item.verify is not None:
+                prefix = f"{item.label}: " if len(items) > 1 else ""
+                sys.stdout.write(prefix + item.verify.describe() + "\n")
     sys.stdout.flush()
-    code = _verify_logs(items, logs, args) if args.verify else EXIT_OK
-    if code == EXIT_USAGE:
-        return code
+    failed = any(item.verify is not None and not item.verify.ok for item in items)
+    code = EXIT_DEVIATION if failed else EXIT_OK
     if args.plot is not None:
         from psmc_hil.replay.plot import write_plot
 
@@ -161,10 +174,13 @@ def _usage_problem(args: argparse.Namespace, paths: list[Path]) -> str | None:
     return None
 
 
-def _verify_logs(items: list[LabelledSummary], logs: list[Any], args: argparse.Namespace) -> int:
-    """``--verify`` on every log: EXIT_OK, EXIT_DEVIATION, or EXIT_USAGE (not verifiable)."""
-    code = EXIT_OK
+def _verify_logs(
+    items: list[LabelledSummary], logs: list[Any], args: argparse.Namespace
+) -> list[LabelledSummary] | None:
+    """``--verify`` on every log: the items with their results, or None (after the error
+    line) when a log cannot be verified."""
     tty = sys.stderr.isatty()
+    verified = []
     for item, log in zip(items, logs, strict=True):
         try:
             result = verify(
@@ -173,15 +189,13 @@ def _verify_logs(items: list[LabelledSummary], logs: list[Any], args: argparse.N
                 progress=_progress(f"verifying {item.label}") if tty else None,
             )
         except HilError as exc:
-            return _fail(f"{item.label}: cannot verify: {exc}")
+            _fail(f"{item.label}: cannot verify: {exc}")
+            return None
         finally:
             if tty:
                 sys.stderr.write("\r\033[K")
-        prefix = f"{item.label}: " if len(logs) > 1 else ""
-        print(prefix + result.describe(), file=sys.stderr if args.json else sys.stdout)
-        if not result.ok:
-            code = EXIT_DEVIATION
-    return code
+        verified.append(dataclasses.replace(item, verify=result))
+    return verified
 
 
 def _labels(paths: list[Path]) -> list[str]:

@@ -20,7 +20,10 @@ JSON layout (``SCHEMA``)::
                  "overshoot_y", "recovery_time", "peak_speed"}],
      "rest": {"start", "end", "mean", "max"} | null,
      "tolerance": m, "log_events": {level: count}, "first_error": str | null,
-     "stop_reason": str | null}
+     "stop_reason": str | null,
+     "verify": {"ok", "max_deviation", "tolerance", "checked", "skipped", "resets",
+                "extra_resets", "deviations": {output: {"max_abs", "cycle"}}}}
+                                         (with --verify; a NaN/inf deviation is null)
 
 ``--compare`` prints ``{"schema": ..., "logs": [one object per log]}``.
 """
@@ -36,6 +39,7 @@ from functools import partial
 from typing import Any
 
 from psmc_hil.replay.analysis import AbnormalEvent, Summary
+from psmc_hil.replay.verify import VerifyResult
 
 SCHEMA = "psmc_hil.replay.summary/1"
 
@@ -47,11 +51,13 @@ class LabelledSummary:
     :param label: column heading (the file name).
     :param summary: the metrics.
     :param read_report: the reader's one-line account of what it read.
+    :param verify: the ``--verify`` result, if asked for.
     """
 
     label: str
     summary: Summary
     read_report: str = ""
+    verify: VerifyResult | None = None
 
 
 def summary_to_dict(item: LabelledSummary) -> dict[str, Any]:
@@ -59,7 +65,25 @@ def summary_to_dict(item: LabelledSummary) -> dict[str, Any]:
     body = _clean(dataclasses.asdict(item.summary))
     for joint, torque in zip(body["torques"], item.summary.torques, strict=True):
         joint["ratio"] = _finite(torque.ratio)
-    return {"schema": SCHEMA, "file": item.label, "read_report": item.read_report, **body}
+    doc = {"schema": SCHEMA, "file": item.label, "read_report": item.read_report, **body}
+    if item.verify is not None:
+        v = item.verify
+        doc["verify"] = _clean(
+            {
+                "ok": v.ok,
+                "max_deviation": v.max_deviation,
+                "tolerance": v.tolerance,
+                "checked": v.checked,
+                "skipped": v.skipped,
+                "resets": v.resets,
+                "extra_resets": v.extra_resets,
+                "deviations": {
+                    name: {"max_abs": d.max_abs, "cycle": d.cycle}
+                    for name, d in v.deviations.items()
+                },
+            }
+        )
+    return doc
 
 
 def to_json(items: Sequence[LabelledSummary]) -> str:
