@@ -95,6 +95,9 @@ class Drives(Protocol):
     @property
     def torque_cmd_raw(self) -> list[int]: ...
 
+    @property
+    def clamp_count(self) -> int: ...
+
     def begin_cycle(self) -> None: ...
 
     def on_frame(self, msg: can.Message, t_ns: int) -> None: ...
@@ -367,7 +370,10 @@ class ControlLoop:
             for sw in drives.statusword:
                 if not sw & _SW_VOLTAGE_ENABLED:
                     flags |= CycleFlag.DRIVES_NOT_ENABLED
+            clamps = drives.clamp_count
             drives.write_torques(tau, clock.now_ns())
+            if drives.clamp_count != clamps:
+                flags |= CycleFlag.CLAMP_FIRED
             t_done = clock.now_ns()
             missed = t_done >= t_k + period
             if missed:

@@ -175,6 +175,11 @@ class DriveGroup:
         error_frames, clamps, non_finite, faults, resets, send_errors."""
         return self._counters.as_dict()
 
+    @property
+    def clamp_count(self) -> int:
+        """Times the final torque clamp fired so far (RT-safe: no snapshot is built)."""
+        return self._counters.clamps
+
     # --- bring-up -----------------------------------------------------------------
     def bring_up(self) -> None:
         """Bring every drive to 'operation enabled', in two phases.
