@@ -211,6 +211,28 @@ def test_plot(logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixtu
     assert f"plot written to {png}" in err
 
 
+def test_plot_of_one_log_shows_the_torque_the_drives_report(logs: dict[str, Path]) -> None:
+    from psmc_hil.replay.analysis import summarize
+    from psmc_hil.replay.plot import build_figure
+    from psmc_hil.replay.reader import read_log
+
+    log = read_log(logs["pulse"])
+    figure = build_figure([("pulse", log, summarize(log))])
+    _, ax_e, ax_tau, _ = figure.axes
+    lines = {line.get_label(): line for line in ax_tau.get_lines()}
+    actual = lines["actual tau1 (TPDO1)"]
+    t, tau = actual.get_xdata(), actual.get_ydata()
+    assert len(t) == E.cycles
+    assert t[:2].tolist() == pytest.approx([1e-4, 1.1e-3])  # 100 µs after each cycle's stamp
+    assert tau[(t > 1.1) & (t < 1.4)].tolist() == [0.0] * 300  # nothing arrives in the cut
+    assert tau[0] == pytest.approx(33 * 0.3)
+    assert "actual tau2 (TPDO1)" in lines and "pulse tau1" in lines
+    assert [round(line.get_ydata()[0], 6) for line in ax_tau.get_lines()[-4:]] == [
+        30.0, -30.0, 30.0, -30.0,
+    ]  # fmt: skip
+    assert len(ax_e.get_lines()) == 2 and ax_e.get_yscale() == "log"
+
+
 def test_plot_without_matplotlib(
     logs: dict[str, Path],
     tmp_path: Path,

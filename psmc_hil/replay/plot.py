@@ -1,10 +1,12 @@
 """The figure an engineer looks at, in the style of the paper's Fig. 7.
 
 Four panels over the experiment time t: (a) desired and actual y, (b) the
-error ‖p − p_d‖ on a log scale, (c) the joint torques with their limits
-(eq. 30), (d) κ of eq. 31. Abnormal windows (torque cut, contact, jump) are
-shaded. Several logs overlay in one figure, one colour per log; the desired y
-of the first log is drawn once, in grey, as in Fig. 7.
+error ‖p − p_d‖ on a log scale, (c) the joint torques the law commanded with
+their limits (eq. 30) and, for a single log, the torque the drives report
+(TPDO1, decoded with the drives metadata), (d) κ of eq. 31. Abnormal windows
+(torque cut, contact, jump) are shaded. Several logs overlay in one figure, one
+colour per log; the desired y of the first log is drawn once, in grey, as in
+Fig. 7.
 
 matplotlib is the optional extra ``plot`` (``pip install 'psmc-hil[plot]'``);
 it is imported only when a plot is asked for, with the non-interactive Agg
@@ -22,6 +24,7 @@ import numpy as np
 
 from psmc_hil.errors import HilError
 from psmc_hil.replay.analysis import Summary
+from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants
 
 #: Smallest error drawn on the log axis [m] (an exact zero has no logarithm).
 ERROR_FLOOR = 1e-7
@@ -38,6 +41,14 @@ def write_plot(runs: Sequence[tuple[str, Any, Summary]], out: str | Path) -> Non
     :param out: output path of the PNG.
     :raises PlotUnavailableError: matplotlib is not installed.
     :raises OSError: the file cannot be written.
+    """
+    build_figure(runs).savefig(str(out), dpi=100)
+
+
+def build_figure(runs: Sequence[tuple[str, Any, Summary]]) -> Any:
+    """The ``matplotlib.figure.Figure`` of :func:`write_plot` (Agg canvas attached).
+
+    :raises PlotUnavailableError: matplotlib is not installed.
     """
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -70,6 +81,8 @@ def write_plot(runs: Sequence[tuple[str, Any, Summary]], out: str | Path) -> Non
         ax_k.plot(
             t, np.asarray(states["kappa"], dtype=np.float64), color=color, lw=1.0, label=label
         )
+        if len(runs) == 1:
+            _actual_torques(ax_tau, log, summary)
         if k == 0:
             _limits(ax_tau, summary)
             for event in summary.events:
@@ -92,7 +105,35 @@ def write_plot(runs: Sequence[tuple[str, Any, Summary]], out: str | Path) -> Non
         ax.grid(True, lw=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize="x-small")
-    figure.savefig(str(out), dpi=100)
+    return figure
+
+
+def _actual_torques(ax: Any, log: Any, summary: Summary) -> None:
+    """The torque actual of each drive's TPDO1, in N·m from the drives metadata (thin grey):
+    what the joints really got, e.g. nothing during a torque cut."""
+    try:
+        constants = {c.node_id: c for c in drive_constants(log.metadata)}
+    except UnitsError:
+        return
+    stamp = np.asarray(log.states["stamp_ns"], dtype=np.int64)
+    t = np.asarray(log.states["t"], dtype=np.float64)
+    if stamp.size < 2:
+        return
+    # Log time → experiment time: both advance one period per cycle.
+    step_ns = (stamp[-1] - stamp[0]) / (stamp.size - 1)
+    scale = (t[-1] - t[0]) / (stamp[-1] - stamp[0]) if stamp[-1] > stamp[0] else 0.0
+    order = [constants[q.node_id] for q in summary.torques if q.node_id in constants]
+    styles = ["-", "--", ":", "-."]
+    for j, series in enumerate(decode_joints(log.frames_rx, log.frames_tx, order)):
+        inside = (series.t_fb_ns >= stamp[0]) & (series.t_fb_ns < stamp[-1] + step_ns)
+        ax.plot(
+            t[0] + (series.t_fb_ns[inside] - stamp[0]) * scale,
+            series.tau_actual[inside],
+            color="0.45",
+            ls=styles[j % len(styles)],
+            lw=0.6,
+            label=f"actual tau{j + 1} (TPDO1)",
+        )
 
 
 def _limits(ax: Any, summary: Summary) -> None:
