@@ -386,3 +386,23 @@ def test_other_threads_leave_frames_of_advance_to_for_the_clock_thread() -> None
     assert result == [None] and medium.now_ns() == 1_000_000
     msg = rx.recv(timeout=0)  # the thread that advanced the clock completes it
     assert msg is not None and msg.arbitration_id == 0x700
+
+
+def test_clock_moves_only_in_its_own_thread() -> None:
+    medium = Medium(timing="worst")
+    rx = Port(medium)
+    tx = Port(medium)
+    tx.send(std(0x1))                       # simulated at once: the bus is at 55 µs
+    assert medium.now_ns() == 0 and tx.now_ns() == 55_000
+    tx.send(std(0x2))                       # it enters arbitration at 55 µs: the clock follows
+    assert medium.now_ns() == 55_000 and tx.now_ns() == 110_000
+
+    def elsewhere() -> None:
+        tx.send(std(0x3))
+        assert rx.recv(timeout=0) is not None
+
+    worker = threading.Thread(target=elsewhere)
+    worker.start()
+    worker.join()
+    assert medium.now_ns() == 55_000       # neither that send nor that receive moved it
+    assert rx.recv(timeout=0) is not None and medium.now_ns() == 110_000

@@ -221,8 +221,12 @@ def test_canopen_sdo_between_two_buses_in_lockstep(channel: str) -> None:
         assert node.sdo.upload(0x1000, 0) == (0x00020192).to_bytes(4, "little")
         node.sdo["Modes of operation"].raw = 10
         assert node.sdo["Modes of operation"].raw == 10
-        # 3 expedited transfers = 6 frames of 8 bytes: simulated time is a frame chain only
-        assert 0 < master_bus.medium.now_ns() < 6 * 135_000 + 1
+        # 3 expedited transfers = 6 frames of 8 bytes, back to back on the simulated bus; the
+        # main thread's clock followed its sends (the last request went out after 4 frames),
+        # not the notifier threads' receives
+        medium = master_bus.medium
+        assert 6 * 100_000 < medium.event_time_ns <= 6 * 135_000
+        assert 4 * 100_000 < medium.now_ns() <= 4 * 135_000
     finally:
         master.disconnect()
         slave.disconnect()

@@ -3,20 +3,24 @@
 The :class:`Medium` is the single bus model behind both ways the virtual bus runs:
 
 - **lockstep** (default): a simulated clock in integer ns that moves only when someone calls
-  :meth:`Medium.advance_to` (the gateway's ``SimulatedClock.sleep_until``) or when a receiver
-  waits for a frame chain (:meth:`Medium.run_frames`, used by ``VirtualBus.recv``);
+  :meth:`Medium.advance_to` (the gateway's ``SimulatedClock.sleep_until``) or when a receive in
+  that thread returns a frame (to that frame's end time, :meth:`Medium.run_frames`);
 - **wall**: the same event processing driven by a thread that sleeps to the next event on
   ``time.monotonic_ns()``; receive timestamps are epoch seconds, as SocketCAN gives them.
 
-Events are processed strictly in ``(time, sequence number)`` order. In lockstep, a send from
-outside a medium callback runs the frame chain it starts (the frame, the frames devices send in
-reaction, timers that fall before a frame's end) until the bus is quiescent, before it returns;
-a timer with the bus quiescent runs only in :meth:`Medium.advance_to`. So each send happens in a
-state that does not depend on which thread processed what, and a lockstep run is deterministic
-even with canopen's notifier thread receiving. Devices attach as :class:`virtual_bus.port.Port`
-objects. Everything is guarded by one re-entrant lock: port callbacks run synchronously (under
-the lock) at a frame's end time and may send frames or schedule timers; they must not wait for
-another thread.
+Events (frame transmissions, arbitration, timers) are processed strictly in ``(time, sequence
+number)`` order. In lockstep, a send from outside a medium callback simulates the frame chain
+it starts (the frame, the frames devices send in reaction, timers that fall before a frame's
+end) until the bus is quiescent before it returns, without moving the clock; a timer with the
+bus quiescent runs only in :meth:`Medium.advance_to`. So every send happens in a state that
+does not depend on which thread processed what, and a lockstep run is deterministic even with
+canopen's notifier thread receiving. One consequence: successive sends of one thread go out in
+order (like SocketCAN's FIFO transmit queue); frames that devices send at the same instant, or
+that wait for a busy bus, are arbitrated (lowest id first).
+
+Devices attach as :class:`virtual_bus.port.Port` objects. Everything is guarded by one
+re-entrant lock: port callbacks run synchronously (under the lock) at a frame's end time and
+may send frames or schedule timers; they must not wait for another thread.
 """
 
 from __future__ import annotations
@@ -497,9 +501,11 @@ class Medium:
         """Current medium time, ns. RT-safe.
 
         Lockstep: inside a medium callback, the time of the event being processed; elsewhere
-        the clock, which moves only in :meth:`advance_to` and when a receive returns a frame
-        (to that frame's end time). A send does not move it, although the frame chain it
-        starts is simulated at once. Wall mode: ``time.monotonic_ns()``.
+        the clock, which moves only in the clock's thread (the one that last called
+        :meth:`advance_to`, or created the medium): in :meth:`advance_to`; when a receive
+        returns a frame (to its end time); when a send finds the bus simulated beyond the
+        clock (to the time the frame enters arbitration). The frame chain a send starts is
+        simulated at once without moving the clock. Wall mode: ``time.monotonic_ns()``.
         """
         if self._wall:
             return time.monotonic_ns()
@@ -510,9 +516,14 @@ class Medium:
         """Time of the event being processed, or of the last one processed, ns."""
         return self._now
 
-    def timestamp(self, t_ns: int) -> float:
-        """``Message.timestamp`` for medium time ``t_ns``: simulated s, or epoch s in wall mode."""
-        return (t_ns + self._epoch_offset_ns) / NS_PER_S
+    def device_now_ns(self) -> int:
+        """Time as a device on the bus sees it, ns (:meth:`Port.now_ns`). RT-safe.
+
+        Lockstep: the time up to which the bus has been simulated, which may be ahead of the
+        clock after a send; device callbacks have run up to it, so a device never sees time go
+        back. Wall mode: ``time.monotonic_ns()``.
+        """
+        return time.monotonic_ns() if self._wall else self._now
 
     def advance_to(self, t_ns: int) -> None:
         """Lockstep: process every frame and timer event up to and including ``t_ns``.
@@ -576,8 +587,11 @@ class Medium:
         (transmissions completing, the frames devices send in reaction, timers that fall before
         a frame's end) until ``port`` has a frame; once the bus is quiescent it never runs a
         timer (simulated time does not jump). Then it waits on the wall clock up to
-        ``timeout`` s for another thread to send or advance. The clock moves to the end of
-        the frame returned, if that is later. Wall mode: waits.
+        ``timeout`` s for another thread to send or advance. In the clock's thread (the one
+        that last called :meth:`advance_to`, or created the medium) the clock moves to the end
+        of the frame returned, if that is later; a receive in another thread (canopen's
+        notifier) leaves the clock alone, so what the clock's thread reads cannot depend on
+        thread timing. Wall mode: waits.
 
         :param port: a queueing port of this medium.
         :param timeout: wall-clock seconds to wait; ``None`` waits forever, 0 does not wait.
@@ -590,7 +604,7 @@ class Medium:
             while True:
                 if queue:
                     msg = queue.popleft()
-                    if not self._wall:
+                    if not self._wall and threading.get_ident() == self._owner:
                         end = round(msg.timestamp * NS_PER_S)
                         if end > self._clock:
                             self._clock = end
@@ -675,8 +689,8 @@ class Medium:
         """Queue ``msg`` for arbitration at the current medium time.
 
         Lockstep, called from outside a medium callback: the frame chain it starts is then
-        processed at once (see :meth:`_settle`), so the next send of the caller happens in a
-        state that does not depend on which thread processed what.
+        simulated at once (see :meth:`_settle`) without moving the clock, so the next send of
+        the caller happens in a state that does not depend on which thread processed what.
 
         :param sender: the sending port (it does not receive the frame unless it asked to).
         :param msg: the frame; copied once, so the caller may reuse it.
@@ -701,6 +715,8 @@ class Medium:
                 self._meter.lost_frames += 1
                 return
             now = time.monotonic_ns() if self._wall else self._now
+            if not self._depth and self._clock < now and threading.get_ident() == self._owner:
+                self._clock = now  # the frame cannot go out before the bus activity simulated
             delay: int | None = 0
             if self._faults is not None:
                 delay = self._faults.on_submit(frame, now)

@@ -91,8 +91,8 @@ class Port:
         self.medium.submit(self, msg, self.strict)
 
     def now_ns(self) -> int:
-        """Medium time, ns. RT-safe."""
-        return self.medium.now_ns()
+        """The device's time: :meth:`Medium.device_now_ns`, ns. RT-safe."""
+        return self.medium.device_now_ns()
 
     def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
         """Call ``callback()`` at medium time ``t_ns`` (with the medium lock held).
