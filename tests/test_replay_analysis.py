@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from replay_fixtures import (
     DRIVES,
     NM_PER_PERMILLE,
@@ -29,7 +31,7 @@ from psmc_hil.replay.analysis import (
     summarize,
     trajectory_end,
 )
-from psmc_hil.replay.reader import FRAME_DTYPE, LogData, read_log
+from psmc_hil.replay.reader import FRAME_DTYPE, LogData, ReadReport, read_log, state_dtype
 from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants
 from psmc_hil.replay.verify import Deviation, VerifyError, verify
 
@@ -331,3 +333,79 @@ def test_verify_detects_an_unflagged_reset(law_log: LogData) -> None:
 def test_verify_needs_the_logged_configuration(pulse: LogData) -> None:
     with pytest.raises(VerifyError, match=r"no psmc_hil\.config"):
         verify(dataclasses.replace(pulse, metadata={}))
+
+
+# ----------------------------------------------------------------------------- properties
+
+
+def _states(errors: np.ndarray, flags: np.ndarray) -> np.ndarray:
+    states = np.zeros(errors.shape[0], dtype=state_dtype(2, 2))
+    states["t"] = np.arange(errors.shape[0]) * 1e-3
+    states["p_d"][:, 1] = 0.5
+    states["p"] = states["p_d"] - errors
+    states["kappa"] = 1.0
+    states["flags"] = flags
+    return states
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    cut=st.tuples(st.integers(10, 150), st.integers(3, 100)),
+    decay=st.floats(5.0, 200.0),
+    ring=st.floats(0.0, 1.0),
+    noise=st.sampled_from([0.0, 1e-5, 5e-4, 3e-3]),
+    tolerance=st.sampled_from([1e-4, 1e-3, 5e-3]),
+)
+def test_recovery_definitions_hold(
+    seed: int,
+    cut: tuple[int, int],
+    decay: float,
+    ring: float,
+    noise: float,
+    tolerance: float,
+) -> None:
+    """A cut, then an exponential (optionally ringing) recovery in a random direction, plus
+    noise: the summary's figures obey their definitions."""
+    n = 400
+    rng = np.random.default_rng(seed)
+    start, length = cut
+    end = start + length
+    direction = rng.normal(size=2)
+    direction /= np.linalg.norm(direction)
+    tau = np.arange(n - end) * 1e-3
+    shape = np.exp(-decay * tau) * np.cos(ring * 60.0 * tau)
+    errors = rng.normal(scale=noise, size=(n, 2))
+    errors[start:end] += 0.02 * direction
+    errors[end:] += 0.02 * shape[:, None] * direction
+    flags = np.zeros(n, dtype=np.uint32)
+    flags[start : start + length] = CycleFlag.DRIVES_NOT_ENABLED
+    log = LogData(
+        states=_states(errors, flags),
+        frames_rx=np.zeros(0, dtype=FRAME_DTYPE),
+        frames_tx=np.zeros(0, dtype=FRAME_DTYPE),
+        events=[],
+        metadata={},
+        report=ReadReport(),
+    )
+    s = summarize(log, AnalysisOptions(tolerance=tolerance))
+    (event,) = s.events
+    t = log.states["t"]
+    norm = np.linalg.norm(errors, axis=1)
+    assert event.start == pytest.approx(t[start]) and event.end == pytest.approx(t[end])
+    assert event.error_at_end == pytest.approx(norm[end])
+    assert event.overshoot >= 0.0 and event.overshoot_y >= 0.0
+    u = errors[end] / norm[end]
+    assert event.overshoot == pytest.approx(max(0.0, -float(np.min(errors[end:] @ u))))
+    after = norm[end:]
+    if event.recovery_time is None:
+        assert after[-1] > tolerance
+        assert s.tracking.cycles == start
+    else:
+        k = end + round(event.recovery_time / 1e-3)
+        assert np.all(norm[k:] <= tolerance)
+        assert k == end or norm[k - 1] > tolerance
+        assert s.tracking.cycles == start + (n - 1 - k)
+        assert event.peak_speed == 0.0  # v is zero in these states
+    if s.tracking.cycles:
+        assert s.tracking.max <= max(norm[:start].max(initial=0.0), tolerance) + 1e-15
