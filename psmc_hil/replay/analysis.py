@@ -295,30 +295,36 @@ def bus_load(frames_rx: Any, frames_tx: Any, bitrate: int, window: float) -> Bus
     :param bitrate: bit rate [bit/s].
     :param window: peak window [s].
     """
-    t_parts, bits_parts = [], []
+    parts = []
     for frames in (frames_rx, frames_tx):
-        keep = ~np.asarray(frames["is_error"], dtype=bool)
-        dlc = np.where(np.asarray(frames["is_rtr"], dtype=bool), 0, np.asarray(frames["dlc"]))
-        t_parts.append(np.asarray(frames["t_ns"], dtype=np.int64)[keep])
-        bits_parts.append(frame_bits(dlc, np.asarray(frames["is_extended"], dtype=bool))[keep])
-    t_ns = np.concatenate(t_parts)
-    bits = np.concatenate(bits_parts)
-    if t_ns.size < 2:
-        return BusLoad(bitrate, int(t_ns.size), math.nan, math.nan, window)
-    busy_s = bits / bitrate
-    first, last = int(t_ns.min()), int(t_ns.max())
+        t_ns = np.asarray(frames["t_ns"], dtype=np.int64)
+        dlc = np.asarray(frames["dlc"], dtype=np.int64)
+        bits = frame_bits(
+            np.where(np.asarray(frames["is_rtr"], dtype=bool), 0, dlc), frames["is_extended"]
+        )
+        error = np.asarray(frames["is_error"], dtype=bool)
+        if error.any():
+            t_ns, bits = t_ns[~error], bits[~error]
+        parts.append((t_ns, bits))
+    count = sum(t.size for t, _ in parts)
+    present = [(t, b) for t, b in parts if t.size]
+    if count < 2:
+        return BusLoad(bitrate, count, math.nan, math.nan, window)
+    first = min(int(t.min()) for t, _ in present)
+    last = max(int(t.max()) for t, _ in present)
     span = (last - first) / 1e9
-    mean = float(busy_s.sum() / span) if span > 0 else math.nan
+    total_bits = sum(int(b.sum()) for _, b in present)
+    mean = total_bits / bitrate / span if span > 0 else math.nan
     window_ns = int(window * 1e9)
     full_windows = (last - first) // window_ns
-    if full_windows >= 1:
+    if full_windows < 1:
+        return BusLoad(bitrate, count, mean, mean, window)
+    per_window = np.zeros(full_windows)
+    for t_ns, bits in present:
         index = (t_ns - first) // window_ns
         keep = index < full_windows
-        per_window = np.bincount(index[keep], weights=busy_s[keep], minlength=full_windows)
-        peak = float(per_window.max() / window)
-    else:
-        peak = mean
-    return BusLoad(bitrate, int(t_ns.size), mean, peak, window)
+        per_window += np.bincount(index[keep], weights=bits[keep], minlength=full_windows)
+    return BusLoad(bitrate, count, mean, float(per_window.max() / bitrate / window), window)
 
 
 @dataclass(frozen=True)
