@@ -23,6 +23,7 @@ from virtual_bus.drive_faults import (
     Silent,
 )
 from virtual_bus.medium import Medium
+from virtual_bus.plant import PlantError
 from virtual_bus.port import Port
 from virtual_bus.spec import DEFAULT_EDS, DriveSpec
 
@@ -74,9 +75,11 @@ class FakePlant:
 class Bench:
     """One drive on a lockstep medium, a raw tester port and a sniffer."""
 
-    def __init__(self, spec: DriveSpec, faults: Sequence[DriveFault] = ()) -> None:
+    def __init__(
+        self, spec: DriveSpec, faults: Sequence[DriveFault] = (), plant: FakePlant | None = None
+    ) -> None:
         self.medium = Medium(name="bench")
-        self.plant = FakePlant()
+        self.plant = plant or FakePlant()
         self.drive = SimDrive(spec, self.plant, faults)
         self.port = Port(self.medium, self.drive.on_frame, name="drive")
         self.tester = Port(self.medium, name="tester")
@@ -519,3 +522,28 @@ def test_two_buses_see_the_same_frames_deterministically(spec: DriveSpec) -> Non
         return out
 
     assert trace() == trace()
+
+
+class BreakingPlant(FakePlant):
+    """Leaves its working mode at 20 ms, as the five-bar does near a singularity."""
+
+    def advance_to(self, t_ns: int) -> None:
+        if t_ns >= 20 * MS:
+            raise PlantError("left its working mode")
+        super().advance_to(t_ns)
+
+
+def test_a_failing_plant_blocks_the_motor(spec: DriveSpec) -> None:
+    bench = Bench(spec, plant=BreakingPlant())
+    bench.enable()
+    frames: list[can.Message] = []
+    while bench.medium.now_ns() < 30 * MS:
+        bench.rpdo(0x0F, 100)
+        frames += bench.sync()
+    assert emcy_codes(frames) == [EmcyCode.MOTOR_BLOCKED]
+    assert bench.medium.callback_errors == 0
+    bench.rpdo(0x00, 0)
+    bench.sync()
+    bench.rpdo(0x80, 0)
+    bench.sync()
+    assert bench.drive.state is State.FAULT

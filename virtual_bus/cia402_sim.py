@@ -157,6 +157,7 @@ class EmcyCode(IntEnum):
     NO_ERROR = 0x0000
     UNDERVOLTAGE = 0x3220  # DC link undervoltage
     DRIVE_OVERTEMPERATURE = 0x4310  # excess temperature, device
+    MOTOR_BLOCKED = 0x7121  # the mechanism does not move as commanded (the plant failed)
     COMMUNICATION = 0x8100  # NMT left operational while enabled (0x6007 option 1)
     SYNC_LOSS = 0x8130  # life guard / heartbeat error: no SYNC within the timeout
     RPDO_TIMEOUT = 0x8250  # no valid command RPDO within the timeout
@@ -176,6 +177,7 @@ class ErrorRegister(IntEnum):
 ERROR_REGISTER_BITS: dict[EmcyCode, int] = {
     EmcyCode.UNDERVOLTAGE: ErrorRegister.GENERIC | ErrorRegister.VOLTAGE,
     EmcyCode.DRIVE_OVERTEMPERATURE: ErrorRegister.GENERIC | ErrorRegister.TEMPERATURE,
+    EmcyCode.MOTOR_BLOCKED: ErrorRegister.GENERIC,
     EmcyCode.COMMUNICATION: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
     EmcyCode.SYNC_LOSS: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
     EmcyCode.RPDO_TIMEOUT: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,

@@ -29,6 +29,7 @@ and *operational*.
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from collections.abc import Callable, Sequence
@@ -64,8 +65,10 @@ from virtual_bus.drive_pdo import (
     compile_layout,
     is_pdo_parameter,
 )
+from virtual_bus.errors import VirtualBusOperationError
 from virtual_bus.spec import DriveSpec
 
+LOG = logging.getLogger(__name__)
 _NS_PER_S = 1_000_000_000
 _EMCY = struct.Struct("<HB5s")
 _VENDOR_ZERO = bytes(5)
@@ -150,6 +153,8 @@ class SimDrive:
         self._joint = spec.joint
         self._faults = tuple(f for f in faults if fault_applies(f, spec.joint))
         self._port: DevicePort | None = None
+        self._sdo_rx = 0x600 + spec.node_id
+        self._tx_messages: dict[int, can.Message] = {}
         self._node = canopen.LocalNode(spec.node_id, str(spec.eds))
         self._od = self._node.object_dictionary
         self._network = _PortNetwork(self._transmit)
@@ -177,6 +182,8 @@ class SimDrive:
         self._velocity = 0
         self._torque_actual = 0
         self._silent = False
+        self._overheated = False
+        self._blocked = False  # the plant failed: no reset clears it
         self._power_cut: PowerCutMode | None = None
         self._voltage = True
         self._rpdo_pending: tuple[RpdoLayout, bytes] | None = None
@@ -302,7 +309,8 @@ class SimDrive:
             if rpdo is not None:
                 self._on_rpdo(rpdo, msg.data)
                 return
-        self._network.notify(can_id, msg.data, msg.timestamp)
+        if can_id == self._sdo_rx:
+            self._network.notify(can_id, msg.data, msg.timestamp)
 
     def _on_nmt(self, data: bytearray) -> None:
         if len(data) != 2 or data[1] not in (0, self.node_id):
@@ -334,10 +342,10 @@ class SimDrive:
 
     def _on_sync(self) -> None:
         port = self._require_port()
-        t_ns = port.now_ns()
         if self.on_first_sync is not None:
             hook, self.on_first_sync = self.on_first_sync, None
-            hook(t_ns)
+            hook(port.now_ns())
+        t_ns = port.now_ns()  # after the hook: on the wall clock, time has moved on
         self._last_sync_ns = t_ns
         self._sample(t_ns, self._timeline.take_glitch(t_ns))
         applied = False
@@ -368,20 +376,25 @@ class SimDrive:
             self._arm(sync=False, rpdo=True)
 
     def _apply_rpdo(self, rpdo: RpdoLayout, data: bytes) -> None:
-        for (index, subindex), value in zip(rpdo.objects, rpdo.unpack(data), strict=True):
-            writer = self._writers.get(index)
+        for setter, value in zip(rpdo.setters, rpdo.unpack(data), strict=True):
             try:
-                if writer is not None:
-                    writer(subindex, value)
-                else:
-                    od = self._entry(index, subindex)
-                    self._node.data_store.setdefault(index, {})[subindex] = od.encode_raw(value)
+                setter(value)
             except SdoAbortedError:
                 continue  # a value the drive refuses is ignored, as over SDO it is refused
 
+    def _advance_plant(self, t_ns: int) -> None:
+        """Move the plant to ``t_ns``; a mechanism that broke (PlantError) blocks the motor."""
+        try:
+            self._plant.advance_to(t_ns)
+        except VirtualBusOperationError as exc:
+            if not self._blocked:
+                LOG.error("drive %d: the mechanism failed: %s", self.node_id, exc)
+                self._blocked = True
+                self._fault(EmcyCode.MOTOR_BLOCKED)
+
     def _sample(self, t_ns: int, glitch: int) -> None:
         plant = self._plant
-        plant.advance_to(t_ns)
+        self._advance_plant(t_ns)
         spec = self.spec
         j = self._joint
         sign = spec.sign
@@ -413,7 +426,7 @@ class SimDrive:
         self._torque_demand = permille
         tau = permille * self._rated_torque_mnm * self.spec.gear_ratio * self.spec.efficiency
         if self._port is not None:
-            self._plant.advance_to(self._port.now_ns())
+            self._advance_plant(self._port.now_ns())
         self._plant.set_joint_torque(self._joint, self.spec.sign * tau / 1_000_000.0)
 
     # -- CiA 402 -------------------------------------------------------------------------------
@@ -452,8 +465,7 @@ class SimDrive:
         self._state_changed()
 
     def _fault_cause_present(self) -> bool:
-        now = self._port.now_ns() if self._port is not None else 0
-        return self._timeline.overheated(now) or self._power_cut is PowerCutMode.UNDERVOLTAGE
+        return self._overheated or self._blocked or self._power_cut is PowerCutMode.UNDERVOLTAGE
 
     def _connection_lost(self) -> None:
         """0x6007 on NMT stopped / reset while the drive is enabled (CiA 402)."""
@@ -471,6 +483,7 @@ class SimDrive:
         now = self._require_port().now_ns()
         timeline = self._timeline
         self._silent = timeline.silent(now)
+        self._overheated = timeline.overheated(now)
         self._power_cut = timeline.power_cut(now)
         self._voltage = self._power_cut is None
         state = self._machine.state
@@ -480,7 +493,7 @@ class SimDrive:
             State.QUICK_STOP_ACTIVE,
         ):
             self._fault(EmcyCode.UNDERVOLTAGE)
-        if timeline.overheated(now) and self._error_code != EmcyCode.DRIVE_OVERTEMPERATURE:
+        if self._overheated and self._error_code != EmcyCode.DRIVE_OVERTEMPERATURE:
             self._fault(EmcyCode.DRIVE_OVERTEMPERATURE)
         self._update_output()
 
@@ -551,7 +564,14 @@ class SimDrive:
     def _transmit(self, can_id: int, data: bytes) -> None:
         if self._silent or self._port is None:
             return
-        self._port.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        # One message object per COB-ID, reused: ports copy a frame when it is sent.
+        msg = self._tx_messages.get(can_id)
+        if msg is None:
+            msg = can.Message(arbitration_id=can_id, is_extended_id=False)
+            self._tx_messages[can_id] = msg
+        msg.data = bytearray(data)
+        msg.dlc = len(data)
+        self._port.send(msg)
 
     def _require_port(self) -> DevicePort:
         if self._port is None:
@@ -588,7 +608,7 @@ class SimDrive:
         return int(value)
 
     def _recompile(self) -> None:
-        self._layout = compile_layout(self._od, self._raw, self._value_getter)
+        self._layout = compile_layout(self._od, self._raw, self._value_getter, self._value_setter)
         self._layout_dirty = False
 
     def _value_getter(self, index: int, subindex: int) -> Callable[[], int]:
@@ -601,6 +621,19 @@ class SimDrive:
         if reader is not None:
             return lambda: int(reader(subindex) or 0)
         return lambda: self._raw(index, subindex)
+
+    def _value_setter(self, index: int, subindex: int) -> Callable[[int], None]:
+        """A setter for a value received in an RPDO (same checks as an SDO write)."""
+        writer = self._writers.get(index)
+        if writer is not None:
+            return lambda value: writer(subindex, value)
+        od = self._entry(index, subindex)
+        store = self._node.data_store
+
+        def store_value(value: int) -> None:
+            store.setdefault(index, {})[subindex] = od.encode_raw(value)
+
+        return store_value
 
     # -- writers -------------------------------------------------------------------------------
 
@@ -679,6 +712,7 @@ class SimDrive:
         self._velocity = 0
         self._torque_actual = 0
         self._silent = False
+        self._overheated = False
         self._power_cut = None
         self._voltage = True
         self._rpdo_pending = None

@@ -46,6 +46,7 @@ def packable(var: ODVariable) -> bool:
 
 RawReader = Callable[[int, int], int]
 GetterFactory = Callable[[int, int], Callable[[], int]]
+SetterFactory = Callable[[int, int], Callable[[int], None]]
 
 
 @dataclass
@@ -89,12 +90,14 @@ class RpdoLayout:
     :param synchronous: transmission type 0–240 (applied at the next SYNC) or 254/255 (at once).
     :param unpacker: ``struct`` of the mapped objects, in order.
     :param objects: ``(index, subindex)`` per mapped object.
+    :param setters: one value setter per mapped object.
     """
 
     cob_id: int
     synchronous: bool
     unpacker: struct.Struct
     objects: tuple[tuple[int, int], ...]
+    setters: tuple[Callable[[int], None], ...] = ()
 
     @property
     def size(self) -> int:
@@ -114,12 +117,15 @@ class PdoLayout:
     rpdos: dict[int, RpdoLayout] = field(default_factory=dict)
 
 
-def compile_layout(od: ObjectDictionary, raw: RawReader, getter: GetterFactory) -> PdoLayout:
+def compile_layout(
+    od: ObjectDictionary, raw: RawReader, getter: GetterFactory, setter: SetterFactory
+) -> PdoLayout:
     """Compile the enabled PDOs from the current PDO parameters.
 
     :param od: the drive's object dictionary (data types).
     :param raw: ``raw(index, subindex)`` → current integer value of a PDO parameter.
     :param getter: ``getter(index, subindex)`` → callable returning the object's current value.
+    :param setter: ``setter(index, subindex)`` → callable taking a received value.
     :return: the layout; PDOs with bit 31 set in their COB-ID or an unusable mapping are left out.
     """
     tpdos = []
@@ -135,7 +141,8 @@ def compile_layout(od: ObjectDictionary, raw: RawReader, getter: GetterFactory) 
         if not cob & PDO_COB_INVALID:
             objects, unpacker = _mapping(od, raw, Obj.RPDO_MAP_FIRST + n)
             kind = raw(Obj.RPDO_COMM_FIRST + n, 2)
-            rpdos[cob & 0x7FF] = RpdoLayout(cob & 0x7FF, kind <= 240, unpacker, objects)
+            setters = tuple(setter(index, sub) for index, sub in objects)
+            rpdos[cob & 0x7FF] = RpdoLayout(cob & 0x7FF, kind <= 240, unpacker, objects, setters)
     return PdoLayout(tuple(tpdos), rpdos)
 
 

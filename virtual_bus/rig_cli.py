@@ -1,0 +1,104 @@
+"""``python -m virtual_bus drives --config FILE --socket PATH``: the virtual rig in real time.
+
+Loads the gateway's YAML file, builds the rig it describes (:mod:`virtual_bus.spec`), connects
+to a broker (``python -m virtual_bus serve --socket PATH``) and runs the simulated drives and
+the plant on the wall clock until SIGINT or SIGTERM (exit 0). A bad file or an unreachable
+broker is one line on stderr and exit 2.
+
+The start pose is ``rig.start`` of the file, else ``--start X Y``, else the centre of the
+paper's figure-eight; scenario time 0 is the first SYNC the drives receive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import can
+import yaml
+
+from virtual_bus.errors import SpecError, VirtualBusError
+from virtual_bus.rig import Rig
+from virtual_bus.spec import RigSpec
+
+LOG = logging.getLogger(__name__)
+_PROG = "python -m virtual_bus drives"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``drives`` command's options to ``parser``."""
+    parser.add_argument("--config", required=True, help="gateway YAML file describing the rig")
+    parser.add_argument("--socket", required=True, help="Unix socket of the broker")
+    parser.add_argument(
+        "--start",
+        nargs=2,
+        type=float,
+        metavar=("X", "Y"),
+        help="start point of the tool in m, when the file has no rig.start",
+    )
+
+
+def load_spec(path: str) -> RigSpec:
+    """The rig of a YAML file.
+
+    :raises SpecError: unreadable file, not a mapping, or an invalid rig (``.path`` is the
+        key path; the file is named in the message by :func:`run`).
+    """
+    try:
+        with open(path, encoding="utf-8") as f:
+            document: Any = yaml.safe_load(f)
+    except OSError as exc:
+        raise SpecError("", f"cannot read: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise SpecError("", f"not valid YAML: {exc}".replace("\n", " ")) from None
+    if not isinstance(document, dict):
+        raise SpecError("", "must be a YAML mapping")
+    return RigSpec.from_config_mapping(document, base_dir=Path(path).parent)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the rig until SIGINT/SIGTERM.
+
+    :return: 0 after a signal, 2 on a bad configuration or broker (one line on stderr).
+    """
+    try:
+        spec = load_spec(args.config)
+    except SpecError as exc:
+        where = f"{args.config}: {exc.path}" if exc.path else args.config
+        print(f"{_PROG}: {where}: {exc.problem}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        LOG.info("signal %d: stopping the drives", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        bus = can.Bus(interface="virtual_bus", channel=args.socket)
+    except (can.CanError, OSError) as exc:
+        print(f"{_PROG}: cannot reach the broker at {args.socket}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        start = (args.start[0], args.start[1]) if args.start else None
+        rig = Rig.attach_bus(bus, spec, start=start)
+    except (SpecError, VirtualBusError) as exc:
+        bus.shutdown()
+        print(f"{_PROG}: {args.config}: {exc}", file=sys.stderr)
+        return 2
+    nodes = ", ".join(str(d.node_id) for d in rig.drives)
+    LOG.info("simulated drives (nodes %s) on %s", nodes, args.socket)
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        rig.close()
+        bus.shutdown()
+    return 0
