@@ -1,7 +1,8 @@
 """The device side of the virtual bus: one API over a :class:`Medium` or over any python-can bus.
 
 A simulated device (a drive, a test master) needs four things from "its" CAN controller:
-``send(msg)``, ``now_ns()``, ``schedule(t_ns, callback)`` and an ``on_frame(msg)`` callback.
+``send(msg)``, ``now_ns()``, ``schedule(t_ns, callback) -> Timer`` (``Timer.cancel()``) and an
+``on_frame`` attribute (a ``Callable[[can.Message], None]``, assignable at any time).
 
 - :class:`Port` gives them on a :class:`~virtual_bus.medium.Medium` (lockstep or wall clock):
   ``on_frame`` is called synchronously at the frame's end time, timers run in medium time order.
@@ -18,7 +19,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
 import can
 
@@ -31,26 +32,6 @@ if TYPE_CHECKING:
 LOG = logging.getLogger(__name__)
 
 FrameCallback = Callable[[can.Message], None]
-
-
-class DevicePort(Protocol):
-    """What a simulated device uses; :class:`Port` and :class:`BusPort` both provide it."""
-
-    on_frame: FrameCallback | None
-
-    def send(self, msg: can.Message) -> None:
-        """Transmit ``msg`` (the port copies it)."""
-
-    def now_ns(self) -> int:
-        """Current time of the port's clock, ns."""
-        raise NotImplementedError
-
-    def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
-        """Call ``callback()`` at ``t_ns`` on the port's clock."""
-        raise NotImplementedError
-
-    def close(self) -> None:
-        """Detach; no more callbacks."""
 
 
 class Port:
