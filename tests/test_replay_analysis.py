@@ -159,6 +159,24 @@ def test_rest_waits_for_the_end_of_the_trajectory(pulse: LogData) -> None:
     assert summarize(_with_config(pulse, config)).rest is None
 
 
+@pytest.mark.parametrize(
+    "text",
+    [
+        "scenario: 5\ntrajectory: figure_eight\nloop: [1]\nbus: x\njoints: {a: 1}\n",
+        "scenario: {events: 7}\njoints: [3, {node_id: x}]\n",
+        "[1, 2]\n",
+        "{{{ not yaml",
+    ],
+)
+def test_a_damaged_logged_configuration_is_ignored(pulse: LogData, text: str) -> None:
+    metadata = {**pulse.metadata, "psmc_hil.config": {"yaml": text}}
+    s = summarize(dataclasses.replace(pulse, metadata=metadata))
+    assert s.cycles == E.cycles
+    assert s.period == pytest.approx(1e-3)  # from the cycle times
+    (event,) = s.events
+    assert event.source == "flags"
+
+
 def test_trajectory_end() -> None:
     assert trajectory_end({"trajectory": {"kind": "figure_eight", "Lambda": 6.0}}) == 6.75
     assert (

@@ -278,6 +278,17 @@ def logged_config(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, Any]:
     return parsed if isinstance(parsed, dict) else {}
 
 
+def section(config: Mapping[str, Any], name: str) -> Mapping[str, Any]:
+    """``config[name]`` when it is a mapping, else {} (a damaged or foreign configuration
+    must not stop the analysis)."""
+    value = config.get(name)
+    return value if isinstance(value, Mapping) else {}
+
+
+def _list(value: object) -> list[Any]:
+    return value if isinstance(value, list) else []
+
+
 def frame_bits(
     dlc: npt.NDArray[np.integer[Any]], extended: npt.NDArray[np.bool_]
 ) -> npt.NDArray[np.int64]:
@@ -362,9 +373,8 @@ def _configured_events(
 ) -> list[tuple[str, float, float, str]]:
     """Abnormal windows of ``scenario.events``; a wall without ``start``/``end`` is there
     from the first / until the last cycle (a wall with neither is scenery, not an event)."""
-    scenario = config.get("scenario") or {}
     result = []
-    for ev in scenario.get("events") or []:
+    for ev in _list(section(config, "scenario").get("events")):
         if not isinstance(ev, dict):
             continue
         kind = str(ev.get("kind", ""))
@@ -528,21 +538,21 @@ def trajectory_end(config: Mapping[str, Any]) -> float:
 
     figure-eight: 9Λ/8 (Section IV); step: t_step; hold: −inf. Unknown → −inf.
     """
-    trajectory = config.get("trajectory") or {}
+    trajectory = section(config, "trajectory")
     kind = trajectory.get("kind")
     if kind == "figure_eight":
-        nested = trajectory.get("figure_eight") or {}
+        nested = section(trajectory, "figure_eight")
         lam = nested.get("Lambda", trajectory.get("Lambda", 6.0))
         return 9.0 * float(lam) / 8.0 if _is_number(lam) else -math.inf
     if kind == "step":
-        nested = trajectory.get("step") or {}
+        nested = section(trajectory, "step")
         t_step = nested.get("t_step", trajectory.get("t_step"))
         return float(t_step) if _is_number(t_step) else -math.inf
     return -math.inf
 
 
 def _period(config: Mapping[str, Any], t: npt.NDArray[np.float64]) -> float:
-    period = (config.get("loop") or {}).get("period")
+    period = section(config, "loop").get("period")
     if _is_number(period) and period > 0:
         return float(period)
     if t.size >= 2:
@@ -551,13 +561,13 @@ def _period(config: Mapping[str, Any], t: npt.NDArray[np.float64]) -> float:
 
 
 def _bitrate(config: Mapping[str, Any]) -> int:
-    bitrate = (config.get("bus") or {}).get("bitrate")
+    bitrate = section(config, "bus").get("bitrate")
     return int(bitrate) if _is_number(bitrate) and bitrate > 0 else DEFAULT_BITRATE
 
 
 def _node_ids(config: Mapping[str, Any]) -> list[int] | None:
-    joints = config.get("joints")
-    if not isinstance(joints, list):
+    joints = _list(config.get("joints"))
+    if not joints:
         return None
     ids = [j.get("node_id") for j in joints if isinstance(j, dict)]
     numbers = [i for i in ids if isinstance(i, int)]
@@ -586,7 +596,7 @@ def _torques(
     known: list[int] = _node_ids(config) or sorted(by_node)
     node_ids: list[int | None] = [*known[:m]]
     node_ids += [None] * (m - len(node_ids))
-    configured = [j.get("torque_limit") for j in config.get("joints") or [] if isinstance(j, dict)]
+    configured = [j.get("torque_limit") for j in _list(config.get("joints")) if isinstance(j, dict)]
     present = [by_node[n] for n in node_ids if n in by_node]
     decoded = {s.node_id: s for s in decode_joints(frames_rx, frames_tx, present)}
     result = []

@@ -20,7 +20,7 @@ import can
 import numpy as np
 
 from psmc_hil.errors import HilError
-from psmc_hil.replay.analysis import logged_config
+from psmc_hil.replay.analysis import logged_config, section
 
 #: Writer class per format name.
 WRITERS: dict[str, type[can.io.generic.FileIOMessageWriter[Any]]] = {
@@ -43,7 +43,7 @@ def channel_name(metadata: Mapping[str, Mapping[str, str]]) -> str | None:
     channel = metadata.get(RUN_RECORD, {}).get("channel")
     if channel:
         return channel
-    configured = (logged_config(metadata).get("bus") or {}).get("channel")
+    configured = section(logged_config(metadata), "bus").get("channel")
     return str(configured) if configured is not None else None
 
 
