@@ -18,8 +18,10 @@ decoded one by one; they are few.
 
 from __future__ import annotations
 
+import functools
 import struct
 import zlib
+from collections.abc import Callable, Iterator
 from typing import IO, Any, Final, NamedTuple
 
 import numpy as np
@@ -89,10 +91,8 @@ _LOG_TIME: Final = 15
 #: ``data`` (u32, 3 bools, u8, 8 bytes: contiguous in CDR and in FRAME_DTYPE).
 _FRAME_ID_FIELD: Final = 2
 _FRAME_BODY: Final = 16
-#: Record fields copied into the state rows, in the rows' field order.
-_STATE_SOURCE_FIELDS: Final = ["cycle", "t", "log_time"] + [
-    name for name, _t, _k, _u in schemas.CYCLE_STATE_FIELDS if name not in ("cycle", "t")
-]
+#: Index of ``cycle`` in a CycleState layout's fields (after the header's stamp).
+_STATE_CYCLE_FIELD: Final = 2
 
 
 class _Channel(NamedTuple):
@@ -174,100 +174,39 @@ class LogWalker:
     # ------------------------------------------------------------------ top level
 
     def run(self) -> LogData:
-        f, size = self._f, self._size
-        head = f.read(8)
+        """Read the whole file.
+
+        :raises LogReadError: not MCAP, an unknown schema (strict), or a read error.
+        """
+        head = self._f.read(8)
         if head != _MAGIC:
             raise LogReadError(f"{self._name}: not an MCAP file (bad magic)")
         self._read_summary()
-        pos = 8
-        ended = False
-        chunks_since_progress = 0
-        while pos + 9 <= size:
-            f.seek(pos)
-            head = f.read(_HEAD_READ)
-            opcode = head[0]
-            (length,) = _U64.unpack_from(head, 1)
-            end = pos + 9 + length
-            if not self._plausible(head, pos, size):
-                # corrupt, or cut by the end of the file: an intact chunk further on tells
-                found = self._resync(pos + 1)
-                if found is None:
-                    if end <= size:
-                        self.report.problem(f"bad record at offset {pos}; nothing readable after")
-                    break
-                self.report.problem(
-                    f"bad record at offset {pos}; resumed at the next chunk at {found}"
-                )
-                pos = found
-                continue
-            if opcode in _BODIES_READ:
-                f.seek(pos + 9)
-                body = f.read(length)
-                if opcode == _OP_CHUNK:
-                    self._chunk(pos, body)
-                    chunks_since_progress += 1
-                    if self._progress is not None and chunks_since_progress >= 64:
-                        chunks_since_progress = 0
-                        self._progress(end, size)
-                else:
-                    self._top_record(opcode, body, pos)
-            else:
-                self.report.bytes_read += 9 + length  # indexes: not needed
-            if opcode in (_OP_DATA_END, _OP_FOOTER):
-                ended = True
-                break
-            pos = end
-        self.report.truncated = not ended
+        self.report.truncated = not self._consume(_scan(self._f, self._size))
         if self._progress is not None:
-            self._progress(size, size)
+            self._progress(self._size, self._size)
         return self._finish()
 
-    def _resync(self, start: int) -> int | None:
-        """Offset of the next plausible Chunk record at or after ``start``, or None."""
-        f, size = self._f, self._size
-        pos = start
-        while pos < size:
-            f.seek(pos)
-            block = f.read(_READ_BLOCK + _HEAD_READ)
-            if not block:
-                return None
-            i = block.find(b"\x06")
-            while i != -1 and i < _READ_BLOCK:
-                if self._plausible(block[i : i + _HEAD_READ], pos + i, size):
-                    return pos + i
-                i = block.find(b"\x06", i + 1)
-            pos += _READ_BLOCK
-        return None
-
-    @staticmethod
-    def _plausible(head: bytes, pos: int, size: int) -> bool:
-        """Does the record whose first bytes are ``head`` look intact: a known opcode, inside
-        the file, and for a Chunk or MessageIndex, lengths that agree with each other?
-        Checked before the body is read, so that a damaged length neither makes the reader
-        skip the rest of the file nor allocate it."""
-        if len(head) < 9 or head[0] not in _KNOWN_OPCODES:
-            return False
-        opcode = head[0]
-        (length,) = _U64.unpack_from(head, 1)
-        if pos + 9 + length > size:
-            return False
-        if opcode == _OP_MESSAGE_INDEX:
-            if len(head) < 15:
-                return False
-            (records_len,) = _U32.unpack_from(head, 11)
-            return length == 6 + records_len and records_len % 16 == 0
-        if opcode != _OP_CHUNK:
-            return length <= _MAX_OTHER_RECORD
-        if len(head) < 9 + _CHUNK_HEAD.size:
-            return False
-        clen = _CHUNK_HEAD.unpack_from(head, 9)[-1]
-        rest = 9 + _CHUNK_HEAD.size
-        if clen > 4 or len(head) < rest + clen + 8:
-            return False
-        if head[rest : rest + clen] not in (b"", b"lz4", b"zstd"):
-            return False
-        (records_len,) = _U64.unpack_from(head, rest + clen)
-        return _CHUNK_HEAD.size + clen + 8 + records_len == length
+    def _consume(self, items: Iterator[tuple[Any, ...]]) -> bool:
+        """Handle the scanner's items in file order; True when the file ended properly."""
+        chunks_since_progress = 0
+        for item in items:
+            kind = item[0]
+            if kind == _I_CHUNK:
+                self._chunk(*item[1:])
+                chunks_since_progress += 1
+                if self._progress is not None and chunks_since_progress >= 64:
+                    chunks_since_progress = 0
+                    self._progress(item[1] + 9 + item[2], self._size)
+            elif kind == _I_RECORD:
+                self._top_record(*item[1:])
+            elif kind == _I_BYTES:
+                self.report.bytes_read += item[1]
+            elif kind == _I_PROBLEM:
+                self.report.problem(item[1])
+            else:
+                return bool(item[1])
+        return False
 
     def _read_summary(self) -> None:
         """Statistics and channels from the summary section, when the file has one."""
@@ -369,43 +308,26 @@ class LogWalker:
 
     # ------------------------------------------------------------------ chunks
 
-    def _chunk(self, pos: int, body: bytes) -> None:
-        try:
-            start, end, usize, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
-            compression = body[_CHUNK_HEAD.size : _CHUNK_HEAD.size + clen].decode()
-            (records_len,) = _U64.unpack_from(body, _CHUNK_HEAD.size + clen)
-        except (struct.error, UnicodeDecodeError):
-            self._bad_chunk(pos, "header damaged")
-            return
-        offset = _CHUNK_HEAD.size + clen + 8
-        compressed = memoryview(body)[offset : offset + records_len]
-        if len(compressed) != records_len:
-            self._bad_chunk(pos, "records run past the chunk")
-            return
-        try:
-            records = _decompress(compression, compressed, usize)
-        except _CodecMissing:
+    def _chunk(
+        self, pos: int, length: int, start: int, end: int, status: str, payload: Any
+    ) -> None:
+        """One chunk as the scanner opened it: parse its records, or count it as bad."""
+        if status == "codec":
             self.report.chunks_skipped += 1
-            self.report.problem(f"chunk at offset {pos}: {compression} not installed")
+            self.report.problem(f"chunk at offset {pos}: {payload} not installed")
             return
-        except Exception:  # codec errors are codec-specific types
-            self._bad_chunk(pos, "does not decompress", start, end)
-            return
-        if len(records) != usize:
-            self._bad_chunk(pos, "wrong uncompressed size", start, end)
-            return
-        if crc and zlib.crc32(records) != crc:
-            self._bad_chunk(pos, "CRC mismatch", start, end)
+        if status == "bad":
+            self._bad_chunk(pos, payload, start, end)
             return
         try:
-            self._records(records, prefixed=True)
+            self._records(payload, prefixed=True)
         except LogReadError:
             raise
         except (_BadChunk, *_PARSE_ERRORS) as exc:
             self._bad_chunk(pos, str(exc), start, end)
             return
         self.report.chunks_ok += 1
-        self.report.bytes_read += 9 + len(body)
+        self.report.bytes_read += 9 + length
         self._times.extend((start, end))
 
     def _bad_chunk(self, pos: int, why: str, start: int = 0, end: int = 0) -> None:
@@ -590,11 +512,9 @@ class LogWalker:
                 sinks.tx = _Rows(FRAME_DTYPE, self._expected(_TX, FRAME_DTYPE.itemsize))
             dst = sinks.tx.reserve(len(rows))
         # FRAME_DTYPE is the log time followed by the record's id..data bytes, verbatim
-        src = rows.view(np.uint8).reshape(len(rows), layout.record_size)
-        out = dst.view(np.uint8).reshape(len(rows), FRAME_DTYPE.itemsize)
-        out[:, :8] = src[:, _LOG_TIME : _LOG_TIME + 8]
         start = RECORD_PREFIX_SIZE + layout.fields[_FRAME_ID_FIELD].offset
-        out[:, 8:] = src[:, start : start + _FRAME_BODY]
+        blocks = ((_LOG_TIME, 0, 8), (start, 8, _FRAME_BODY))
+        _block_copier(layout.record_size, FRAME_DTYPE.itemsize, blocks)(rows, dst)
         self._count(channel_id, len(rows))
 
     def _expected(self, kind: int, itemsize: int) -> int:
@@ -622,8 +542,16 @@ class LogWalker:
                 f"{len(rows)} states with n, m = {shape} unlike the first {sinks.state_shape}"
             )
             return False
-        # assignment between structured arrays goes by field position
-        sinks.states.reserve(len(rows))[...] = rows[_STATE_SOURCE_FIELDS]
+        # state_dtype mirrors the message from ``cycle`` on: one block copy per row
+        start = RECORD_PREFIX_SIZE + layout.fields[_STATE_CYCLE_FIELD].offset
+        size = layout.record_size - start
+        itemsize = sinks.states.dtype.itemsize
+        if size != itemsize - 8:  # cannot happen for a layout of this (n, m)
+            raise _BadChunk(f"CycleState layout of {size} bytes does not fit its rows")
+        dst = sinks.states.reserve(len(rows))
+        copy = _block_copier(layout.record_size, itemsize, ((start, 0, size),))
+        copy(rows, dst)
+        dst["stamp_ns"] = rows["log_time"]
         return True
 
     def _count(self, channel_id: int, k: int) -> None:
@@ -689,12 +617,173 @@ class LogWalker:
             report.total_is_planned = report.total_s > 0
 
 
+_I_CHUNK, _I_RECORD, _I_BYTES, _I_PROBLEM, _I_END = range(5)
+
+
+def _scan(f: IO[bytes], size: int) -> Iterator[tuple[Any, ...]]:
+    """The top-level records of the file from offset 8, in order, as items.
+
+    Chunks come decompressed and CRC-checked (a prefetch thread for this part measured
+    slower here: the GIL hand-overs cost more than the overlap gains); a record whose
+    head is not :func:`_plausible` makes the scan search forward for the next intact
+    chunk. Items:
+
+    - ``(_I_CHUNK, pos, length, start, end, status, payload)``, status ``"ok"`` (payload:
+      the records), ``"bad"`` (the reason) or ``"codec"`` (the missing codec);
+    - ``(_I_RECORD, opcode, body, pos)`` for the other records the walker reads;
+    - ``(_I_PROBLEM, text)``; ``(_I_BYTES, n)``: the skipped indexes, once at the end;
+    - last ``(_I_END, ended)``, ended false when the file stops before DataEnd or Footer.
+    """
+    pos = 8
+    skipped = 0
+    while pos + 9 <= size:
+        f.seek(pos)
+        head = f.read(_HEAD_READ)
+        opcode = head[0]
+        (length,) = _U64.unpack_from(head, 1)
+        end = pos + 9 + length
+        if not _plausible(head, pos, size):
+            # corrupt, or cut by the end of the file: an intact chunk further on tells
+            found = _resync(f, size, pos + 1)
+            if found is None:
+                if end <= size:
+                    yield _I_PROBLEM, f"bad record at offset {pos}; nothing readable after"
+                break
+            yield _I_PROBLEM, f"bad record at offset {pos}; resumed at the next chunk at {found}"
+            pos = found
+            continue
+        if opcode in _BODIES_READ:
+            f.seek(pos + 9)
+            body = f.read(length)
+            if len(body) < length:
+                break
+            if opcode == _OP_CHUNK:
+                yield (_I_CHUNK, pos, length, *_open_chunk(body))
+            else:
+                yield _I_RECORD, opcode, body, pos
+        else:
+            skipped += 9 + length  # indexes: not needed
+        if opcode in (_OP_DATA_END, _OP_FOOTER):
+            yield _I_BYTES, skipped
+            yield _I_END, True
+            return
+        pos = end
+    yield _I_BYTES, skipped
+    yield _I_END, False
+
+
+def _open_chunk(body: bytes) -> tuple[int, int, str, Any]:
+    """(start, end, status, payload) of one Chunk record body: decompressed, CRC-checked."""
+    try:
+        start, end, usize, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+        compression = body[_CHUNK_HEAD.size : _CHUNK_HEAD.size + clen].decode()
+        (records_len,) = _U64.unpack_from(body, _CHUNK_HEAD.size + clen)
+    except (struct.error, UnicodeDecodeError):
+        return 0, 0, "bad", "header damaged"
+    offset = _CHUNK_HEAD.size + clen + 8
+    compressed = memoryview(body)[offset : offset + records_len]
+    if len(compressed) != records_len:
+        return start, end, "bad", "records run past the chunk"
+    try:
+        records = _decompress(compression, compressed, usize)
+    except _CodecMissing:
+        return start, end, "codec", compression
+    except Exception:  # codec errors are codec-specific types
+        return start, end, "bad", "does not decompress"
+    if len(records) != usize:
+        return start, end, "bad", "wrong uncompressed size"
+    if crc and zlib.crc32(records) != crc:
+        return start, end, "bad", "CRC mismatch"
+    return start, end, "ok", records
+
+
+def _resync(f: IO[bytes], size: int, start: int) -> int | None:
+    """Offset of the next plausible Chunk record at or after ``start``, or None."""
+    pos = start
+    while pos < size:
+        f.seek(pos)
+        block = f.read(_READ_BLOCK + _HEAD_READ)
+        if not block:
+            return None
+        i = block.find(b"\x06")
+        while i != -1 and i < _READ_BLOCK:
+            if _plausible(block[i : i + _HEAD_READ], pos + i, size):
+                return pos + i
+            i = block.find(b"\x06", i + 1)
+        pos += _READ_BLOCK
+    return None
+
+
+def _plausible(head: bytes, pos: int, size: int) -> bool:
+    """Does the record whose first bytes are ``head`` look intact: a known opcode, inside
+    the file, and for a Chunk or MessageIndex, lengths that agree with each other? Checked
+    before the body is read, so that a damaged length neither makes the reader skip the
+    rest of the file nor allocate it."""
+    if len(head) < 9 or head[0] not in _KNOWN_OPCODES:
+        return False
+    opcode = head[0]
+    (length,) = _U64.unpack_from(head, 1)
+    if pos + 9 + length > size:
+        return False
+    if opcode == _OP_MESSAGE_INDEX:
+        if len(head) < 15:
+            return False
+        (records_len,) = _U32.unpack_from(head, 11)
+        return length == 6 + records_len and records_len % 16 == 0
+    if opcode != _OP_CHUNK:
+        return length <= _MAX_OTHER_RECORD
+    if len(head) < 9 + _CHUNK_HEAD.size:
+        return False
+    clen = _CHUNK_HEAD.unpack_from(head, 9)[-1]
+    rest = 9 + _CHUNK_HEAD.size
+    if clen > 4 or len(head) < rest + clen + 8:
+        return False
+    if head[rest : rest + clen] not in (b"", b"lz4", b"zstd"):
+        return False
+    (records_len,) = _U64.unpack_from(head, rest + clen)
+    return _CHUNK_HEAD.size + clen + 8 + records_len == length
+
+
 class _BadChunk(Exception):
     """A chunk's records do not parse."""
 
 
 class _CodecMissing(Exception):
     """The chunk's codec is not installed."""
+
+
+@functools.lru_cache(maxsize=64)
+def _block_copier(
+    src_size: int, dst_size: int, blocks: tuple[tuple[int, int, int], ...]
+) -> Callable[[np.ndarray[Any, Any], np.ndarray[Any, Any]], None]:
+    """A copy of byte blocks (source offset, destination offset, bytes) from each row of a
+    record array to each row of a result array: each block is one numpy void field, so a
+    block is copied row by row with one memcpy-like inner loop."""
+    names = [f"b{i}" for i in range(len(blocks))]
+    formats = [f"V{size}" for _src, _dst, size in blocks]
+    src_view = np.dtype(
+        {
+            "names": names,
+            "formats": formats,
+            "offsets": [b[0] for b in blocks],
+            "itemsize": src_size,
+        }
+    )
+    dst_view = np.dtype(
+        {
+            "names": names,
+            "formats": formats,
+            "offsets": [b[1] for b in blocks],
+            "itemsize": dst_size,
+        }
+    )
+
+    def copy(src: np.ndarray[Any, Any], dst: np.ndarray[Any, Any]) -> None:
+        s, d = src.view(src_view), dst.view(dst_view)
+        for name in names:
+            d[name] = s[name]
+
+    return copy
 
 
 def _planned_duration(metadata: dict[str, dict[str, str]]) -> float:
