@@ -260,6 +260,7 @@ def test_drive_constants_from_metadata() -> None:
         ({"node1.sign": "2"}, "node1.sign must be 1 or -1"),
         ({"node1.counts_per_rev": "1.5"}, "counts_per_rev must be a positive integer"),
         ({"node1.offset": "abc"}, "node1.offset is not a number"),
+        ({"node2.rated_torque_mNm": "inf"}, "node2.rated_torque_mNm is not a number"),
         ({"node1.rated_torque_mNm": "0"}, "rated_torque_mNm must be > 0"),
     ],
 )

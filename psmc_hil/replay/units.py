@@ -137,11 +137,12 @@ def _constants(node: int, fields: Mapping[str, str]) -> DriveConstants:
         if text is None:
             return default
         try:
-            return float(text)
+            value = float(text)
         except ValueError:
-            raise UnitsError(
-                f"{DRIVES_RECORD}: node{node}.{name} is not a number: {text!r}"
-            ) from None
+            value = math.nan
+        if not math.isfinite(value):
+            raise UnitsError(f"{DRIVES_RECORD}: node{node}.{name} is not a number: {text!r}")
+        return value
 
     sign = number("sign", 1.0)
     if sign not in (1.0, -1.0):
