@@ -78,6 +78,10 @@ def test_writer_channel_option_and_default(tmp_path: Path) -> None:
     with McapFrameWriter(named, channel="can9") as writer:
         writer.on_message_received(can.Message(timestamp=1.0, arbitration_id=1, channel=None))
     assert next(iter(McapFrameReader(named))).channel == "can9"
+    numbered = tmp_path / "numbered.mcap"
+    with McapFrameWriter(numbered) as writer:
+        writer.on_message_received(can.Message(timestamp=1.0, arbitration_id=1, channel=1))
+    assert next(iter(McapFrameReader(numbered))).channel == "can1"
     empty = tmp_path / "empty.mcap"
     McapFrameWriter(empty).stop()
     log = read_log(empty)

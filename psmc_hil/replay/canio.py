@@ -67,14 +67,25 @@ class McapFrameReader(MessageReader):
         """Nothing to release: the file was closed after reading."""
 
 
+def _channel_name(channel: object) -> str | None:
+    """A message's channel as a name; a number n becomes ``can<n>`` (as python-can's
+    candump writer does)."""
+    if isinstance(channel, str) and channel:
+        return channel
+    if isinstance(channel, int) and not isinstance(channel, bool):
+        return f"can{channel}"
+    return None
+
+
 class McapFrameWriter(MessageWriter):
     """Write received/sent frames to an MCAP log in the gateway's schema.
 
     The file is created at once (so a bad path fails here); the log's header
-    ``frame_id`` is ``channel`` if given, else the first message's channel,
-    else :data:`DEFAULT_CHANNEL`. Frames with ``is_rx`` go to ``/can/rx``, the
-    others to ``/can/tx``; log time = ``round(timestamp · 1e9)`` ns (a message
-    without a timestamp, or one before the previous, gets the previous time).
+    ``frame_id`` is ``channel`` if given, else the first message's channel (a
+    number n as ``can<n>``), else :data:`DEFAULT_CHANNEL`. Frames with ``is_rx``
+    go to ``/can/rx``, the others to ``/can/tx``; log time =
+    ``round(timestamp · 1e9)`` ns (a message without a timestamp, or one before
+    the previous, gets the previous time).
 
     :param file: path of the ``.mcap`` file to create, or a binary stream opened for
         writing (left open by :meth:`stop`).
@@ -124,8 +135,7 @@ class McapFrameWriter(MessageWriter):
             return
         log = self._log
         if log is None:
-            channel = self._channel or (msg.channel if isinstance(msg.channel, str) else None)
-            log = self._open(channel or DEFAULT_CHANNEL)
+            log = self._open(self._channel or _channel_name(msg.channel) or DEFAULT_CHANNEL)
         t_ns = round(msg.timestamp * 1e9) if msg.timestamp else self._last_ns
         t_ns = max(t_ns, self._last_ns)
         self._last_ns = t_ns
