@@ -9,6 +9,11 @@
   user). ``medium=`` attaches to an explicit medium instead. Lockstep by default;
   ``clock="wall"`` for a wall-clock medium.
 
+In lockstep, ``send`` simulates the frame chain it starts (the frame and what devices send in
+reaction) before it returns, and ``recv(timeout)`` returns a queued frame at once, or runs
+frames still on the bus, or waits up to ``timeout`` s of wall time for another thread; it never
+runs a timer while the bus is quiescent (see :mod:`virtual_bus.medium`).
+
 Only ``send``, ``_recv_internal``, ``shutdown`` and ``_send_periodic_internal`` are implemented
 here (STYLE habit 1); filtering, timeouts and the context manager stay in ``can.BusABC``.
 """
