@@ -485,6 +485,7 @@ class Medium:
         self.origin_ns = self._now
         self._meter = LoadMeter(self._now, history_seconds)
         self._depth = 0  # > 0 while an event is dispatched: callbacks' sends must not settle
+        self._dispatcher = 0  # the thread dispatching (only one can: the lock is held)
         self._delayed = 0
         self._owner = threading.get_ident()
         self._hold = False
@@ -509,7 +510,9 @@ class Medium:
         """
         if self._wall:
             return time.monotonic_ns()
-        return self._now if self._depth else self._clock
+        if self._depth and threading.get_ident() == self._dispatcher:
+            return self._now
+        return self._clock
 
     @property
     def event_time_ns(self) -> int:
@@ -755,6 +758,8 @@ class Medium:
 
     def _dispatch(self, t_ns: int, _seq: int, kind: int, payload: Any) -> None:
         self._now = t_ns
+        if not self._depth:
+            self._dispatcher = threading.get_ident()
         self._depth += 1
         try:
             if kind == _FRAME_END:
