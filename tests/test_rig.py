@@ -6,6 +6,7 @@ import math
 import struct
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -276,3 +277,30 @@ def test_drives_command_without_broker_exits_2(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1
     assert "cannot reach the broker" in result.stderr
+
+
+def test_attach_bus_runs_the_rig_on_a_wall_clock_bus() -> None:
+    spec = RigSpec.from_config_mapping(config(drives=[{"heartbeat_period": 0.01}]))
+    drive_bus = VirtualBus(channel="rig-wall", clock="wall")
+    master_bus = VirtualBus(channel="rig-wall", clock="wall")
+    network = canopen.Network(master_bus)
+    network.connect()
+    beats: list[bytes] = []
+    network.subscribe(0x701, lambda _id, data, _ts: beats.append(bytes(data)))
+    rig = Rig.attach_bus(drive_bus, spec)
+    try:
+        node = network.add_node(2, str(DEFAULT_EDS))
+        node.sdo.RESPONSE_TIMEOUT = 2.0
+        assert node.sdo[0x1000].raw == 0x00020192
+        network.sync.transmit()
+        for _ in range(200):  # up to 2 s of wall clock for the boot-up and a few heartbeats
+            if len(beats) >= 3:
+                break
+            time.sleep(0.01)
+        assert beats[0] == b"\x00" and beats[-1] == b"\x7f"
+        # The SYNC advanced the plant on the rig's clock (0 at attachment, not the epoch).
+        assert 0 < rig.plant.time_ns < 60 * 1_000_000_000
+    finally:
+        network.disconnect()
+        rig.close()
+        drive_bus.shutdown()

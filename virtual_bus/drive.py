@@ -29,6 +29,7 @@ and *operational*.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import struct
@@ -69,6 +70,22 @@ from virtual_bus.errors import VirtualBusOperationError
 from virtual_bus.spec import DriveSpec
 
 LOG = logging.getLogger(__name__)
+#: Objects a TPDO packs straight from the drive's attribute (the hot path).
+_LIVE_ATTRIBUTES: dict[int, str] = {
+    Obj.ERROR_REGISTER: "_error_register",
+    Obj.ERROR_CODE: "_error_code",
+    Obj.CONTROLWORD: "_controlword",
+    Obj.MODES_OF_OPERATION: "_mode",
+    Obj.MODES_OF_OPERATION_DISPLAY: "_mode",
+    Obj.POSITION_ACTUAL: "_position",
+    Obj.VELOCITY_ACTUAL: "_velocity",
+    Obj.TARGET_TORQUE: "_target_torque",
+    Obj.MAX_TORQUE: "_max_torque",
+    Obj.TORQUE_DEMAND: "_torque_demand",
+    Obj.TORQUE_ACTUAL: "_torque_actual",
+}
+_ENABLED = State.OPERATION_ENABLED
+_CST = int(Mode.CYCLIC_SYNC_TORQUE)
 _NS_PER_S = 1_000_000_000
 _EMCY = struct.Struct("<HB5s")
 _VENDOR_ZERO = bytes(5)
@@ -153,6 +170,8 @@ class SimDrive:
         self._joint = spec.joint
         self._faults = tuple(f for f in faults if fault_applies(f, spec.joint))
         self._port: DevicePort | None = None
+        self._plant_time_ns = -1
+        self._nm_per_permille = 0.0  # output-axis N·m (joint frame) per ‰ of target torque
         self._sdo_rx = 0x600 + spec.node_id
         self._tx_messages: dict[int, can.Message] = {}
         self._node = canopen.LocalNode(spec.node_id, str(spec.eds))
@@ -384,6 +403,7 @@ class SimDrive:
 
     def _advance_plant(self, t_ns: int) -> None:
         """Move the plant to ``t_ns``; a mechanism that broke (PlantError) blocks the motor."""
+        self._plant_time_ns = t_ns
         try:
             self._plant.advance_to(t_ns)
         except VirtualBusOperationError as exc:
@@ -414,20 +434,18 @@ class SimDrive:
         """Set the plant's torque from the target, the state, the mode and the power stage."""
         permille = 0
         limited = False
-        if (
-            self._machine.state is State.OPERATION_ENABLED
-            and self._mode == Mode.CYCLIC_SYNC_TORQUE
-            and self._voltage
-        ):
+        if self._machine.state is _ENABLED and self._mode == _CST and self._voltage:
             limit = self._max_torque
-            permille = max(-limit, min(limit, self._target_torque))
-            limited = permille != self._target_torque
+            target = self._target_torque
+            permille = -limit if target < -limit else limit if target > limit else target
+            limited = permille != target
         self._limit_active = limited
         self._torque_demand = permille
-        tau = permille * self._rated_torque_mnm * self.spec.gear_ratio * self.spec.efficiency
         if self._port is not None:
-            self._advance_plant(self._port.now_ns())
-        self._plant.set_joint_torque(self._joint, self.spec.sign * tau / 1_000_000.0)
+            now = self._port.now_ns()
+            if now != self._plant_time_ns:  # torque changes between SYNCs act from now on
+                self._advance_plant(now)
+        self._plant.set_joint_torque(self._joint, permille * self._nm_per_permille)
 
     # -- CiA 402 -------------------------------------------------------------------------------
 
@@ -615,8 +633,9 @@ class SimDrive:
         """A getter of the object's current value, for packing it into a TPDO."""
         if index == Obj.STATUSWORD:
             return lambda: self.statusword
-        if index == Obj.POSITION_ACTUAL:
-            return lambda: self._position  # the SYNC sample, not a fresh one
+        attribute = _LIVE_ATTRIBUTES.get(index)
+        if attribute is not None:  # position: the SYNC sample, not a fresh one
+            return functools.partial(getattr, self, attribute)
         reader = self._readers.get(index)
         if reader is not None:
             return lambda: int(reader(subindex) or 0)
@@ -652,6 +671,8 @@ class SimDrive:
 
     def _set_rated(self, mnm: int) -> None:
         self._rated_torque_mnm = mnm
+        spec = self.spec
+        self._nm_per_permille = spec.sign * mnm * spec.gear_ratio * spec.efficiency / 1e6
 
     def _set_quick_stop_option(self, option: int) -> None:
         if option == 4:
@@ -703,7 +724,7 @@ class SimDrive:
         self._target_torque = 0
         self._torque_demand = 0
         self._limit_active = False
-        self._rated_torque_mnm = round(spec.rated_torque * 1000.0)
+        self._set_rated(round(spec.rated_torque * 1000.0))
         self._max_torque = self._initial_max_torque()
         self._error_code = 0
         self._error_register = 0
