@@ -269,7 +269,7 @@ class FrameEncoder:
             msg.is_extended_id,
             msg.is_error_frame,
             msg.dlc,
-            bytes(msg.data[:8]),
+            msg.data,  # struct's "8s" cuts or pads it to 8 bytes
         )
 
     def cdr(self, t_ns: int, msg: can.Message) -> bytes:
