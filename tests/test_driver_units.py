@@ -118,11 +118,13 @@ def test_torque_refuses_non_finite(bad: float) -> None:
         units().permille(bad)
 
 
-def test_max_torque_rounds_up_so_the_drive_never_cuts_below_the_host_limit() -> None:
+def test_max_torque_rounds_down_so_the_torque_sent_never_exceeds_the_limit() -> None:
     u = units()
     assert u.max_torque_permille(12.7) == 100
-    assert u.max_torque_permille(12.71) == 101
-    assert u.torque(u.max_torque_permille(30.0)) >= 30.0
+    assert u.max_torque_permille(12.71) == 100
+    assert u.max_torque_permille(12.83) == 101
+    assert u.torque(u.max_torque_permille(30.0)) <= 30.0
+    assert u.torque(u.max_torque_permille(30.0) + 1) > 30.0
     assert u.max_torque_permille(1e9) == 65535
     with pytest.raises(UnitError):
         u.max_torque_permille(0.0)

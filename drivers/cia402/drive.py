@@ -30,6 +30,7 @@ from drivers.errors import FrameError
 from drivers.events import EventSink, Level
 
 _NS_PER_S: Final = 1_000_000_000
+_INT16_LIMIT: Final = (1 << 15) - 1
 _FAULT_BIT: Final = int(StatusBit.FAULT)
 _VOLTAGE_BIT: Final = int(StatusBit.VOLTAGE_ENABLED)
 
@@ -211,6 +212,8 @@ class Cia402Drive:
         self.rpdo1_cob = objects.COB_RPDO1 + joint.node_id
         self.rpdo1_data = bytearray(codec.RPDO1_LENGTH)
         self._torque_limit = joint.torque_limit
+        #: the limit in whole ‰: rounding a command to ‰ never goes past the limit (eq. 30)
+        self._max_permille = min(units.max_torque_permille(joint.torque_limit), _INT16_LIMIT)
         self._step_timeout_ns = round(settings.step_timeout_s * _NS_PER_S)
         self._heartbeat_timeout_ns = round(settings.heartbeat_timeout_s * _NS_PER_S)
         self.phase = Phase.OPERATING
@@ -443,7 +446,13 @@ class Cia402Drive:
             torque = limit if torque > 0.0 else -limit
         else:
             self._clamping = False
-        return self.units.permille(torque)
+        permille = self.units.permille(torque)
+        # Quantisation, not a clamp: the nearest ‰ may lie just past the limit.
+        if permille > self._max_permille:
+            return self._max_permille
+        if permille < -self._max_permille:
+            return -self._max_permille
+        return permille
 
     def encode(self, torque: float, t_ns: int) -> bytearray:
         """Encode this cycle's RPDO1 into :attr:`rpdo1_data` and return it. RT-safe."""

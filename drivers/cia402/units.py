@@ -167,9 +167,11 @@ class JointUnits:
         return permille / self._permille_per_Nm
 
     def max_torque_permille(self, torque_limit: float) -> int:
-        """Max torque 0x6072 (u16, ‰) that lets the drive deliver ``torque_limit``.
+        """The largest torque in ‰ whose output-axis torque stays within ``torque_limit``.
 
-        Rounded up, so the drive's own limit never cuts below the host's clamp.
+        Rounded down, so that eq. 30 holds for the torque the drive is actually sent: the
+        host quantises its commands to at most this many ‰, and writes it to max torque
+        0x6072, so the drive's own limit and the host's are the same value.
 
         :param torque_limit: output-axis torque limit, N·m, > 0.
         :returns: ‰ of the rated motor torque, saturated to 0…65535.
@@ -177,5 +179,5 @@ class JointUnits:
         """
         if not (math.isfinite(torque_limit) and torque_limit > 0.0):
             raise UnitError(f"torque limit must be finite and > 0, got {torque_limit}")
-        permille = math.ceil(torque_limit * abs(self._permille_per_Nm) - 1e-9)
+        permille = math.floor(torque_limit * abs(self._permille_per_Nm) + 1e-9)
         return min(permille, _UINT16_MAX)
