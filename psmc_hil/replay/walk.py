@@ -58,13 +58,13 @@ except ImportError:  # optional
     _zstd = None  # type: ignore[assignment]
 
 _MAGIC: Final = b"\x89MCAP0\r\n"
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 0x02, 0x03, 0x04
 _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_STATISTICS = 0x06, 0x07, 0x0B
 _OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
 #: Bytes read at each record: its opcode and length, and a chunk's header.
 _HEAD_READ: Final = 64
 #: Records whose body the reader needs.
-_BODIES_READ: Final = frozenset((0x03, 0x04, 0x05, 0x06, 0x0C))
+_BODIES_READ: Final = frozenset((_OP_SCHEMA, _OP_CHANNEL, OPCODE_MESSAGE, _OP_CHUNK, _OP_METADATA))
 #: Largest record other than a chunk this reader accepts (schemas, metadata), bytes.
 _MAX_OTHER_RECORD: Final = 64 << 20
 _KNOWN_OPCODES: Final = frozenset(range(0x01, 0x11))
