@@ -312,7 +312,10 @@ def test_cyclic_torque_reaches_the_plant_and_feedback_returns(rig: SimRig) -> No
 def test_final_clamp_limits_what_reaches_the_drive(rig: SimRig) -> None:
     rig.group.bring_up()
     rig.run(5, (45.0, -45.0))
-    assert rig.plant.tau == pytest.approx([LIMIT, -LIMIT], abs=0.033)
+    # At most the limit (eq. 30), and within one ‰ step (0.064 N·m here) below it.
+    for sent, limit in zip(rig.plant.tau, (LIMIT, -LIMIT), strict=True):
+        assert abs(sent) <= LIMIT
+        assert abs(sent - limit) < 0.065
     assert rig.group.counters["clamps"] == 10
     assert len([t for t in rig.events.texts(Level.ERROR) if "clamped" in t]) == 2
 
