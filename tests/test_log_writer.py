@@ -272,3 +272,28 @@ def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path) -> None:
     assert len(stamps) > 0 and stamps[0] <= start + 500_000_000
     assert data.states["cycle"].tolist() == list(range(len(stamps)))  # nothing missing inside
     assert killed_at - int(stamps[-1]) <= 500_000_000
+
+
+def test_message_indexes_point_at_their_messages(tmp_path: Path) -> None:
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader, get_chunk_data_stream
+
+    path = tmp_path / "run.mcap"
+    _write_run(str(path), 700).close()
+    checked = 0
+    with path.open("rb") as f:
+        records = list(StreamReader(f, emit_chunks=True).records)
+    for i, record in enumerate(records):
+        if not isinstance(record, Chunk):
+            continue
+        stream, _length = get_chunk_data_stream(record)
+        data = stream.read(record.uncompressed_size)
+        index = records[i + 1]
+        assert isinstance(index, MessageIndex)
+        for log_time, offset in index.records:
+            assert data[offset] == 0x05  # a Message record
+            channel = int.from_bytes(data[offset + 9 : offset + 11], "little")
+            assert channel == index.channel_id
+            assert int.from_bytes(data[offset + 15 : offset + 23], "little") == log_time
+            checked += 1
+    assert checked == 3 * 700 + 1

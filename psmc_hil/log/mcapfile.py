@@ -59,6 +59,8 @@ except ImportError:  # optional
     _zstd = None  # type: ignore[assignment]
 
 Compression = Literal["auto", "lz4", "zstd", "none"]
+#: A log time after every real one (no open chunk to expire).
+_NEVER = 2**64
 
 
 def choose_compression(requested: Compression) -> str:
@@ -107,18 +109,6 @@ class _OpenChunk:
         self.offsets: list[int] = []
         self.size = self.start = self.end = 0
 
-    def add(self, t_ns: int, record: bytes) -> None:
-        if not self.parts:
-            self.start = self.end = t_ns
-        elif t_ns < self.start:
-            self.start = t_ns
-        elif t_ns > self.end:
-            self.end = t_ns
-        self.times.append(t_ns)
-        self.offsets.append(self.size)
-        self.parts.append(record)
-        self.size += len(record)
-
     def reset(self) -> None:
         """Empty again, after the chunk was written."""
         self.parts = []
@@ -159,7 +149,7 @@ class ChunkedMcapFile:
         self._first_time: int | None = None
         self._last_time = 0
         self._open: dict[int, _OpenChunk] = {}
-        self._deadline: int | None = None  # earliest log time at which an open chunk expires
+        self._deadline = _NEVER  # earliest log time at which an open chunk expires
         #: bytes of complete records in the file.
         self.good_offset = 0
         #: chunks written.
@@ -229,19 +219,23 @@ class ChunkedMcapFile:
         :raises OSError: from the stream, when a chunk is written.
         :raises KeyError: the channel was not registered.
         """
-        if self._deadline is not None and t_ns >= self._deadline:
+        if t_ns >= self._deadline:
             self._close_expired(t_ns)
         chunk = self._open[channel_id]
-        if not chunk.parts:
+        if chunk.parts:
+            if t_ns < chunk.start:
+                chunk.start = t_ns
+            elif t_ns > chunk.end:
+                chunk.end = t_ns
+        else:
+            chunk.start = chunk.end = t_ns
             expiry = t_ns + self._interval
-            if self._deadline is None or expiry < self._deadline:
+            if expiry < self._deadline:
                 self._deadline = expiry
-        chunk.add(t_ns, record)
-        self._counts[channel_id] = self._counts.get(channel_id, 0) + 1
-        if self._first_time is None or t_ns < self._first_time:
-            self._first_time = t_ns
-        if t_ns > self._last_time:
-            self._last_time = t_ns
+        chunk.times.append(t_ns)
+        chunk.offsets.append(chunk.size)
+        chunk.parts.append(record)
+        chunk.size += len(record)
         self.last_log_time = t_ns
         if chunk.size >= self._chunk_size:
             self._write_chunk(chunk)
@@ -255,7 +249,7 @@ class ChunkedMcapFile:
 
     def _update_deadline(self) -> None:
         starts = [c.start for c in self._open.values() if c.parts]
-        self._deadline = min(starts) + self._interval if starts else None
+        self._deadline = min(starts) + self._interval if starts else _NEVER
 
     def close_open_chunks(self) -> None:
         """Write every open chunk now.
@@ -265,7 +259,7 @@ class ChunkedMcapFile:
         for chunk in self._open.values():
             if chunk.parts:
                 self._write_chunk(chunk)
-        self._deadline = None
+        self._deadline = _NEVER
 
     def _write_chunk(self, chunk: _OpenChunk) -> None:
         records = b"".join(chunk.parts)
@@ -297,6 +291,11 @@ class ChunkedMcapFile:
             )
         )
         self.chunks += 1
+        count = len(chunk.times)
+        self._counts[chunk.channel_id] = self._counts.get(chunk.channel_id, 0) + count
+        if self._first_time is None or chunk.start < self._first_time:
+            self._first_time = chunk.start
+        self._last_time = max(self._last_time, chunk.end)
         chunk.reset()
 
     def finish(self) -> None:
