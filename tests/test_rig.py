@@ -293,9 +293,8 @@ def test_attach_bus_runs_the_rig_on_a_wall_clock_bus() -> None:
         node.sdo.RESPONSE_TIMEOUT = 2.0
         assert node.sdo[0x1000].raw == 0x00020192
         network.sync.transmit()
-        for _ in range(200):  # up to 2 s of wall clock for the boot-up and a few heartbeats
-            if len(beats) >= 3:
-                break
+        deadline = time.monotonic() + 5.0  # wall clock: boot-up, heartbeats, the SYNC
+        while (len(beats) < 3 or rig.plant.time_ns == 0) and time.monotonic() < deadline:
             time.sleep(0.01)
         assert beats[0] == b"\x00" and beats[-1] == b"\x7f"
         # The SYNC advanced the plant on the rig's clock (0 at attachment, not the epoch).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from collections.abc import Iterator, Sequence
@@ -547,3 +548,11 @@ def test_a_failing_plant_blocks_the_motor(spec: DriveSpec) -> None:
     bench.rpdo(0x80, 0)
     bench.sync()
     assert bench.drive.state is State.FAULT
+
+
+def test_stored_heartbeat_period_survives_reset_communication(spec: DriveSpec) -> None:
+    bench = Bench(dataclasses.replace(spec, heartbeat_period=0.005))
+    assert bench.sdo_write(0x1017, 0, 50, 2).data[0] == 0x60
+    bench.send(0, bytes((130, NODE)))
+    beats = [f for f in bench.run(20.5) if f.arbitration_id == HEARTBEAT]
+    assert [bytes(f.data) for f in beats] == [b"\x00"] + [b"\x7f"] * 4

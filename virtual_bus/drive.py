@@ -707,8 +707,12 @@ class SimDrive:
     # -- resets --------------------------------------------------------------------------------
 
     def _reset_communication(self) -> None:
+        """Power-on values of the communication objects 0x1000–0x1FFF (NMT reset comm)."""
         for index in [i for i in self._node.data_store if i < 0x2000]:
             del self._node.data_store[index]
+        if self.spec.heartbeat_period is not None:  # the drive's stored 0x1017
+            period_ms = round(self.spec.heartbeat_period * 1000.0)
+            self._node.data_store[Obj.PRODUCER_HEARTBEAT] = {0: struct.pack("<H", period_ms)}
         self._sync_cob = self._default(Obj.COB_ID_SYNC) & 0x7FF
         self._layout_dirty = True
         self._recompile()
@@ -745,11 +749,6 @@ class SimDrive:
             self._watchdog_timer.cancel()
             self._watchdog_timer = None
         self._reset_communication()
-        if spec.heartbeat_period is not None:
-            period_ms = round(spec.heartbeat_period * 1000.0)
-            self._node.data_store.setdefault(Obj.PRODUCER_HEARTBEAT, {})[0] = struct.pack(
-                "<H", period_ms
-            )
         self._update_output()
 
     def _default(self, index: int, subindex: int = 0) -> int:
