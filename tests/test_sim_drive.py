@@ -556,3 +556,23 @@ def test_stored_heartbeat_period_survives_reset_communication(spec: DriveSpec) -
     bench.send(0, bytes((130, NODE)))
     beats = [f for f in bench.run(20.5) if f.arbitration_id == HEARTBEAT]
     assert [bytes(f.data) for f in beats] == [b"\x00"] + [b"\x7f"] * 4
+
+
+def test_position_wraps_around_int32(bench: Bench, spec: DriveSpec) -> None:
+    k = spec.gear_ratio * spec.counts_per_rev / (2 * math.pi)
+    bench.plant.q[0] = (2**31 + 1000) / k  # just past the int32 range
+    bench.send(0, bytes((1, NODE)))
+    bench.run()
+    _, position, _ = tpdo1(bench.sync())
+    assert position == round(bench.plant.q[0] * k) - 2**32
+
+
+def test_tpdo_transmission_type_divides_the_sync(bench: Bench, master: canopen.RemoteNode) -> None:
+    master.tpdo.read()
+    master.tpdo[1].trans_type = 3
+    master.tpdo[1].save()
+    master.nmt.send_command(1)
+    counts = [len([f for f in bench.sync() if f.arbitration_id == TPDO1]) for _ in range(9)]
+    assert counts == [0, 0, 1] * 3
+    with pytest.raises(SdoAbortedError):
+        master.sdo[0x1800][2].raw = 255  # event-driven TPDOs: not supported by this drive
