@@ -50,6 +50,7 @@ class Master:
 
     def __init__(self, socket_path: Path) -> None:
         self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = 0.05  # recv timeout of its thread: a quick disconnect
         self.network.connect(interface="virtual_bus", channel=str(socket_path))
         self.node = self.network.add_node(NODE, str(DEFAULT_EDS))
         self.node.sdo.RESPONSE_TIMEOUT = 2.0

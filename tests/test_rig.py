@@ -170,6 +170,7 @@ def test_canopen_master_brings_up_both_drives_in_lockstep(medium: Medium) -> Non
     rig = Rig.build(medium, spec)
     bus = VirtualBus(channel="rig-test", medium=medium)
     network = canopen.Network(bus)
+    network.NOTIFIER_CYCLE = 0.05  # recv timeout of its thread: a quick disconnect
     network.connect()
     try:
         for node_id in (1, 2):
@@ -284,6 +285,7 @@ def test_attach_bus_runs_the_rig_on_a_wall_clock_bus() -> None:
     drive_bus = VirtualBus(channel="rig-wall", clock="wall")
     master_bus = VirtualBus(channel="rig-wall", clock="wall")
     network = canopen.Network(master_bus)
+    network.NOTIFIER_CYCLE = 0.05  # recv timeout of its thread: a quick disconnect
     network.connect()
     beats: list[bytes] = []
     network.subscribe(0x701, lambda _id, data, _ts: beats.append(bytes(data)))

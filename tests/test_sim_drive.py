@@ -275,6 +275,7 @@ def test_pdos_only_in_operational_and_no_sdo_when_stopped(bench: Bench) -> None:
 def master(bench: Bench) -> Iterator[canopen.RemoteNode]:
     bus = VirtualBus(channel="bench-master", medium=bench.medium)
     network = canopen.Network(bus)
+    network.NOTIFIER_CYCLE = 0.05  # recv timeout of its thread: a quick disconnect
     network.connect()
     node = network.add_node(NODE, str(DEFAULT_EDS))
     node.sdo.RESPONSE_TIMEOUT = 2.0
