@@ -66,6 +66,7 @@ from virtual_bus.drive_pdo import (
     compile_layout,
     is_pdo_parameter,
 )
+from virtual_bus.drive_timers import HeartbeatProducer, LinkWatchdog
 from virtual_bus.errors import VirtualBusOperationError
 from virtual_bus.spec import DriveSpec
 
@@ -206,13 +207,12 @@ class SimDrive:
         self._power_cut: PowerCutMode | None = None
         self._voltage = True
         self._rpdo_pending: tuple[RpdoLayout, bytes] | None = None
-        self._last_sync_ns = 0
-        self._last_rpdo_ns = 0
-        self._sync_armed = False
-        self._rpdo_armed = False
-        self._sync_timeout_ns = round(spec.sync_timeout * _NS_PER_S)
-        self._command_timeout_ns = round(spec.command_timeout * _NS_PER_S)
-        self._watchdog_timer: Any = None
+        self._watchdog = LinkWatchdog(
+            round(spec.sync_timeout * _NS_PER_S),
+            round(spec.command_timeout * _NS_PER_S),
+            self._fault,
+        )
+        self._heartbeat = HeartbeatProducer(self._send_heartbeat)
         self._sync_cob = 0x80
         self._layout = PdoLayout(())
         self._layout_dirty = True
@@ -253,8 +253,6 @@ class SimDrive:
         self._k = spec.gear_ratio * spec.counts_per_rev / (2.0 * math.pi)
         self._reset_application()
         self._nmt = Nmt.INITIALISING
-        self._heartbeat_timer: Any = None
-        self._heartbeat_due_ns = 0
         self._timeline = FaultTimeline((), 0)
         self.on_first_sync: Callable[[int], None] | None = None
 
@@ -365,7 +363,7 @@ class SimDrive:
             hook, self.on_first_sync = self.on_first_sync, None
             hook(port.now_ns())
         t_ns = port.now_ns()  # after the hook: on the wall clock, time has moved on
-        self._last_sync_ns = t_ns
+        self._watchdog.last_sync_ns = t_ns
         self._sample(t_ns, self._timeline.take_glitch(t_ns))
         applied = False
         if self._nmt == Nmt.OPERATIONAL:
@@ -385,7 +383,7 @@ class SimDrive:
     def _on_rpdo(self, rpdo: RpdoLayout, data: bytearray) -> None:
         if len(data) < rpdo.size:
             return  # CiA 301: a too-short PDO is not processed (it is not a valid command)
-        self._last_rpdo_ns = self._require_port().now_ns()
+        self._watchdog.last_rpdo_ns = self._require_port().now_ns()
         if rpdo.synchronous:
             self._rpdo_pending = (rpdo, bytes(data))
             self._arm(sync=False, rpdo=True)
@@ -468,8 +466,7 @@ class SimDrive:
             self._state_changed()
 
     def _state_changed(self) -> None:
-        self._sync_armed = False
-        self._rpdo_armed = False
+        self._watchdog.disarm()
         self._update_output()
 
     def _fault(self, code: EmcyCode) -> None:
@@ -519,37 +516,8 @@ class SimDrive:
 
     def _arm(self, *, sync: bool, rpdo: bool) -> None:
         """Start SYNC / RPDO monitoring if the drive is enabled (no-op when already running)."""
-        if self._machine.state is not State.OPERATION_ENABLED:
-            return
-        self._sync_armed |= sync
-        self._rpdo_armed |= rpdo
-        if self._watchdog_timer is None and (self._sync_armed or self._rpdo_armed):
-            self._schedule_watchdog()
-
-    def _schedule_watchdog(self) -> None:
-        deadlines = []
-        if self._sync_armed and self._sync_timeout_ns:
-            deadlines.append(self._last_sync_ns + self._sync_timeout_ns)
-        if self._rpdo_armed and self._command_timeout_ns:
-            deadlines.append(self._last_rpdo_ns + self._command_timeout_ns)
-        self._watchdog_timer = (
-            self._require_port().schedule(min(deadlines), self._on_watchdog) if deadlines else None
-        )
-
-    def _on_watchdog(self) -> None:
-        self._watchdog_timer = None
-        if self._machine.state is not State.OPERATION_ENABLED:
-            return
-        now = self._require_port().now_ns()
-        sync_gap = now - self._last_sync_ns
-        if self._sync_armed and self._sync_timeout_ns and sync_gap >= self._sync_timeout_ns:
-            self._fault(EmcyCode.SYNC_LOSS)
-            return
-        rpdo_gap = now - self._last_rpdo_ns
-        if self._rpdo_armed and self._command_timeout_ns and rpdo_gap >= self._command_timeout_ns:
-            self._fault(EmcyCode.RPDO_TIMEOUT)
-            return
-        self._schedule_watchdog()
+        if self._machine.state is _ENABLED and self._port is not None:
+            self._watchdog.arm(self._port, sync=sync, rpdo=rpdo)
 
     # -- NMT, heartbeat, EMCY, transmission ----------------------------------------------------
 
@@ -561,20 +529,10 @@ class SimDrive:
         self._restart_heartbeat(self._raw(Obj.PRODUCER_HEARTBEAT, 0))
 
     def _restart_heartbeat(self, period_ms: int) -> None:
-        if self._heartbeat_timer is not None:
-            self._heartbeat_timer.cancel()
-            self._heartbeat_timer = None
-        self._heartbeat_ns = period_ms * 1_000_000
-        if period_ms > 0 and self._port is not None:
-            self._heartbeat_due_ns = self._port.now_ns() + self._heartbeat_ns
-            self._heartbeat_timer = self._port.schedule(self._heartbeat_due_ns, self._heartbeat)
+        self._heartbeat.restart(self._port, period_ms)
 
-    def _heartbeat(self) -> None:
-        port = self._require_port()
+    def _send_heartbeat(self) -> None:
         self._transmit(0x700 + self.node_id, bytes((self._nmt,)))
-        # Next beat from the due time, not from "now": no drift on a late wall-clock timer.
-        self._heartbeat_due_ns += self._heartbeat_ns
-        self._heartbeat_timer = port.schedule(self._heartbeat_due_ns, self._heartbeat)
 
     def _send_emcy(self, code: int, register: int) -> None:
         self._transmit(0x80 + self.node_id, _EMCY.pack(code, register, _VENDOR_ZERO))
@@ -741,13 +699,7 @@ class SimDrive:
         self._power_cut = None
         self._voltage = True
         self._rpdo_pending = None
-        self._last_sync_ns = 0
-        self._last_rpdo_ns = 0
-        self._sync_armed = False
-        self._rpdo_armed = False
-        if self._watchdog_timer is not None:
-            self._watchdog_timer.cancel()
-            self._watchdog_timer = None
+        self._watchdog.reset()
         self._reset_communication()
         self._update_output()
 
