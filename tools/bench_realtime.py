@@ -1,0 +1,100 @@
+"""Benchmark: the real-time loop at 1 kHz beside a bare loop, in the same session.
+
+First a bare loop (the gateway's own RealTimeClock sleeping to absolute deadlines, no work) runs
+for ``--seconds``; then ``psmc-hil run --virtual --realtime`` (the simulated drives and the plant
+in their own processes behind the broker, the gateway on the wall clock, everything logged)
+runs for the same time. Both report wake-up lateness p50/p99/p99.9/max and missed cycles
+(a cycle whose commands went out after the next SYNC; for the bare loop, a wake-up a whole
+period late). Target: the gateway's p99 within 1.5× of the bare loop's, and no missed cycle
+except where the bare loop misses too. The gateway's figures are read back from its MCAP log.
+
+Usage: ``python tools/bench_realtime.py [--seconds 60] [--config configs/virtual.yaml]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from psmc_hil.clock import RealTimeClock
+from psmc_hil.config import load_config
+from psmc_hil.gateway import run_gateway
+from psmc_hil.log.schemas import CycleFlag
+from psmc_hil.options import RunOptions
+from psmc_hil.replay.reader import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+PERIOD_NS = 1_000_000
+
+
+def bare_loop(seconds: float, margin_ns: int, spin: bool) -> tuple[np.ndarray, int]:
+    """Lateness of every wake-up of a loop that only sleeps to its deadlines, ns, and the
+    number of cycles it missed. Like the gateway's loop, a wake-up a whole period late skips
+    the missed cycles instead of catching up."""
+    clock = RealTimeClock(margin_ns=margin_ns, spin=spin)
+    cycles = round(seconds * 1e9 / PERIOD_NS)
+    late = np.zeros(cycles, dtype=np.int64)
+    start = (clock.now_ns() // PERIOD_NS + 1) * PERIOD_NS
+    k = woken = missed = 0
+    while k < cycles:
+        deadline = start + k * PERIOD_NS
+        lateness = clock.sleep_until(deadline) - deadline
+        if lateness >= PERIOD_NS:
+            skipped = lateness // PERIOD_NS
+            missed += skipped
+            k += skipped
+            continue
+        late[woken] = lateness
+        woken += 1
+        k += 1
+    return late[:woken], missed
+
+
+def describe(name: str, late_ns: np.ndarray, missed: int) -> tuple[str, float]:
+    """One line of figures, and the p99 in µs."""
+    us = late_ns / 1e3
+    p50, p99, p999 = np.percentile(us, [50, 99, 99.9])
+    line = (
+        f"  {name:<8} lateness p50 {p50:7.1f} us  p99 {p99:7.1f} us  p99.9 {p999:7.1f} us  "
+        f"max {us.max():8.1f} us  missed {missed}"
+    )
+    return line, float(p99)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "virtual.yaml")
+    args = parser.parse_args()
+    config = load_config(args.config, virtual=True).with_overrides(duration=args.seconds)
+    margin = round(config.loop.sleep_margin * 1e9)
+    print(f"bare loop, {args.seconds:g} s ...", file=sys.stderr)
+    bare, bare_missed = bare_loop(args.seconds, margin, config.loop.spin)
+    print(f"psmc-hil --virtual --realtime, {args.seconds:g} s ...", file=sys.stderr)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "rt.mcap"
+        started = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = run_gateway(config, RunOptions(virtual=True, realtime=True, out=out))
+        wall = time.perf_counter() - started
+        states = read_log(out).states
+    late = np.asarray(states["lateness_ns"], dtype=np.int64)
+    missed = int(np.sum((np.asarray(states["flags"]) & CycleFlag.DEADLINE_MISSED) != 0))
+    print(f"real-time loop at 1 kHz, {args.seconds:g} s each, same session")
+    bare_line, bare_p99 = describe("bare", bare, bare_missed)
+    gw_line, gw_p99 = describe("gateway", late, missed)
+    print(bare_line)
+    print(gw_line)
+    print(f"  gateway exit code {code}, {len(late)} cycles logged, wall {wall:.1f} s")
+    print(f"  ratio p99 gateway / bare: {gw_p99 / bare_p99:.2f} (target <= 1.5)")
+
+
+if __name__ == "__main__":
+    main()
