@@ -408,6 +408,7 @@ class SimDrive:
             if not self._blocked:
                 LOG.error("drive %d: the mechanism failed: %s", self.node_id, exc)
                 self._blocked = True
+            if self._machine.state is not State.FAULT:  # also after a reset node
                 self._fault(EmcyCode.MOTOR_BLOCKED)
 
     def _sample(self, t_ns: int, glitch: int) -> None:
