@@ -550,8 +550,8 @@ def test_a_failing_plant_blocks_the_motor(spec: DriveSpec) -> None:
     bench.sync()
     assert bench.drive.state is State.FAULT
     bench.send(0, bytes((129, NODE)))  # a reset node does not repair the mechanism
-    bench.run()
-    assert emcy_codes(bench.sync()) == [EmcyCode.MOTOR_BLOCKED]
+    assert emcy_codes(bench.run() + bench.sync()) == [EmcyCode.MOTOR_BLOCKED]
+    assert bench.drive.state is State.FAULT
 
 
 def test_stored_heartbeat_period_survives_reset_communication(spec: DriveSpec) -> None:
