@@ -1,19 +1,15 @@
-"""One front-to-back pass over an MCAP log, with the numpy fast path and the salvage.
+"""Reading a gateway log: the records of each chunk, the numpy fast path, the result.
 
-The file is walked without seeking back (a killed run has no summary), one record at a
-time, holding one chunk in memory. Each record's head is checked for plausibility before
-its body is read (a known opcode, inside the file, and for a Chunk or MessageIndex,
-lengths that agree), so a damaged length neither swallows the rest of the file nor
-allocates it: the walk then searches forward for the next intact chunk. Each chunk is
-decompressed and its CRC checked; its records are walked, and a run of fixed-size records
-(``can_msgs/msg/Frame``, ``psmc_hil/msg/CycleState``: see ``psmc_hil.log.cdr``) is sliced
-with one ``np.frombuffer`` and validated by its constant bytes (opcode, length, channel,
-the sequence and string lengths) instead of being decoded message by message. The
-gateway writes one chunk per channel, so a whole chunk is usually one run. A chunk's rows
-are staged and committed only when the whole chunk parsed. Rows go straight into arrays
-preallocated from the summary's message counts when the file has a summary (else grown
-by doubling), so the peak memory is about the size of the result. Events (strings) are
-decoded one by one; they are few.
+:class:`LogWalker` consumes ``psmc_hil.replay.scan.scan`` (the top-level records, chunks
+opened and CRC-checked, resync after damage) and parses each chunk's records: a run of
+fixed-size records (``can_msgs/msg/Frame``, ``psmc_hil/msg/CycleState``: see
+``psmc_hil.log.cdr``) is sliced with one ``np.frombuffer`` and validated by its constant
+bytes (opcode, length, channel, the sequence and string lengths) instead of being
+decoded message by message; the gateway writes one chunk per channel, so a whole chunk
+is usually one run. A chunk's rows are staged and committed only when the whole chunk
+parsed; they are block-copied straight into arrays preallocated from the summary's
+message counts when the file has a summary (else grown by doubling), so the peak memory
+is about the size of the result. Events (strings) are decoded one by one; they are few.
 """
 
 from __future__ import annotations
@@ -47,32 +43,23 @@ from psmc_hil.replay.logdata import (
     ReadReport,
     state_dtype,
 )
-
-try:
-    import lz4.frame as _lz4
-except ImportError:  # optional
-    _lz4 = None
-try:
-    import zstandard as _zstd
-except ImportError:  # optional
-    _zstd = None  # type: ignore[assignment]
+from psmc_hil.replay.scan import (
+    I_BYTES,
+    I_CHUNK,
+    I_PROBLEM,
+    I_RECORD,
+    OP_CHANNEL,
+    OP_FOOTER,
+    OP_METADATA,
+    OP_SCHEMA,
+    OP_STATISTICS,
+    scan,
+)
 
 _MAGIC: Final = b"\x89MCAP0\r\n"
-_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 0x02, 0x03, 0x04
-_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_STATISTICS = 0x06, 0x07, 0x0B
-_OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
-#: Bytes read at each record: its opcode and length, and a chunk's header.
-_HEAD_READ: Final = 64
-#: Records whose body the reader needs.
-_BODIES_READ: Final = frozenset((_OP_SCHEMA, _OP_CHANNEL, OPCODE_MESSAGE, _OP_CHUNK, _OP_METADATA))
-#: Largest record other than a chunk this reader accepts (schemas, metadata), bytes.
-_MAX_OTHER_RECORD: Final = 64 << 20
-_KNOWN_OPCODES: Final = frozenset(range(0x01, 0x11))
 _U64 = struct.Struct("<Q")
 _U32 = struct.Struct("<I")
 _U16 = struct.Struct("<H")
-_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
-_READ_BLOCK: Final = 1 << 20
 _PARSE_ERRORS: Final = (struct.error, ValueError, IndexError, OverflowError, UnicodeDecodeError)
 
 # channel kinds (0: not the gateway's); and staged items that are not rows
@@ -182,7 +169,7 @@ class LogWalker:
         if head != _MAGIC:
             raise LogReadError(f"{self._name}: not an MCAP file (bad magic)")
         self._read_summary()
-        self.report.truncated = not self._consume(_scan(self._f, self._size))
+        self.report.truncated = not self._consume(scan(self._f, self._size))
         if self._progress is not None:
             self._progress(self._size, self._size)
         return self._finish()
@@ -192,17 +179,17 @@ class LogWalker:
         chunks_since_progress = 0
         for item in items:
             kind = item[0]
-            if kind == _I_CHUNK:
+            if kind == I_CHUNK:
                 self._chunk(*item[1:])
                 chunks_since_progress += 1
                 if self._progress is not None and chunks_since_progress >= 64:
                     chunks_since_progress = 0
                     self._progress(item[1] + 9 + item[2], self._size)
-            elif kind == _I_RECORD:
+            elif kind == I_RECORD:
                 self._top_record(*item[1:])
-            elif kind == _I_BYTES:
+            elif kind == I_BYTES:
                 self.report.bytes_read += item[1]
-            elif kind == _I_PROBLEM:
+            elif kind == I_PROBLEM:
                 self.report.problem(item[1])
             else:
                 return bool(item[1])
@@ -215,7 +202,7 @@ class LogWalker:
             return
         f.seek(size - 8 - 29)
         tail = f.read(37)
-        if tail[-8:] != _MAGIC or tail[0] != _OP_FOOTER:
+        if tail[-8:] != _MAGIC or tail[0] != OP_FOOTER:
             return
         summary_start, _offsets, crc = struct.unpack_from("<QQI", tail, 9)
         if not 8 <= summary_start < size - 37:
@@ -242,7 +229,7 @@ class LogWalker:
             body = data[pos + 9 : pos + 9 + length]
             if len(body) < length:
                 raise ValueError("summary record runs past the section")
-            if opcode == _OP_STATISTICS:
+            if opcode == OP_STATISTICS:
                 start, end = struct.unpack_from("<QQ", body, 26)
                 self._times.extend((start, end))
                 (counts_len,) = _U32.unpack_from(body, 42)
@@ -251,17 +238,17 @@ class LogWalker:
                     channel_id, count = struct.unpack_from("<HQ", body, 46 + 10 * i)
                     counts[channel_id] = count
                 self._stat_counts = counts
-            elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
+            elif opcode in (OP_SCHEMA, OP_CHANNEL):
                 self._top_record(opcode, bytes(body), -1)
             pos += 9 + length
 
     def _top_record(self, opcode: int, body: bytes, pos: int) -> None:
         try:
-            if opcode == _OP_SCHEMA:
+            if opcode == OP_SCHEMA:
                 self._schema(body)
-            elif opcode == _OP_CHANNEL:
+            elif opcode == OP_CHANNEL:
                 self._channel(body)
-            elif opcode == _OP_METADATA:
+            elif opcode == OP_METADATA:
                 name, used = _string(body, 0)
                 self._metadata[name] = _string_map(body, used)
             elif opcode == OPCODE_MESSAGE:
@@ -373,11 +360,9 @@ class LogWalker:
                     self._event(buf, pos, rec_end, staged)
                 else:
                     staged.append((_OTHER, channel_id))
-            elif opcode in (_OP_SCHEMA, _OP_CHANNEL):
+            elif opcode in (OP_SCHEMA, OP_CHANNEL):
                 try:
-                    (self._schema if opcode == _OP_SCHEMA else self._channel)(
-                        buf[pos + 9 : rec_end]
-                    )
+                    (self._schema if opcode == OP_SCHEMA else self._channel)(buf[pos + 9 : rec_end])
                 except LogReadError:
                     raise
                 except _PARSE_ERRORS as exc:
@@ -617,139 +602,8 @@ class LogWalker:
             report.total_is_planned = report.total_s > 0
 
 
-_I_CHUNK, _I_RECORD, _I_BYTES, _I_PROBLEM, _I_END = range(5)
-
-
-def _scan(f: IO[bytes], size: int) -> Iterator[tuple[Any, ...]]:
-    """The top-level records of the file from offset 8, in order, as items.
-
-    Chunks come decompressed and CRC-checked (a prefetch thread for this part measured
-    slower here: the GIL hand-overs cost more than the overlap gains); a record whose
-    head is not :func:`_plausible` makes the scan search forward for the next intact
-    chunk. Items:
-
-    - ``(_I_CHUNK, pos, length, start, end, status, payload)``, status ``"ok"`` (payload:
-      the records), ``"bad"`` (the reason) or ``"codec"`` (the missing codec);
-    - ``(_I_RECORD, opcode, body, pos)`` for the other records the walker reads;
-    - ``(_I_PROBLEM, text)``; ``(_I_BYTES, n)``: the skipped indexes, once at the end;
-    - last ``(_I_END, ended)``, ended false when the file stops before DataEnd or Footer.
-    """
-    pos = 8
-    skipped = 0
-    while pos + 9 <= size:
-        f.seek(pos)
-        head = f.read(_HEAD_READ)
-        opcode = head[0]
-        (length,) = _U64.unpack_from(head, 1)
-        end = pos + 9 + length
-        if not _plausible(head, pos, size):
-            # corrupt, or cut by the end of the file: an intact chunk further on tells
-            found = _resync(f, size, pos + 1)
-            if found is None:
-                if end <= size:
-                    yield _I_PROBLEM, f"bad record at offset {pos}; nothing readable after"
-                break
-            yield _I_PROBLEM, f"bad record at offset {pos}; resumed at the next chunk at {found}"
-            pos = found
-            continue
-        if opcode in _BODIES_READ:
-            f.seek(pos + 9)
-            body = f.read(length)
-            if len(body) < length:
-                break
-            if opcode == _OP_CHUNK:
-                yield (_I_CHUNK, pos, length, *_open_chunk(body))
-            else:
-                yield _I_RECORD, opcode, body, pos
-        else:
-            skipped += 9 + length  # indexes: not needed
-        if opcode in (_OP_DATA_END, _OP_FOOTER):
-            yield _I_BYTES, skipped
-            yield _I_END, True
-            return
-        pos = end
-    yield _I_BYTES, skipped
-    yield _I_END, False
-
-
-def _open_chunk(body: bytes) -> tuple[int, int, str, Any]:
-    """(start, end, status, payload) of one Chunk record body: decompressed, CRC-checked."""
-    try:
-        start, end, usize, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
-        compression = body[_CHUNK_HEAD.size : _CHUNK_HEAD.size + clen].decode()
-        (records_len,) = _U64.unpack_from(body, _CHUNK_HEAD.size + clen)
-    except (struct.error, UnicodeDecodeError):
-        return 0, 0, "bad", "header damaged"
-    offset = _CHUNK_HEAD.size + clen + 8
-    compressed = memoryview(body)[offset : offset + records_len]
-    if len(compressed) != records_len:
-        return start, end, "bad", "records run past the chunk"
-    try:
-        records = _decompress(compression, compressed, usize)
-    except _CodecMissing:
-        return start, end, "codec", compression
-    except Exception:  # codec errors are codec-specific types
-        return start, end, "bad", "does not decompress"
-    if len(records) != usize:
-        return start, end, "bad", "wrong uncompressed size"
-    if crc and zlib.crc32(records) != crc:
-        return start, end, "bad", "CRC mismatch"
-    return start, end, "ok", records
-
-
-def _resync(f: IO[bytes], size: int, start: int) -> int | None:
-    """Offset of the next plausible Chunk record at or after ``start``, or None."""
-    pos = start
-    while pos < size:
-        f.seek(pos)
-        block = f.read(_READ_BLOCK + _HEAD_READ)
-        if not block:
-            return None
-        i = block.find(b"\x06")
-        while i != -1 and i < _READ_BLOCK:
-            if _plausible(block[i : i + _HEAD_READ], pos + i, size):
-                return pos + i
-            i = block.find(b"\x06", i + 1)
-        pos += _READ_BLOCK
-    return None
-
-
-def _plausible(head: bytes, pos: int, size: int) -> bool:
-    """Does the record whose first bytes are ``head`` look intact: a known opcode, inside
-    the file, and for a Chunk or MessageIndex, lengths that agree with each other? Checked
-    before the body is read, so that a damaged length neither makes the reader skip the
-    rest of the file nor allocate it."""
-    if len(head) < 9 or head[0] not in _KNOWN_OPCODES:
-        return False
-    opcode = head[0]
-    (length,) = _U64.unpack_from(head, 1)
-    if pos + 9 + length > size:
-        return False
-    if opcode == _OP_MESSAGE_INDEX:
-        if len(head) < 15:
-            return False
-        (records_len,) = _U32.unpack_from(head, 11)
-        return length == 6 + records_len and records_len % 16 == 0
-    if opcode != _OP_CHUNK:
-        return length <= _MAX_OTHER_RECORD
-    if len(head) < 9 + _CHUNK_HEAD.size:
-        return False
-    clen = _CHUNK_HEAD.unpack_from(head, 9)[-1]
-    rest = 9 + _CHUNK_HEAD.size
-    if clen > 4 or len(head) < rest + clen + 8:
-        return False
-    if head[rest : rest + clen] not in (b"", b"lz4", b"zstd"):
-        return False
-    (records_len,) = _U64.unpack_from(head, rest + clen)
-    return _CHUNK_HEAD.size + clen + 8 + records_len == length
-
-
 class _BadChunk(Exception):
     """A chunk's records do not parse."""
-
-
-class _CodecMissing(Exception):
-    """The chunk's codec is not installed."""
 
 
 @functools.lru_cache(maxsize=64)
@@ -813,20 +667,6 @@ def _template(layout: FixedLayout, channel_id: int | None) -> tuple[Any, Any]:
         columns += range(start, start + 4)
         values += list(_U32.pack(value))
     return np.array(columns, dtype=np.intp), np.array(values, dtype=np.uint8)
-
-
-def _decompress(compression: str, data: memoryview, size: int) -> bytes:
-    if compression == "":
-        return data.tobytes()
-    if compression == "lz4":
-        if _lz4 is None:
-            raise _CodecMissing(compression)
-        return bytes(_lz4.decompress(data))
-    if compression == "zstd":
-        if _zstd is None:
-            raise _CodecMissing(compression)
-        return bytes(_zstd.ZstdDecompressor().decompress(data, max_output_size=size))
-    raise ValueError(f"unknown compression {compression!r}")
 
 
 def _string(data: bytes | memoryview, pos: int) -> tuple[str, int]:
