@@ -29,6 +29,7 @@ programming error (a record that does not fit the layout).
 from __future__ import annotations
 
 import collections
+import os
 import threading
 import time
 from collections.abc import Mapping
@@ -131,7 +132,7 @@ class McapLogger:
 
     def __init__(
         self,
-        path: str | Any,
+        path: str | os.PathLike[str] | IO[bytes],
         *,
         n: int,
         m: int,
@@ -154,8 +155,7 @@ class McapLogger:
         self._frames = FrameEncoder(channel_name)
         self._states = CycleStateEncoder(n, m, channel_name)
         checked = {name: _checked_metadata(name, data) for name, data in (metadata or {}).items()}
-        is_path = isinstance(path, str) or hasattr(path, "__fspath__")
-        self._path = str(path) if is_path else "<stream>"
+        self._path = os.fspath(path) if isinstance(path, (str, os.PathLike)) else "<stream>"
         self._realtime = mode == "realtime"
         self._maxsize = queue_size
         self._queue: collections.deque[tuple[int, int, int, Any]] = collections.deque()
@@ -173,7 +173,7 @@ class McapLogger:
         self._stats: LogStats | None = None
         self._close_lock = threading.Lock()
         try:
-            if isinstance(path, str) or hasattr(path, "__fspath__"):
+            if isinstance(path, (str, os.PathLike)):
                 stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by ChunkedMcapFile
                 owns = True
             else:
