@@ -48,6 +48,8 @@ EXIT_SAFE_STOP = 3
 _EVENT_SOURCE = "gateway"
 #: Simulated time the lockstep rig runs on after the gateway's shutdown, ns.
 _SETTLE_AFTER_NS = 200_000_000
+#: GIL switch interval while the real-time loop runs, s.
+_SWITCH_INTERVAL_S = 2e-4
 
 
 def build_law(config: Config) -> Psmc:
@@ -158,6 +160,19 @@ def _no_gc() -> Iterator[None]:
         gc.enable()
         gc.unfreeze()
         gc.collect()
+
+
+@contextlib.contextmanager
+def _prompt_wakeups(realtime: bool) -> Iterator[None]:
+    """In real time, a waking loop thread must not wait the interpreter's default 5 ms for the
+    GIL while the log writer thread runs: switch threads every 200 µs during the loop."""
+    previous = sys.getswitchinterval()
+    if realtime:
+        sys.setswitchinterval(_SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
 
 
 class _Progress:
@@ -407,7 +422,7 @@ def _loop(
         stop,
         progress,
     )
-    with _signals(stop), _no_gc():
+    with _signals(stop), _no_gc(), _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:
             clock.sleep_until(t_start - period_ns)
             group.start_kernel_sync(config.loop.period)
