@@ -136,6 +136,7 @@ class Rig:
         *,
         start: Point | None = None,
         scenario_at_first_sync: bool = True,
+        first_sync_at: float = 0.0,
     ) -> Rig:
         """Run the drives and the plant over a python-can bus, on the wall clock.
 
@@ -144,8 +145,11 @@ class Rig:
         :param spec: the rig.
         :param q0: start joint angles, rad.
         :param start: start point of the tool, m.
-        :param scenario_at_first_sync: scenario time 0 is the first SYNC the drives see
-            (else: the moment of attachment).
+        :param scenario_at_first_sync: scenario time is set by the first SYNC the drives see
+            (else: 0 is the moment of attachment).
+        :param first_sync_at: scenario time of that first SYNC, s (the gateway's
+            ``scenario.t0``: its first cycle is at experiment time t0, so the scenario's 0 is
+            −t0 after it).
         :raises SpecError: unreachable start pose.
         :raises VirtualBusInitializationError: the drives did not power up (see the log).
         """
@@ -172,7 +176,8 @@ class Rig:
                 for drive in drives:
                     drive.start(clock)
                 if scenario_at_first_sync:
-                    drives[0].on_first_sync = rig.start_scenario
+                    shift = round(first_sync_at * 1e9)
+                    drives[0].on_first_sync = lambda t_ns: rig.start_scenario(t_ns - shift)
                 else:
                     rig.start_scenario(clock.now_ns())
                 powered.set()

@@ -6,13 +6,16 @@ the plant on the wall clock until SIGINT or SIGTERM (exit 0). A bad file or an u
 broker is one line on stderr and exit 2.
 
 The start pose is ``rig.start`` of the file, else ``--start X Y``, else the centre of the
-paper's figure-eight; scenario time 0 is the first SYNC the drives receive.
+paper's figure-eight. The first SYNC the drives receive is at the file's ``scenario.t0``
+(experiment time of the gateway's first cycle, default 0): fault, wall and force windows
+count from the experiment's time 0, as in the lockstep rig.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
@@ -44,8 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def load_spec(path: str) -> RigSpec:
-    """The rig of a YAML file.
+def load_spec(path: str) -> tuple[RigSpec, float]:
+    """The rig of a YAML file, and the experiment time of the first cycle (``scenario.t0``).
 
     :raises SpecError: unreadable file, not a mapping, or an invalid rig (``.path`` is the
         key path; the file is named in the message by :func:`run`).
@@ -59,7 +62,11 @@ def load_spec(path: str) -> RigSpec:
         raise SpecError("", f"not valid YAML: {exc}".replace("\n", " ")) from None
     if not isinstance(document, dict):
         raise SpecError("", "must be a YAML mapping")
-    return RigSpec.from_config_mapping(document, base_dir=Path(path).parent)
+    scenario = document.get("scenario") or {}
+    t0 = scenario.get("t0", 0.0) if isinstance(scenario, dict) else 0.0
+    if isinstance(t0, bool) or not isinstance(t0, int | float) or not math.isfinite(t0):
+        raise SpecError("scenario.t0", f"must be a number of seconds, got {t0!r}")
+    return RigSpec.from_config_mapping(document, base_dir=Path(path).parent), float(t0)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     :return: 0 after a signal, 2 on a bad configuration or broker (one line on stderr).
     """
     try:
-        spec = load_spec(args.config)
+        spec, t0 = load_spec(args.config)
     except SpecError as exc:
         where = f"{args.config}: {exc.path}" if exc.path else args.config
         print(f"{_PROG}: {where}: {exc.problem}", file=sys.stderr)
@@ -88,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         start = (args.start[0], args.start[1]) if args.start else None
-        rig = Rig.attach_bus(bus, spec, start=start)
+        rig = Rig.attach_bus(bus, spec, start=start, first_sync_at=t0)
     except (SpecError, VirtualBusError) as exc:
         bus.shutdown()
         print(f"{_PROG}: {args.config}: {exc}", file=sys.stderr)
