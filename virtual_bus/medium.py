@@ -25,6 +25,7 @@ may send frames or schedule timers; they must not wait for another thread.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import logging
 import math
@@ -219,22 +220,38 @@ def exact_frame_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dl
 
 
 class ExactTiming:
-    """:func:`exact_frame_bits` with the header digests of recent ids cached (bounded)."""
+    """:func:`exact_frame_bits` with bounded caches: the header digests of recent ids, and
+    the bit lengths of recent frames keyed on their whole content (id, format, dlc and data
+    bytes), so a frame sent again (SYNC, heartbeats, a repeated command) costs one lookup.
 
-    def __init__(self, max_headers: int = 4096) -> None:
+    :param max_headers: header digests kept before the cache starts over.
+    :param max_frames: frame lengths kept before that cache starts over.
+    """
+
+    def __init__(self, max_headers: int = 4096, max_frames: int = 16384) -> None:
         self._headers: dict[tuple[int, bool, bool, int], HeaderState] = {}
         self._max = max_headers
+        self._frames: dict[tuple[int, bool, bool, int, bytes], int] = {}
+        self._max_frames = max_frames
 
     def bits(self, arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
              data: bytes | bytearray) -> int:
         """Bit length of the frame (see :func:`exact_frame_bits`). RT-safe."""
+        frame_key = (arbitration_id, is_extended, is_remote, dlc, bytes(data))
+        bits = self._frames.get(frame_key)
+        if bits is not None:
+            return bits
         key = (arbitration_id, is_extended, is_remote, dlc)
         header = self._headers.get(key)
         if header is None:
             if len(self._headers) >= self._max:
                 self._headers.clear()
             header = self._headers[key] = header_state(*key)
-        return bits_after_header(header, data)
+        bits = bits_after_header(header, data)
+        if len(self._frames) >= self._max_frames:
+            self._frames.clear()
+        self._frames[frame_key] = bits
+        return bits
 
 
 def worst_frame_bits(is_extended: bool, is_remote: bool, nbytes: int) -> int:
@@ -415,6 +432,10 @@ _DELAYED: Final = 2
 _TIMER: Final = 3
 
 
+#: A ``can.Message`` without running its constructor (the caller sets every slot).
+_new_message: Final = functools.partial(can.Message.__new__, can.Message)
+
+
 def _copy_message(msg: can.Message, channel: Any) -> can.Message:
     """One copy per frame, shared read-only by every receiver (no per-receiver deepcopy)."""
     out = can.Message.__new__(can.Message)
@@ -549,9 +570,7 @@ class Medium:
             self._clock = t_ns
             if t_ns <= self._now:  # a send already simulated the bus this far
                 return
-            events = self._events
-            while events and events[0][0] <= t_ns:
-                self._dispatch(*heapq.heappop(events))
+            self._run_events(t_ns, frames_only=False)
             self._now = t_ns
             self._hold = self._frames_active()
             if self._rx_waiters:
@@ -559,6 +578,61 @@ class Medium:
 
     def _frames_active(self) -> bool:
         return self._busy or bool(self._pending) or self._delayed > 0
+
+    def _run_events(self, limit_ns: float, frames_only: bool) -> None:
+        """Dispatch events in ``(time, sequence)`` order up to ``limit_ns`` (lockstep).
+
+        ``frames_only``: stop, like :meth:`_step_frames`, at a timer once the bus is quiescent
+        (cancelled timers on top are dropped); otherwise every event up to the limit runs. One
+        loop for the whole run: the dispatching state (:attr:`_depth`, the dispatcher) is set
+        once, as :meth:`_dispatch` would set it for each event.
+        """
+        events = self._events
+        pending = self._pending
+        heappop = heapq.heappop
+        outer = self._depth
+        if not outer:
+            self._dispatcher = threading.get_ident()
+        self._depth = outer + 1
+        try:
+            while events:
+                t_ns, _seq, kind, payload = events[0]
+                if kind == _FRAME_END:
+                    if t_ns > limit_ns:
+                        return
+                    heappop(events)
+                    self._now = t_ns
+                    self._end_frame(payload, t_ns)
+                elif kind == _ARBITRATE:
+                    if t_ns > limit_ns:
+                        return
+                    heappop(events)
+                    self._now = t_ns
+                    self._arb_scheduled = False
+                    if not self._busy and pending:
+                        self._start(heappop(pending)[2], t_ns)
+                elif kind == _TIMER:
+                    if frames_only:
+                        if payload.cancelled:
+                            heappop(events)
+                            continue
+                        if not (self._busy or pending or self._delayed):
+                            break
+                    if t_ns > limit_ns:
+                        return
+                    heappop(events)
+                    self._now = t_ns
+                    if not payload.cancelled:
+                        self._call(payload.callback)
+                else:
+                    if t_ns > limit_ns:
+                        return
+                    heappop(events)
+                    self._dispatch_delayed(payload, t_ns)
+            if frames_only:
+                self._hold = False
+        finally:
+            self._depth = outer
 
     def _step_frames(self, limit_ns: float) -> bool:
         """Process the next event of a frame chain; False once the bus is quiescent.
@@ -701,17 +775,46 @@ class Medium:
         :raises VirtualBusOperationError: bad frame (id range, dlc, FD), bus-off (``strict``),
             closed medium.
         """
-        limit = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
-        if not 0 <= msg.arbitration_id <= limit or msg.is_error_frame:
+        arbitration_id = msg.arbitration_id
+        extended = msg.is_extended_id
+        if (not 0 <= arbitration_id <= (0x1FFFFFFF if extended else 0x7FF)
+                or msg.is_error_frame):
             raise VirtualBusOperationError(
-                f"cannot send id 0x{msg.arbitration_id:X} (extended={msg.is_extended_id}, "
+                f"cannot send id 0x{arbitration_id:X} (extended={extended}, "
                 f"error frame={msg.is_error_frame})")
-        duration = self.frame_bits(msg) * NS_PER_S // self.bitrate
-        frame = _Frame(_copy_message(msg, self.name), sender,
-                       duration, arbitration_key(msg.arbitration_id, msg.is_extended_id,
-                                                 msg.is_remote_frame))
+        # frame_bits(), _copy_message() and arbitration_key() inline: the per-frame hot path.
+        remote = msg.is_remote_frame
+        data = msg.data
+        dlc = msg.dlc
+        if msg.is_fd or dlc > 8 or len(data) > 8:
+            raise VirtualBusOperationError("only CAN 2.0 frames with dlc 0..8 are supported")
+        if remote:
+            data = bytearray()
+            bits = (worst_frame_bits(extended, True, 0) if self.timing == "worst"
+                    else self._exact.bits(arbitration_id, extended, True, dlc, b""))
+        else:
+            data = bytearray(data)
+            bits = (worst_frame_bits(extended, False, len(data)) if self.timing == "worst"
+                    else self._exact.bits(arbitration_id, extended, False, dlc, data))
+        copy = _new_message()
+        copy.timestamp = 0.0
+        copy.arbitration_id = arbitration_id
+        copy.is_extended_id = extended
+        copy.is_remote_frame = remote
+        copy.is_error_frame = False
+        copy.channel = self.name
+        copy.dlc = dlc
+        copy.data = data
+        copy.is_fd = False
+        copy.is_rx = True
+        copy.bitrate_switch = False
+        copy.error_state_indicator = False
+        frame = _Frame(copy, sender, bits * NS_PER_S // self.bitrate,
+                       arbitration_key(arbitration_id, True, remote) if extended
+                       else (arbitration_id << 2 | (2 if remote else 0)) << 19)
         with self._lock:
-            self._check_open()
+            if self._closed:
+                raise VirtualBusOperationError(f"medium {self.name!r} is closed")
             if self.bus_off:
                 if strict:
                     raise VirtualBusOperationError(f"bus {self.name!r} is bus-off")
@@ -743,9 +846,7 @@ class Medium:
     def _settle(self) -> None:
         """Lockstep: run the frame chains until the bus is quiescent, at most
         :data:`SETTLE_HORIZON_NS` of simulated time (a babbling node never lets it rest)."""
-        limit = self._now + SETTLE_HORIZON_NS
-        while self._step_frames(limit):
-            pass
+        self._run_events(self._now + SETTLE_HORIZON_NS, frames_only=True)
         if self._rx_waiters:
             self._rx_cond.notify_all()
 
@@ -769,15 +870,20 @@ class Medium:
                 if not self._busy and self._pending:
                     self._start(heapq.heappop(self._pending)[2], t_ns)
             elif kind == _DELAYED:
-                self._delayed -= 1
-                if self.bus_off:
-                    self._meter.lost_frames += 1
-                else:
-                    self._enqueue(payload, t_ns)
+                self._dispatch_delayed(payload, t_ns)
             elif not payload.cancelled:
                 self._call(payload.callback)
         finally:
             self._depth -= 1
+
+    def _dispatch_delayed(self, frame: _Frame, t_ns: int) -> None:
+        """A frame the faults held back enters arbitration now (or is lost in bus-off)."""
+        self._now = t_ns
+        self._delayed -= 1
+        if self.bus_off:
+            self._meter.lost_frames += 1
+        else:
+            self._enqueue(frame, t_ns)
 
     def _start(self, frame: _Frame, t_ns: int) -> None:
         """The frame wins the bus at ``t_ns``."""
