@@ -12,10 +12,12 @@
 #   1. Emergency stop: a hardware E-stop that cuts the power stage, within reach, tested.
 #   2. The arm is clear of obstacles and people over its whole workspace; it can move as
 #      soon as the drives are enabled.
-#   3. Run with the power stage OFF first (drives powered, motor power cut): bring-up must
-#      pass, and moving the arm by hand must move the logged q the right way (signs) and by
-#      the right amount (counts_per_rev, gear_ratio, offset). Check with
-#      `psmc-hil replay runs/<file>.mcap`.
+#   3. Check signs and scaling before the arm can move under its own power. A CiA 402 drive
+#      cannot reach 'switched on' without its DC-link voltage, so bring-up needs the power
+#      stage on: make the first run with every torque_limit below the joint's friction (a
+#      few N·m) and the "hold" trajectory, move the arm by hand, and check that the logged q
+#      moves the right way (sign) by the right amount (counts_per_rev, gear_ratio, offset):
+#      `psmc-hil replay runs/<file>.mcap` (docs/hardware.md, "Before enabling torque").
 #   4. Torque limits: torque_limit below what the mechanics and the drives' own 0x6072 allow;
 #      start low (a few N·m) and raise it once the behaviour is verified.
 #   5. Start with the "hold" trajectory at a point well inside the workspace and near the
