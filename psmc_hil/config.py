@@ -444,6 +444,23 @@ class Config:
             self.to_mapping(), sort_keys=False, allow_unicode=True, default_flow_style=None
         )
 
+    def build_law(self, n: int = 2) -> Any:
+        """The ``psmc_hil.control.Psmc`` law of this configuration, n Cartesian dimensions,
+        with the allowable set of ``controller.limits``: the norm ball of eq. 29c, the joint
+        torque box of eq. 30, both (their intersection, eq. 31), or none.
+        """
+        from psmc_hil import control
+
+        c = self.controller
+        params = control.PsmcParams(K=c.K, B=c.B, L=c.L, H=c.H, T=self.loop.period)
+        sets: list[control.AllowableSet] = []
+        if c.limits.force_norm is not None:
+            sets.append(control.NormBall(c.limits.force_norm))
+        if c.limits.joint_torque:
+            sets.append(control.JointTorqueBox([j.torque_limit for j in self.joints]))
+        allowable = None if not sets else sets[0] if len(sets) == 1 else control.Intersection(*sets)
+        return control.Psmc(params, allowable, n)
+
     def output_path(self, started: datetime) -> Path:
         """``log.path`` with ``{time}`` (``started`` as UTC ``YYYYmmddTHHMMSSZ``) and ``{name}``
         (the configuration file's stem) filled in.

@@ -30,7 +30,7 @@ import can
 from psmc_hil import __version__
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config import Config
-from psmc_hil.control import Intersection, JointTorqueBox, NormBall, Psmc, PsmcParams
+from psmc_hil.control import Psmc
 from psmc_hil.errors import HilError
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
@@ -50,19 +50,6 @@ _EVENT_SOURCE = "gateway"
 _SETTLE_AFTER_NS = 200_000_000
 #: GIL switch interval while the real-time loop runs, s.
 _SWITCH_INTERVAL_S = 2e-4
-
-
-def build_law(config: Config) -> Psmc:
-    """The PSMC law of the configuration with its allowable set (eq. 29c, 30, 31)."""
-    c = config.controller
-    params = PsmcParams(K=c.K, B=c.B, L=c.L, H=c.H, T=config.loop.period)
-    sets: list[Any] = []
-    if c.limits.force_norm is not None:
-        sets.append(NormBall(c.limits.force_norm))
-    if c.limits.joint_torque:
-        sets.append(JointTorqueBox([j.torque_limit for j in config.joints]))
-    allowable = None if not sets else sets[0] if len(sets) == 1 else Intersection(*sets)
-    return Psmc(params, allowable, n=2)
 
 
 def build_trajectory(config: Config) -> JumpingTrajectory:
@@ -294,7 +281,7 @@ def run_gateway(config: Config, options: RunOptions) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     kinematics = config.robot.build_for_check()
     trajectory = build_trajectory(config)
-    law = build_law(config)
+    law = config.build_law()
     lockstep = config.is_virtual and not options.realtime
     first = trajectory.position(config.scenario.t0)
     start = (first[0], first[1])

@@ -124,7 +124,6 @@ def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
     :raises ConfigError: the logged configuration does not validate.
     """
     from psmc_hil.config import parse_config
-    from psmc_hil.control import Intersection, JointTorqueBox, NormBall, Psmc, PsmcParams
 
     text = metadata.get(CONFIG_RECORD, {}).get("yaml")
     if not text:
@@ -132,15 +131,7 @@ def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
             f"the log has no {CONFIG_RECORD} metadata: nothing to rebuild the law from"
         )
     config = parse_config(text, source_name="logged configuration", check_files=False)
-    c = config.controller
-    params = PsmcParams(K=c.K, B=c.B, L=c.L, H=c.H, T=config.loop.period)
-    sets: list[Any] = []
-    if c.limits.force_norm is not None:
-        sets.append(NormBall(c.limits.force_norm))
-    if c.limits.joint_torque:
-        sets.append(JointTorqueBox([j.torque_limit for j in config.joints]))
-    allowable = None if not sets else sets[0] if len(sets) == 1 else Intersection(*sets)
-    law = Psmc(params, allowable, n)
+    law = config.build_law(n)
     # The gateway's kinematics: a singular pose is the loop's watchdog, not the model's.
     kinematics = config.robot.build_for_check()
 
