@@ -11,6 +11,7 @@ import ctypes
 import ctypes.util
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -99,10 +100,23 @@ class RealtimeRig:
         """
         broker = self._spawn("serve", "--socket", self.socket)
         deadline = time.monotonic() + _START_TIMEOUT_S
-        while not os.path.exists(self.socket):
+        while not self._accepting():
             if broker.poll() is not None or time.monotonic() > deadline:
                 raise self._fail(broker, "the virtual bus broker")
             time.sleep(0.02)
+
+    def _accepting(self) -> bool:
+        """The broker's socket exists and accepts a connection (bound is not yet listening)."""
+        if not os.path.exists(self.socket):
+            return False
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            probe.connect(self.socket)
+        except OSError:
+            return False
+        finally:
+            probe.close()
+        return True
 
     def start_drives(self, bus: can.BusABC) -> None:
         """Start the simulated drives and wait, on ``bus``, for each one's boot-up message.

@@ -66,6 +66,9 @@ def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
         while out.stat().st_size < 200_000 and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(1.0)
+        assert proc.poll() is None, "the run ended before the kill: " + (
+            proc.stderr.read() if proc.stderr else ""
+        )
         killed_at = time.time_ns()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
