@@ -15,11 +15,15 @@ frames still on the bus, or waits up to ``timeout`` s of wall time for another t
 runs a timer while the bus is quiescent (see :mod:`virtual_bus.medium`).
 
 Only ``send``, ``_recv_internal``, ``shutdown`` and ``_send_periodic_internal`` are implemented
-here (STYLE habit 1); filtering, timeouts and the context manager stay in ``can.BusABC``.
+here (STYLE habit 1); filtering, timeouts and the context manager stay in ``can.BusABC``. The one
+exception is a fast path of ``recv`` on an in-process medium without filters, which skips
+``BusABC.recv``'s retry loop (it has nothing to filter, and the medium already waits out the
+timeout); with filters, ``BusABC.recv`` runs.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import weakref
 from collections.abc import Callable, Sequence
@@ -38,6 +42,9 @@ from virtual_bus.errors import SpecError, VirtualBusInitializationError, Virtual
 from virtual_bus.faults import FaultSpec, faults_from_sequence
 from virtual_bus.medium import NS_PER_S, ClockKind, Medium, Timer, Timing
 from virtual_bus.port import Port
+
+#: python-can's bus logger: ``BusABC.recv`` logs every frame it returns there (level 9).
+_CAN_BUS_LOG = logging.getLogger("can.bus")
 
 _MEDIA: weakref.WeakValueDictionary[str, Medium] = weakref.WeakValueDictionary()
 _MEDIA_LOCK = threading.Lock()
@@ -223,10 +230,28 @@ class VirtualBus(can.BusABC):
         """
         port = self._port
         if port is not None:
-            port.send(msg)
+            if port.closed:
+                raise VirtualBusOperationError(f"port {port.name!r} is closed")
+            port.medium.submit(port, msg, True)
         else:
             assert self._client is not None
             self._client.send(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Next frame, or ``None`` after ``timeout`` s (``can.BusABC.recv`` semantics).
+
+        In-process without filters this reads the medium directly (RT-safe); otherwise it is
+        ``BusABC.recv``.
+
+        :raises VirtualBusOperationError: bus shut down, broker gone.
+        """
+        port = self._port
+        if port is None or self._filters is not None:
+            return super().recv(timeout)
+        msg = port.medium.run_frames(port, timeout)
+        if msg is not None and _CAN_BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+            _CAN_BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+        return msg
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         port = self._port

@@ -73,7 +73,8 @@ class Port:
 
     def now_ns(self) -> int:
         """The device's time: :meth:`Medium.device_now_ns`, ns. RT-safe."""
-        return self.medium.device_now_ns()
+        medium = self.medium
+        return time.monotonic_ns() if medium._wall else medium._now
 
     def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
         """Call ``callback()`` at medium time ``t_ns`` (with the medium lock held).
