@@ -73,6 +73,8 @@ __all__ = [
 PLANT_SINGULAR_LIMIT = 1e-3
 
 _NEVER = 1 << 62  # ns: later than any simulated time
+#: Lengths of short sub-steps whose torque-lag factors are kept (the cache then starts over).
+_LAG_CACHE_SIZE = 1024
 
 
 class PlantError(VirtualBusOperationError):
@@ -141,6 +143,8 @@ class FiveBarPlant:
         self._h = self._h_ns * 1e-9
         self._refresh_period = params.config_update_substeps
         self._lag_full = self._lag(self._h)
+        #: (decay, beta) of the sub-steps cut short, by their length in ns (:meth:`_lag`).
+        self._short_lags: dict[int, tuple[float, float]] = {}
         self._jam: PlantError | None = None
         walls = [params.wall] if params.wall is not None else []
         forces = [params.external_force] if params.external_force is not None else []
@@ -284,6 +288,7 @@ class FiveBarPlant:
         walls = self._active_walls
         fx_ext, fy_ext = self._active_force
         next_event = self._next_event
+        lags = self._short_lags
         try:
             while t < t_ns:
                 k, rem = divmod(t, h_ns)
@@ -323,7 +328,12 @@ class FiveBarPlant:
                         end = limit
                     n = 1
                     h = (end - t) * 1e-9
-                    decay, beta = self._lag(h)
+                    lag = lags.get(end - t)
+                    if lag is None:
+                        if len(lags) >= _LAG_CACHE_SIZE:
+                            lags.clear()
+                        lag = lags[end - t] = self._lag(h)
+                    decay, beta = lag
                     t = end
                 k00 = m00 + h * b
                 k11 = m11 + h * b
