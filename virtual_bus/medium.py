@@ -512,6 +512,7 @@ class Medium:
         self._hold = False
         self._faults = FaultInjector(self, faults, seed) if faults else None
         self._thread: threading.Thread | None = None
+        self._external_wake: Callable[[], None] | None = None  # see drive_externally()
         if self._wall:
             self._thread = threading.Thread(target=self._wall_loop, name=f"medium-{name}",
                                             daemon=True)
@@ -740,7 +741,7 @@ class Medium:
             timer = Timer(max(t_ns, self._now), callback)
             self._push(timer.t_ns, _TIMER, timer)
             if self._wall:
-                self._loop_cond.notify()
+                self._wake_loop()
             return timer
 
     # -- transmission --------------------------------------------------------------------------
@@ -839,7 +840,7 @@ class Medium:
             else:
                 self._enqueue(frame, now)
             if self._wall:
-                self._loop_cond.notify()
+                self._wake_loop()
             elif not self._depth:
                 self._settle()
 
@@ -998,13 +999,59 @@ class Medium:
     def _wall_loop(self) -> None:
         events = self._events
         with self._lock:
-            while not self._closed:
+            while not self._closed and self._external_wake is None:
                 now = time.monotonic_ns()
                 while events and events[0][0] <= now:
                     self._dispatch(*heapq.heappop(events))
                     now = time.monotonic_ns()
                 wait = (events[0][0] - now) / NS_PER_S if events else None
                 self._loop_cond.wait(wait)
+
+    def _wake_loop(self) -> None:
+        """An event was added (lock held): the loop that runs the events must look again."""
+        if self._external_wake is None:
+            self._loop_cond.notify()
+        else:
+            self._external_wake()
+
+    def drive_externally(self, wake: Callable[[], None]) -> None:
+        """Wall clock: hand the event loop to the caller's own loop (the broker's ``select``).
+
+        The medium's thread stops. From then on the caller runs :meth:`run_due` when the time it
+        returned has come, so frames and timers run in the caller's thread, without a thread
+        hand-off. ``wake()`` is called, with the medium lock held and from the thread that adds
+        it, whenever an event is added (a send, a timer): it must not block, and a loop in
+        another thread should then call :meth:`run_due` again.
+
+        :param wake: the caller's wake-up.
+        :raises VirtualBusOperationError: lockstep medium, or closed.
+        """
+        if not self._wall:
+            raise VirtualBusOperationError("drive_externally() needs a wall-clock medium")
+        with self._lock:
+            self._check_open()
+            self._external_wake = wake
+            self._loop_cond.notify_all()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=5.0)
+
+    def run_due(self) -> int | None:
+        """Wall clock, driven externally: process every event due by ``time.monotonic_ns()``,
+        in order (events that become due meanwhile included).
+
+        :return: the monotonic time of the next event, ns, or ``None`` if there is none (or the
+            medium is closed).
+        """
+        events = self._events
+        with self._lock:
+            if self._closed:
+                return None
+            now = time.monotonic_ns()
+            while events and events[0][0] <= now:
+                self._dispatch(*heapq.heappop(events))
+                now = time.monotonic_ns()
+            return events[0][0] if events else None
 
     # -- life cycle ----------------------------------------------------------------------------
 
