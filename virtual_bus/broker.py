@@ -18,6 +18,7 @@ padding) is logged and disconnected; the others are not disturbed.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import math
 import os
@@ -47,6 +48,8 @@ FLAG_ERROR: Final = 0x04
 _RECORD: Final = struct.Struct("<2sBBIB3s8sQ")
 RECORD_SIZE: Final = _RECORD.size
 _PAD: Final = b"\0\0\0"
+_PR_SET_TIMERSLACK: Final = 29
+_SELECT_FD_LIMIT: Final = 1024  # FD_SETSIZE: select() cannot watch a higher descriptor
 
 
 class WireError(VirtualBusOperationError):
@@ -143,31 +146,53 @@ def listen_unix(path: str) -> socket.socket:
 class _Client:
     """One connection: its port on the medium and its byte buffers."""
 
+    __slots__ = ("closed", "inbuf", "name", "outbuf", "port", "queued", "sock", "writing")
+
     def __init__(self, sock: socket.socket, name: str) -> None:
         self.sock = sock
         self.name = name
         self.inbuf = bytearray()
         self.outbuf = bytearray()
-        self.lock = threading.Lock()
         self.closed = False
+        self.queued = False  # in the broker's list of clients to flush after this wake-up
+        self.writing = False  # registered for EVENT_WRITE (the socket was full)
         self.port: Port | None = None
+
+
+def _fine_timer_slack() -> None:
+    """Let the calling thread's timed waits end on time: timer slack 1 ns instead of Linux's
+    default 50 µs (``prctl(PR_SET_TIMERSLACK)``, per thread). Elsewhere nothing changes."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
 
 
 class Broker:
     """Serves one wall-clock medium to many clients over a Unix socket.
 
+    One thread does everything: it waits in ``select()`` for the sockets or the medium's next
+    event (a frame's end, a timer), whichever comes first, runs the medium's due events itself
+    (:meth:`Medium.drive_externally`), so a frame read from a client enters arbitration in the
+    same wake-up and a frame that ends is written to its receivers in the same wake-up, one
+    ``send`` per client for all the records of that wake-up. No thread hand-off on the way.
+
+    The medium is driven by the broker from construction on: close the broker before the
+    medium.
+
     :param path: socket path to create.
     :param medium: a wall-clock medium (its faults apply to every client).
     :param max_backlog: bytes queued for a client that does not read before it is dropped.
+    :param max_clients: connections served at once; more are refused.
     :raises VirtualBusInitializationError: lockstep medium, or the socket cannot be created.
     """
 
-    def __init__(self, path: str, medium: Medium, *, max_backlog: int = 1 << 20) -> None:
+    def __init__(self, path: str, medium: Medium, *, max_backlog: int = 1 << 20,
+                 max_clients: int = 64) -> None:
         if medium.clock != "wall":
             raise VirtualBusInitializationError("the broker needs a wall-clock medium")
         self.path = path
         self.medium = medium
         self._max_backlog = max_backlog
+        self._max_clients = max_clients
         self._listener = listen_unix(path)
         self._inode = os.stat(path).st_ino
         self._wake_r, self._wake_w = socket.socketpair()
@@ -175,16 +200,20 @@ class Broker:
         self._wake_w.setblocking(False)
         self._wake_lock = threading.Lock()
         self._wake_pending = False
-        self._sel = selectors.DefaultSelector()
+        # select(): its timeout has µs resolution; epoll and poll round it up to whole ms.
+        self._sel = selectors.SelectSelector()
         self._sel.register(self._listener, selectors.EVENT_READ)
         self._sel.register(self._wake_r, selectors.EVENT_READ)
         self._clients: list[_Client] = []
+        self._to_flush: list[_Client] = []
         self._count = 0
         self._stop = False
-        self._thread = threading.Thread(target=self._loop, name="broker-io", daemon=True)
+        self._thread = threading.Thread(target=self._loop, name="broker", daemon=True)
+        self._loop_ident: int | None = None
+        medium.drive_externally(self._wakeup)
 
     def start(self) -> None:
-        """Start serving (one I/O thread)."""
+        """Start serving (one thread)."""
         self._thread.start()
 
     @property
@@ -192,17 +221,22 @@ class Broker:
         """Connected clients."""
         return len(self._clients)
 
-    # -- medium side (called with the medium lock held) -----------------------------------------
+    # -- medium side (the broker's thread, medium lock held) -------------------------------------
 
     def _deliver(self, client: _Client, msg: can.Message) -> None:
-        record = encode_record(msg, round(msg.timestamp * 1e9))
-        with client.lock:
-            if client.closed:
-                return
-            client.outbuf += record
-        self._wakeup()
+        """A frame for ``client``: queued, written after the medium's due events have run."""
+        if client.closed:
+            return
+        client.outbuf += encode_record(msg, round(msg.timestamp * 1e9))
+        if not client.queued:
+            client.queued = True
+            self._to_flush.append(client)
 
     def _wakeup(self) -> None:
+        """Make the loop look at the medium again (called when another thread adds an event,
+        and by :meth:`close`); the loop's own thread runs the medium next anyway."""
+        if threading.get_ident() == self._loop_ident and not self._stop:
+            return
         with self._wake_lock:
             if self._wake_pending:
                 return
@@ -210,16 +244,27 @@ class Broker:
         with contextlib.suppress(BlockingIOError):
             self._wake_w.send(b"\0")
 
-    # -- I/O thread ------------------------------------------------------------------------------
+    # -- the broker's thread ---------------------------------------------------------------------
 
     def _loop(self) -> None:
+        self._loop_ident = threading.get_ident()
+        _fine_timer_slack()
+        run_due = self.medium.run_due
+        select = self._sel.select
         while not self._stop:
-            for key, events in self._sel.select():
+            next_ns = run_due()
+            if self._to_flush:
+                self._flush_queued()
+            if next_ns is None:
+                timeout = None
+            else:
+                timeout = max(0.0, (next_ns - time.monotonic_ns()) / 1e9)
+            for key, events in select(timeout):
                 if key.fileobj is self._listener:
                     self._accept()
                 elif key.fileobj is self._wake_r:
                     # Drain first, then re-arm: a wake-up that comes in between sends a new
-                    # byte, and the flush below sees every record queued before it.
+                    # byte, and the medium runs after this select in any case.
                     with contextlib.suppress(BlockingIOError):
                         while self._wake_r.recv(4096):
                             pass
@@ -231,9 +276,6 @@ class Broker:
                         self._read(client)
                     if events & selectors.EVENT_WRITE and not client.closed:
                         self._flush(client)
-            for client in list(self._clients):
-                if client.outbuf and not client.closed:
-                    self._flush(client)
 
     def _accept(self) -> None:
         try:
@@ -246,6 +288,10 @@ class Broker:
             pid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
                                                       struct.calcsize("3i")))[0]
             name += f"(pid {pid})"
+        if len(self._clients) >= self._max_clients or sock.fileno() >= _SELECT_FD_LIMIT:
+            LOG.warning("%s refused: %d clients connected", name, len(self._clients))
+            sock.close()
+            return
         sock.setblocking(False)
         client = _Client(sock, name)
         try:
@@ -270,48 +316,58 @@ class Broker:
             return
         buf = client.inbuf
         buf += data
-        used = 0
+        whole = len(buf) - len(buf) % RECORD_SIZE
         port = client.port
         assert port is not None
-        while len(buf) - used >= RECORD_SIZE:
-            try:
-                msg = decode_record(memoryview(buf)[used:used + RECORD_SIZE], allow_error=False)
-            except WireError as exc:
-                self._drop(client, f"sent garbage ({exc})")
-                return
-            used += RECORD_SIZE
-            try:
-                port.send(msg)
-            except VirtualBusOperationError as exc:
-                self._drop(client, f"frame refused ({exc})")
-                return
-        del buf[:used]
+        view = memoryview(buf)
+        try:
+            for used in range(0, whole, RECORD_SIZE):
+                try:
+                    msg = decode_record(view[used:used + RECORD_SIZE], allow_error=False)
+                except WireError as exc:
+                    self._drop(client, f"sent garbage ({exc})")
+                    return
+                try:
+                    port.send(msg)
+                except VirtualBusOperationError as exc:
+                    self._drop(client, f"frame refused ({exc})")
+                    return
+        finally:
+            view.release()
+        del buf[:whole]
+
+    def _flush_queued(self) -> None:
+        queued = self._to_flush
+        self._to_flush = []
+        for client in queued:
+            client.queued = False
+            if not client.closed:
+                self._flush(client)
 
     def _flush(self, client: _Client) -> None:
-        with client.lock:
-            data = bytes(client.outbuf)
+        out = client.outbuf
         try:
-            sent = client.sock.send(data)
+            sent = client.sock.send(out)
         except BlockingIOError:
             sent = 0
         except OSError as exc:
             self._drop(client, f"send failed: {exc}")
             return
-        with client.lock:
-            del client.outbuf[:sent]
-            backlog = len(client.outbuf)
+        del out[:sent]
+        backlog = len(out)
         if backlog > self._max_backlog:
             self._drop(client, f"not reading ({backlog} bytes queued)")
             return
-        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if backlog else 0)
-        if self._sel.get_key(client.sock).events != events:
+        writing = backlog > 0
+        if writing != client.writing:
+            client.writing = writing
+            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if writing else 0)
             self._sel.modify(client.sock, events, client)
 
     def _drop(self, client: _Client, why: str, warn: bool = True) -> None:
-        with client.lock:
-            if client.closed:
-                return
-            client.closed = True
+        if client.closed:
+            return
+        client.closed = True
         (LOG.warning if warn else LOG.info)("%s %s: disconnected", client.name, why)
         if client.port is not None:
             client.port.close()
