@@ -44,11 +44,9 @@ _DRAIN_LIMIT = 64
 class Kinematics(Protocol):
     """What the loop needs of ``psmc_hil.kinematics`` (FiveBar, Serial2Link)."""
 
-    def forward_and_jacobian(
+    def forward_jacobian_and_singularity(
         self, q: Sequence[float]
-    ) -> tuple[tuple[float, float], tuple[tuple[float, float], tuple[float, float]]]: ...
-
-    def singularity(self, q: Sequence[float]) -> float: ...
+    ) -> tuple[tuple[float, float], tuple[tuple[float, float], tuple[float, float]], float]: ...
 
 
 class Trajectory(Protocol):
@@ -320,8 +318,7 @@ class ControlLoop:
             p: tuple[float, ...]
             if pose_known:
                 try:
-                    p, J = self._kin.forward_and_jacobian(q)
-                    conditioning = self._kin.singularity(q)
+                    p, J, conditioning = self._kin.forward_jacobian_and_singularity(q)
                 except NonFiniteInputError as exc:
                     trip = Trip("non_finite", t_fb, str(exc))
                     break
@@ -335,15 +332,15 @@ class ControlLoop:
                 p = p_prev if p_prev is not None else (0.0,) * len(p_d_prev)
             # v and v_d by the time difference of p and p_d, as in the paper (Sec. IV); over the
             # real gap when cycles were skipped.
-            v = (
-                tuple((a - b) / ((k - k_prev) * T) for a, b in zip(p, p_prev, strict=True))
-                if p_prev is not None and pose_known
-                else (0.0,) * len(p)
-            )
+            if p_prev is not None and pose_known:
+                dt = (k - k_prev) * T
+                v = tuple([(a - b) / dt for a, b in zip(p, p_prev, strict=True)])
+            else:
+                v = (0.0,) * len(p)
             t_exp = s.t0 + k * T
             p_d = self._traj.position(t_exp)
             dt_d = (k - k_prev_d) * T
-            v_d = tuple((a - b) / dt_d for a, b in zip(p_d, p_d_prev, strict=True))
+            v_d = tuple([(a - b) / dt_d for a, b in zip(p_d, p_d_prev, strict=True)])
             if enabled and pose_known:
                 if need_reset:
                     state = law.reset()

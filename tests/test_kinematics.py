@@ -118,6 +118,42 @@ def test_forward_and_jacobian_agree_with_separate_calls() -> None:
 
 
 @settings(max_examples=200, deadline=None)
+@given(
+    st.floats(math.pi / 2, 1.3 * math.pi),
+    st.floats(-0.3 * math.pi, math.pi / 2),
+    ANGLE,
+    st.floats(-3.0, 3.0),
+)
+def test_forward_jacobian_and_singularity_is_bit_identical_to_separate_calls(
+    q0: float, q1: float, s0: float, s1: float
+) -> None:
+    cases: list[tuple[FiveBar | Serial2Link, tuple[float, float]]] = [
+        (FiveBar(PAPER_FIVE_BAR, singular_threshold=1e-9), (q0, q1)),
+        (Serial2Link(0.3, 0.25, singular_threshold=1e-9), (s0, s1)),
+    ]
+    for kin, q in cases:
+        try:
+            expected = (*kin.forward_and_jacobian(q), kin.singularity(q))
+        except (UnreachablePoseError, SingularPoseError) as err:
+            with pytest.raises(type(err), match=re.escape(str(err))):
+                kin.forward_jacobian_and_singularity(q)
+            continue
+        assert kin.forward_jacobian_and_singularity(q) == expected
+
+
+def test_forward_jacobian_and_singularity_errors() -> None:
+    with pytest.raises(NonFiniteInputError):
+        FIVE_BAR.forward_jacobian_and_singularity((math.nan, 0.0))
+    with pytest.raises(NonFiniteInputError):
+        Serial2Link(0.3, 0.25).forward_jacobian_and_singularity((0.0, math.inf))
+    with pytest.raises(SingularPoseError):
+        Serial2Link(0.3, 0.25).forward_jacobian_and_singularity((0.4, 0.0))  # stretched
+    wide = FiveBar(FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3)))
+    with pytest.raises(UnreachablePoseError):
+        wide.forward_jacobian_and_singularity((math.pi, 0.0))
+
+
+@settings(max_examples=200, deadline=None)
 @given(st.floats(math.pi / 2, 1.3 * math.pi), st.floats(-0.3 * math.pi, math.pi / 2))
 def test_five_bar_inverse_of_forward_is_identity(q0: float, q1: float) -> None:
     q = (q0, q1)
