@@ -189,15 +189,15 @@ def test_non_finite_value_trips(
 ) -> None:
     from psmc_hil.kinematics import FiveBar
 
-    real = FiveBar.forward_and_jacobian
+    real = FiveBar.forward_jacobian_and_singularity  # the loop's call
     calls = {"n": 0}
 
     def poisoned(self: FiveBar, q: Any) -> Any:
         calls["n"] += 1
-        p, J = real(self, q)
-        return ((math.nan, p[1]), J) if calls["n"] > 300 else (p, J)
+        p, J, measure = real(self, q)
+        return ((math.nan, p[1]), J, measure) if calls["n"] > 300 else (p, J, measure)
 
-    monkeypatch.setattr(FiveBar, "forward_and_jacobian", poisoned)
+    monkeypatch.setattr(FiveBar, "forward_jacobian_and_singularity", poisoned)
     code, out = run(tmp_path, "")
     assert_safe_stop(code, out, captured, "non_finite")
 
