@@ -907,36 +907,37 @@ class Medium:
             if frame.corrupt:
                 self.deliver_error(error_frame("crc"), t_ns)
             else:
-                self._deliver(frame, t_ns)
+                # Delivery to every receiver but the sender (the per-frame path).
+                msg = frame.msg
+                msg.timestamp = (t_ns + self._epoch_offset_ns) / NS_PER_S
+                sender = frame.sender
+                for port in self._receivers:
+                    if port is sender:
+                        if port.receive_own:
+                            self._hand_own(port, msg)
+                        continue
+                    callback = port.on_frame
+                    if callback is None:
+                        port.queue.append(msg)
+                    else:
+                        try:
+                            callback(msg)
+                        except Exception:
+                            self._callback_failed()
+                if self._rx_waiters:
+                    self._rx_cond.notify_all()
             if frame.babble and self._faults is not None:
                 self._faults.babble_ended(frame, t_ns)
         if self._pending and not self._arb_scheduled:
             self._arb_scheduled = True
             self._push(t_ns, _ARBITRATE, None)
 
-    def _deliver(self, frame: _Frame, t_ns: int) -> None:
-        msg = frame.msg
-        msg.timestamp = (t_ns + self._epoch_offset_ns) / NS_PER_S
-        sender = frame.sender
-        for port in self._receivers:
-            if port is sender:
-                if not port.receive_own:
-                    continue
-                own = _copy_message(msg, msg.channel)
-                own.timestamp = msg.timestamp
-                own.is_rx = False
-                self._hand(port, own)
-                continue
-            callback = port.on_frame
-            if callback is None:
-                port.queue.append(msg)
-            else:
-                try:
-                    callback(msg)
-                except Exception:
-                    self._callback_failed()
-        if self._rx_waiters:
-            self._rx_cond.notify_all()
+    def _hand_own(self, port: Port, msg: can.Message) -> None:
+        """The sender's own copy of its frame (``receive_own``): ``is_rx`` false."""
+        own = _copy_message(msg, msg.channel)
+        own.timestamp = msg.timestamp
+        own.is_rx = False
+        self._hand(port, own)
 
     def _hand(self, port: Port, msg: can.Message) -> None:
         callback = port.on_frame
