@@ -32,6 +32,8 @@ from drivers.events import EventSink, Level
 _NS_PER_S: Final = 1_000_000_000
 _INT16_LIMIT: Final = (1 << 15) - 1
 _FAULT_BIT: Final = int(StatusBit.FAULT)
+_TPDO1_LENGTH: Final = codec.TPDO1_LENGTH
+_unpack_tpdo1: Final = codec.TPDO1.unpack_from
 _VOLTAGE_BIT: Final = int(StatusBit.VOLTAGE_ENABLED)
 
 
@@ -233,19 +235,20 @@ class Cia402Drive:
     # --- receive ------------------------------------------------------------------
     def on_tpdo1(self, data: bytes | bytearray, t_ns: int) -> None:
         """Take one TPDO1: feedback, then fault and state checks. RT-safe."""
-        try:
-            statusword, position, torque = codec.decode_tpdo1(data)
-        except FrameError:
+        # codec.decode_tpdo1 inline (its length check, then the precompiled struct).
+        if len(data) != _TPDO1_LENGTH:
             self.counters.bad_length += 1
             return
+        statusword, position, torque = _unpack_tpdo1(data)
         self.counters.tpdo1 += 1
         fb = self.feedback
         i = self.index
+        units = self.units
         fb.statusword[i] = statusword
         fb.position_raw[i] = position
         fb.torque_actual_raw[i] = torque
-        fb.q[i] = self.units.angle(position)
-        fb.torque_actual[i] = self.units.torque(torque)
+        fb.q[i] = units.angle(position)
+        fb.torque_actual[i] = units.torque(torque)
         if not fb.fresh[i]:
             fb.fresh[i] = True
             fb.fresh_count += 1
