@@ -416,6 +416,7 @@ class BrokerClient:
             self._sock.close()
             raise VirtualBusInitializationError(
                 f"no virtual_bus broker at {path}: {exc.strerror or exc}") from exc
+        self._fd = self._sock.fileno()
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
         self._buf = bytearray()
@@ -462,11 +463,8 @@ class BrokerClient:
                         self.bus_off = False
                 msg.channel = self.path
                 return msg
-            if deadline is None:
-                wait_ms = None
-            else:
-                wait_ms = max(0, math.ceil((deadline - time.monotonic()) * 1000))
-            if not self._poll.poll(wait_ms):
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not self._wait_readable(wait):
                 if deadline is not None and time.monotonic() >= deadline:
                     return None
                 continue
@@ -477,6 +475,17 @@ class BrokerClient:
             if not data:
                 raise VirtualBusOperationError(f"broker {self.path} closed the connection")
             buf += data
+
+    def _wait_readable(self, timeout: float | None) -> bool:
+        """Wait up to ``timeout`` s (``None``: forever) for data; True if there is some.
+
+        ``select()`` ends a wait to the µs (a caller waiting for feedback until a deadline
+        inside a 1 ms cycle needs that); ``poll()``, which rounds up to whole ms, serves a
+        descriptor too high for ``select()``.
+        """
+        if self._fd < _SELECT_FD_LIMIT:
+            return bool(select.select((self._fd,), (), (), timeout)[0])
+        return bool(self._poll.poll(None if timeout is None else math.ceil(timeout * 1000)))
 
     def close(self) -> None:
         """Close the connection; idempotent."""
