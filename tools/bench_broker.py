@@ -9,8 +9,10 @@ echo run against two servers, alive side by side and measured in alternating rou
 - ``relay``: the baseline, a plain Unix-socket relay in its own process that forwards each
   record of the broker's wire format (same size) to the other clients, with no bus model.
 
-Prints the median and p99 round trip of each (µs), the ratios broker / relay, and the floor the
-bus model imposes on the broker (the SYNC's and the reply's frame times at 1 Mbit/s).
+Prints the median and p99 round trip of each (µs), the ratios broker / relay, the floor the
+bus model imposes on the broker (the SYNC's and the reply's frame times at 1 Mbit/s), and the
+CPU time each server used per round trip (Linux ``/proc``; on a 2-core machine shared by the
+gateway, the drives and the broker, CPU is what delays a wake-up).
 
 Usage: ``python tools/bench_broker.py [--samples N] [--rounds R]``
 (``--role echo|relay --socket PATH`` are the child processes' modes).
@@ -132,6 +134,12 @@ class Setup:
             if msg.arbitration_id == REPLY_ID:
                 return (time.perf_counter_ns() - t0) / 1e3
 
+    def server_cpu_s(self) -> float:
+        """CPU time (user + system) the server process has used so far, s."""
+        with open(f"/proc/{self.procs[0].pid}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def measure(self, samples: int) -> tuple[list[float], int]:
         """``samples`` round trips at the 1 kHz cadence: µs each, and how many got no reply."""
         rtts: list[float] = []
@@ -201,21 +209,25 @@ def main() -> int:
         return run_relay(args.socket)
     results: dict[str, list[float]] = {"relay": [], "broker": []}
     lost = {"relay": 0, "broker": 0}
+    cpu = {"relay": 0.0, "broker": 0.0}
     with tempfile.TemporaryDirectory(prefix="bench-broker-") as folder, \
             _setups(folder) as (relay, broker):
         for setup in (relay, broker):
             setup.measure(200)  # warm-up
         for _ in range(args.rounds):
             for setup in (relay, broker):
+                cpu_before = setup.server_cpu_s()
                 rtts, missing = setup.measure(args.samples)
+                cpu[setup.name] += setup.server_cpu_s() - cpu_before
                 results[setup.name] += rtts
                 lost[setup.name] += missing
     print(f"SYNC -> reply round trip, {args.rounds} x {args.samples} at 1 kHz, echo in its own "
           f"process")
     for name in ("relay", "broker"):
         values = results[name]
+        per_trip = cpu[name] / (args.rounds * args.samples) * 1e6
         print(f"  {name:<7} median {statistics.median(values):7.1f} us  p99 {_p99(values):7.1f} us"
-              f"  no reply {lost[name]}")
+              f"  no reply {lost[name]}  server CPU {per_trip:5.1f} us per round trip")
     floor = _floor_us()
     med_b, med_r = statistics.median(results["broker"]), statistics.median(results["relay"])
     print(f"  bus model floor (SYNC + reply frame time at 1 Mbit/s): {floor:.1f} us")

@@ -23,7 +23,6 @@ import logging
 import math
 import os
 import select
-import selectors
 import socket
 import stat
 import struct
@@ -146,10 +145,11 @@ def listen_unix(path: str) -> socket.socket:
 class _Client:
     """One connection: its port on the medium and its byte buffers."""
 
-    __slots__ = ("closed", "inbuf", "name", "outbuf", "port", "queued", "sock", "writing")
+    __slots__ = ("closed", "fd", "inbuf", "name", "outbuf", "port", "queued", "sock", "writing")
 
     def __init__(self, sock: socket.socket, name: str) -> None:
         self.sock = sock
+        self.fd = sock.fileno()
         self.name = name
         self.inbuf = bytearray()
         self.outbuf = bytearray()
@@ -200,10 +200,18 @@ class Broker:
         self._wake_w.setblocking(False)
         self._wake_lock = threading.Lock()
         self._wake_pending = False
-        # select(): its timeout has µs resolution; epoll and poll round it up to whole ms.
-        self._sel = selectors.SelectSelector()
-        self._sel.register(self._listener, selectors.EVENT_READ)
-        self._sel.register(self._wake_r, selectors.EVENT_READ)
+        # select(): its timeout has µs resolution (epoll and poll round it up to whole ms).
+        # The descriptors it watches: the listener, the wake-up and every client for reading,
+        # clients with a full socket for writing.
+        self._listen_fd = self._listener.fileno()
+        self._wake_fd = self._wake_r.fileno()
+        if max(self._listen_fd, self._wake_fd) >= _SELECT_FD_LIMIT:
+            self._close_sockets()
+            raise VirtualBusInitializationError(
+                f"{path}: too many open files in this process for select()")
+        self._read_fds = [self._listen_fd, self._wake_fd]
+        self._write_fds: list[int] = []
+        self._by_fd: dict[int, _Client] = {}
         self._clients: list[_Client] = []
         self._to_flush: list[_Client] = []
         self._count = 0
@@ -250,19 +258,21 @@ class Broker:
         self._loop_ident = threading.get_ident()
         _fine_timer_slack()
         run_due = self.medium.run_due
-        select = self._sel.select
+        monotonic_ns = time.monotonic_ns
+        by_fd = self._by_fd
         while not self._stop:
             next_ns = run_due()
             if self._to_flush:
                 self._flush_queued()
-            if next_ns is None:
-                timeout = None
-            else:
-                timeout = max(0.0, (next_ns - time.monotonic_ns()) / 1e9)
-            for key, events in select(timeout):
-                if key.fileobj is self._listener:
+            timeout = None if next_ns is None else max(0.0, (next_ns - monotonic_ns()) / 1e9)
+            readable, writable, _ = select.select(self._read_fds, self._write_fds, (), timeout)
+            for fd in readable:
+                client = by_fd.get(fd)
+                if client is not None:
+                    self._read(client)
+                elif fd == self._listen_fd:
                     self._accept()
-                elif key.fileobj is self._wake_r:
+                elif fd == self._wake_fd:
                     # Drain first, then re-arm: a wake-up that comes in between sends a new
                     # byte, and the medium runs after this select in any case.
                     with contextlib.suppress(BlockingIOError):
@@ -270,12 +280,10 @@ class Broker:
                             pass
                     with self._wake_lock:
                         self._wake_pending = False
-                else:
-                    client: _Client = key.data
-                    if events & selectors.EVENT_READ:
-                        self._read(client)
-                    if events & selectors.EVENT_WRITE and not client.closed:
-                        self._flush(client)
+            for fd in writable:
+                client = by_fd.get(fd)
+                if client is not None:
+                    self._flush(client)
 
     def _accept(self) -> None:
         try:
@@ -300,7 +308,8 @@ class Broker:
             sock.close()
             return
         self._clients.append(client)
-        self._sel.register(sock, selectors.EVENT_READ, client)
+        self._by_fd[client.fd] = client
+        self._read_fds.append(client.fd)
         LOG.info("%s connected", name)
 
     def _read(self, client: _Client) -> None:
@@ -361,8 +370,10 @@ class Broker:
         writing = backlog > 0
         if writing != client.writing:
             client.writing = writing
-            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if writing else 0)
-            self._sel.modify(client.sock, events, client)
+            if writing:
+                self._write_fds.append(client.fd)
+            else:
+                self._write_fds.remove(client.fd)
 
     def _drop(self, client: _Client, why: str, warn: bool = True) -> None:
         if client.closed:
@@ -371,8 +382,10 @@ class Broker:
         (LOG.warning if warn else LOG.info)("%s %s: disconnected", client.name, why)
         if client.port is not None:
             client.port.close()
-        with contextlib.suppress(KeyError, ValueError):
-            self._sel.unregister(client.sock)
+        self._read_fds.remove(client.fd)
+        if client.writing:
+            self._write_fds.remove(client.fd)
+        del self._by_fd[client.fd]
         client.sock.close()
         self._clients.remove(client)
 
@@ -388,7 +401,10 @@ class Broker:
             self._thread.join(timeout=5.0)
         for client in list(self._clients):
             self._drop(client, "broker shutting down", warn=False)
-        self._sel.close()
+        self._close_sockets()
+
+    def _close_sockets(self) -> None:
+        """The listener and the wake-up pair closed; the socket file removed if still ours."""
         self._listener.close()
         self._wake_r.close()
         self._wake_w.close()
