@@ -41,6 +41,16 @@ _ERROR_FRAMES_PER_S = 50
 _DRAIN_LIMIT = 64
 
 
+def _difference(x: tuple[float, ...], x_prev: tuple[float, ...], dt: float) -> tuple[float, ...]:
+    """``(x − x_prev) / dt`` per axis: the backward difference of the paper (Sec. IV).
+
+    :raises ValueError: the two have different lengths.
+    """
+    if len(x) == 2 and len(x_prev) == 2:  # the planar case, without a comprehension
+        return (x[0] - x_prev[0]) / dt, (x[1] - x_prev[1]) / dt
+    return tuple([(a - b) / dt for a, b in zip(x, x_prev, strict=True)])
+
+
 class Kinematics(Protocol):
     """What the loop needs of ``psmc_hil.kinematics`` (FiveBar, Serial2Link)."""
 
@@ -333,14 +343,12 @@ class ControlLoop:
             # v and v_d by the time difference of p and p_d, as in the paper (Sec. IV); over the
             # real gap when cycles were skipped.
             if p_prev is not None and pose_known:
-                dt = (k - k_prev) * T
-                v = tuple([(a - b) / dt for a, b in zip(p, p_prev, strict=True)])
+                v = _difference(p, p_prev, (k - k_prev) * T)
             else:
                 v = (0.0,) * len(p)
             t_exp = s.t0 + k * T
             p_d = self._traj.position(t_exp)
-            dt_d = (k - k_prev_d) * T
-            v_d = tuple([(a - b) / dt_d for a, b in zip(p_d, p_d_prev, strict=True)])
+            v_d = _difference(p_d, p_d_prev, (k - k_prev_d) * T)
             if enabled and pose_known:
                 if need_reset:
                     state = law.reset()
