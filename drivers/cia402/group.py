@@ -9,6 +9,7 @@ each frame to :meth:`~DriveGroup.on_frame` (python-can buses are single-consumer
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final
@@ -37,6 +38,28 @@ from drivers.events import EventSink, Level
 _NAME: Final = "cia402.group"
 #: Notifier poll period during SDO phases, s: bounds how long stopping it takes.
 _NOTIFIER_POLL_S: Final = 0.02
+
+
+_new_message: Final = functools.partial(can.Message.__new__, can.Message)
+
+
+def _rpdo_message(stamp: float, cob_id: int, data: bytearray) -> can.Message:
+    """``can.Message(timestamp=stamp, arbitration_id=cob_id, data=data, is_extended_id=False)``
+    with every slot set directly (the constructor's keyword handling costs twice as much)."""
+    msg = _new_message()
+    msg.timestamp = stamp
+    msg.arbitration_id = cob_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.dlc = len(data)
+    msg.data = data
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    return msg
 
 
 class _ReceiveErrors(can.Listener):
@@ -320,17 +343,12 @@ class DriveGroup:
         if not drives:
             raise DriveStateError("write_torques() before bring_up()")
         stamp = t_ns * 1e-9
+        send = self.bus.send
         for i, drive in enumerate(drives):
-            data = drive.encode(tau[i], t_ns)
             # A fresh Message per frame: buses and the logging tap may keep the object.
-            msg = can.Message(
-                timestamp=stamp,
-                arbitration_id=drive.rpdo1_cob,
-                data=bytearray(data),
-                is_extended_id=False,
-            )
+            msg = _rpdo_message(stamp, drive.rpdo1_cob, bytearray(drive.encode(tau[i], t_ns)))
             try:
-                self.bus.send(msg)
+                send(msg)
             except can.CanError as exc:
                 self._counters.send_errors += 1
                 self._event(Level.ERROR, f"RPDO1 to node {drive.node_id} not sent: {exc}")
