@@ -39,6 +39,12 @@ _SW_VOLTAGE_ENABLED = 1 << 4
 _ERROR_FRAMES_PER_S = 50
 #: Frames read per drain, so that a babbling node cannot hold the loop.
 _DRAIN_LIMIT = 64
+# The cycle flags as plain ints: OR-ing IntFlag members runs enum.py's Python code each time.
+_FEEDBACK_MISSING = int(CycleFlag.FEEDBACK_MISSING)
+_SATURATED = int(CycleFlag.SATURATED)
+_DRIVES_NOT_ENABLED = int(CycleFlag.DRIVES_NOT_ENABLED)
+_CLAMP_FIRED = int(CycleFlag.CLAMP_FIRED)
+_DEADLINE_MISSED = int(CycleFlag.DEADLINE_MISSED)
 
 
 def _difference(x: tuple[float, ...], x_prev: tuple[float, ...], dt: float) -> tuple[float, ...]:
@@ -304,7 +310,7 @@ class ControlLoop:
             if trip is not None:
                 break
             if not drives.feedback_complete:
-                flags |= CycleFlag.FEEDBACK_MISSING
+                flags |= _FEEDBACK_MISSING
             health = drives.health(t_fb)
             if health.status is HealthStatus.STOP:
                 trip = Trip(health.reason, t_fb, health.detail)
@@ -364,26 +370,26 @@ class ControlLoop:
                 rec.f_star, rec.f, rec.kappa = out.f_star, out.f, out.kappa
                 rec.tau_star, rec.tau = out.tau_star, tau
                 if out.kappa < 1.0:
-                    flags |= CycleFlag.SATURATED
+                    flags |= _SATURATED
             else:
                 need_reset = True
                 tau = zero_tau
                 rec.f_star = rec.f = (0.0,) * len(p)
                 rec.tau_star = rec.tau = zero_tau
                 rec.kappa = 1.0
-                flags |= CycleFlag.DRIVES_NOT_ENABLED
+                flags |= _DRIVES_NOT_ENABLED
             for sw in drives.statusword:
                 if not sw & _SW_VOLTAGE_ENABLED:
-                    flags |= CycleFlag.DRIVES_NOT_ENABLED
+                    flags |= _DRIVES_NOT_ENABLED
             clamps = drives.clamp_count
             drives.write_torques(tau, clock.now_ns())
             if drives.clamp_count != clamps:
-                flags |= CycleFlag.CLAMP_FIRED
+                flags |= _CLAMP_FIRED
             t_done = clock.now_ns()
             missed = t_done >= t_k + period
             if missed:
                 timing.missed_deadlines += 1
-                flags |= CycleFlag.DEADLINE_MISSED
+                flags |= _DEADLINE_MISSED
             timing.compute.add(t_done - t_fb)
             rec.cycle = k
             rec.t = t_exp
