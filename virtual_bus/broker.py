@@ -2,8 +2,9 @@
 
 The broker runs one wall-clock :class:`~virtual_bus.medium.Medium`; every client is a port on it.
 A client's frame is arbitrated, occupies the bus for its bit time and is delivered to every
-other client with its end-of-frame timestamp (epoch ns). Nothing leaves the machine: the socket
-is created with owner-only permissions (0600).
+other client with its end-of-frame timestamp (epoch ns). One thread does the sockets and the
+medium's events (see :class:`Broker`), so a frame crosses the broker without a thread hand-off.
+Nothing leaves the machine: the socket is created with owner-only permissions (0600).
 
 Wire format, both directions: fixed-size little-endian records of :data:`RECORD_SIZE` bytes::
 
