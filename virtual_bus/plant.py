@@ -396,9 +396,19 @@ class FiveBarPlant:
                         )
                     q0 += h * v0
                     q1 += h * v1
-                    if q0 < lo0 or q0 > hi0 or q1 < lo1 or q1 > hi1:
-                        q0, v0 = _hard_stop(q0, v0, lo0, hi0)
-                        q1, v1 = _hard_stop(q1, v1, lo1, hi1)
+                    # Hard stops: a joint that passed its stop rests on it (inelastic impact).
+                    if q0 < lo0:
+                        q0 = lo0
+                        v0 = 0.0
+                    elif q0 > hi0:
+                        q0 = hi0
+                        v0 = 0.0
+                    if q1 < lo1:
+                        q1 = lo1
+                        v1 = 0.0
+                    elif q1 > hi1:
+                        q1 = hi1
+                        v1 = 0.0
                 ta0 = cmd0 + e0
                 ta1 = cmd1 + e1
         except PlantError as err:
@@ -510,15 +520,6 @@ class FiveBarPlant:
         self._active_force = (fx, fy)
         i = bisect.bisect_right(self._boundaries, t)
         self._next_event = self._boundaries[i] if i < len(self._boundaries) else _NEVER
-
-
-def _hard_stop(q: float, v: float, lo: float, hi: float) -> tuple[float, float]:
-    """A joint that passed its stop rests on it (inelastic impact); others are unchanged."""
-    if q < lo:
-        return lo, 0.0
-    if q > hi:
-        return hi, 0.0
-    return q, v
 
 
 def _friction_solve(
