@@ -11,7 +11,7 @@ echo run against two servers, alive side by side and measured in alternating rou
 
 Prints the median and p99 round trip of each (µs), the ratios broker / relay, the floor the
 bus model imposes on the broker (the SYNC's and the reply's frame times at 1 Mbit/s), and the
-CPU time each server used per round trip (Linux ``/proc``; on a 2-core machine shared by the
+CPU time each server ran per round trip (Linux ``/proc``; on a 2-core machine shared by the
 gateway, the drives and the broker, CPU is what delays a wake-up).
 
 Usage: ``python tools/bench_broker.py [--samples N] [--rounds R]``
@@ -135,10 +135,13 @@ class Setup:
                 return (time.perf_counter_ns() - t0) / 1e3
 
     def server_cpu_s(self) -> float:
-        """CPU time (user + system) the server process has used so far, s."""
-        with open(f"/proc/{self.procs[0].pid}/stat", encoding="ascii") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        """CPU time the server process (all its threads) has run so far, s (the scheduler's
+        own account in ``/proc/PID/task/*/schedstat``, not sampled at clock ticks)."""
+        total = 0
+        for task in Path(f"/proc/{self.procs[0].pid}/task").iterdir():
+            with contextlib.suppress(FileNotFoundError):
+                total += int((task / "schedstat").read_text().split()[0])
+        return total / 1e9
 
     def measure(self, samples: int) -> tuple[list[float], int]:
         """``samples`` round trips at the 1 kHz cadence: µs each, and how many got no reply."""
