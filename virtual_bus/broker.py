@@ -172,7 +172,7 @@ class _Client:
         self.outbuf = bytearray()
         self.closed = False
         self.queued = False  # in the broker's list of clients to flush after this wake-up
-        self.writing = False  # registered for EVENT_WRITE (the socket was full)
+        self.writing = False  # watched for writing by select() (the socket was full)
         self.port: Port | None = None
 
 
@@ -199,7 +199,8 @@ class Broker:
     :param medium: a wall-clock medium (its faults apply to every client).
     :param max_backlog: bytes queued for a client that does not read before it is dropped.
     :param max_clients: connections served at once; more are refused.
-    :raises VirtualBusInitializationError: lockstep medium, or the socket cannot be created.
+    :raises VirtualBusInitializationError: lockstep medium, the socket cannot be created, or
+        this process already has descriptors beyond what ``select()`` can watch.
     """
 
     def __init__(self, path: str, medium: Medium, *, max_backlog: int = 1 << 20,
