@@ -43,7 +43,7 @@ loop:
   period: 0.001               # s, T = 1 ms (the paper's sampling interval)
   sync: gateway               # gateway: the loop sends SYNC; kernel: python-can send_periodic
                               # (SocketCAN BCM) sends it
-  feedback_deadline: 0.0007   # s after SYNC: wait this long for both drives' TPDO1
+  feedback_deadline: 0.00055  # s after SYNC: wait this long for both drives' TPDO1
   sleep_margin: 0.0002        # s: wake this early, then spin to the deadline
   spin: true
   priority: 80                # SCHED_FIFO 1..99; null: the normal scheduler

@@ -96,7 +96,7 @@ class LoopConfig:
 
     period: float = 0.001
     sync: str = "gateway"
-    feedback_deadline: float = 0.0007
+    feedback_deadline: float = 0.00055
     sleep_margin: float = 0.0002
     spin: bool = True
     priority: int | None = None

@@ -38,7 +38,7 @@ from psmc_hil.log.tap import TappedBus
 from psmc_hil.log.writer import LogStats, McapLogger
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
-from psmc_hil.rtos import apply_realtime
+from psmc_hil.rtos import apply_realtime, set_timer_slack
 from psmc_hil.scenario import Jump, JumpingTrajectory
 from psmc_hil.timing import LoopTiming
 from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
@@ -151,15 +151,21 @@ def _no_gc() -> Iterator[None]:
 
 @contextlib.contextmanager
 def _prompt_wakeups(realtime: bool) -> Iterator[None]:
-    """In real time, a waking loop thread must not wait the interpreter's default 5 ms for the
-    GIL while the log writer thread runs: switch threads every 200 µs during the loop."""
+    """In real time, wake the loop thread promptly: it must not wait the interpreter's default
+    5 ms for the GIL while the log writer thread runs (switch every 200 µs), nor the kernel's
+    default 50 µs timer slack on each sleep (1 ns)."""
+    if not realtime:
+        yield
+        return
     previous = sys.getswitchinterval()
-    if realtime:
-        sys.setswitchinterval(_SWITCH_INTERVAL_S)
+    sys.setswitchinterval(_SWITCH_INTERVAL_S)
+    slack = set_timer_slack(1)
     try:
         yield
     finally:
         sys.setswitchinterval(previous)
+        if slack is not None:
+            set_timer_slack(slack)
 
 
 class _Progress:

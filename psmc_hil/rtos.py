@@ -12,6 +12,8 @@ import os
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
 
 
 def set_fifo_priority(priority: int) -> tuple[bool, str]:
@@ -43,6 +45,23 @@ def lock_memory() -> tuple[bool, str]:
             "running with pageable memory"
         )
     return True, "memory locked (mlockall)"
+
+
+def set_timer_slack(ns: int) -> int | None:
+    """Set this thread's timer slack (how late the kernel may fire its sleeps), ns.
+
+    The default of 50 µs delays every timed wake-up of the loop by about that much.
+
+    :returns: the previous slack, ns, or ``None`` where prctl is not available.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        previous = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        if previous < 0 or libc.prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0) != 0:
+            return None
+    except (OSError, AttributeError):
+        return None
+    return previous
 
 
 def pin_cpu(cpu: int) -> tuple[bool, str]:

@@ -50,3 +50,11 @@ def test_realtime_helpers_report_instead_of_raising() -> None:
     assert apply_realtime(None, False, None) == []
     results = apply_realtime(None, False, 0)
     assert len(results) == 1 and isinstance(results[0][1], str)
+
+
+def test_timer_slack_is_set_and_restored() -> None:
+    from psmc_hil.rtos import set_timer_slack
+
+    previous = set_timer_slack(1)
+    assert previous is not None and previous > 0
+    assert set_timer_slack(previous) == 1

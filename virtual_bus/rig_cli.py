@@ -81,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{_PROG}: {where}: {exc.problem}", file=sys.stderr)
         return 2
     stop = threading.Event()
+    # The drives answer SYNC on the port's threads: a waking thread must not wait the
+    # interpreter's default 5 ms for the GIL.
+    sys.setswitchinterval(2e-4)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         LOG.info("signal %d: stopping the drives", signum)
