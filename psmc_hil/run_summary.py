@@ -36,6 +36,7 @@ def summary_lines(
             f"cycles: {result.cycles}   deadline misses: {result.timing.missed_deadlines}"
         )
         lines.append(f"wake-up lateness: {result.timing.lateness.summary().describe()}")
+        lines.append(f"feedback after SYNC: {result.timing.feedback.summary().describe()}")
         lines.append(f"compute: {result.timing.compute.summary().describe()}")
     try:
         summary = summarize(read_log(out))

@@ -173,6 +173,18 @@ def test_bus_off_trips(tmp_path: Path, captured: Captured) -> None:
     assert_mcap_complete(out)
 
 
+def test_error_frames_trip_bus_error(tmp_path: Path, captured: Captured) -> None:
+    # Every RPDO1 to node 1 is destroyed on the wire: the bus reports an error frame per cycle
+    # (the drive's own command watchdog is off, so the bus watchdog is the one that acts).
+    body = (
+        "rig:\n  drives:\n    - {command_timeout: 0}\n  bus_faults:\n"
+        "    - {kind: corrupt, ids: [0x201], probability: 1.0, start: 0.5, end: 100.0}\n"
+    )
+    code, out = run(tmp_path, body)
+    assert_safe_stop(code, out, captured, "bus_error")
+    assert read_log(out).frames_rx["is_error"].any()
+
+
 def test_pose_outside_the_workspace_trips(tmp_path: Path, captured: Captured) -> None:
     # The drives' encoder zeros differ from what the host believes: at the start pose the host
     # computes q ≈ (3.043, −1.473) rad, where the five-bar is singular (measure < 0.001).
