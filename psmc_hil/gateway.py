@@ -12,6 +12,7 @@ bring-up; one line on stderr says which and when). Configuration errors (2) neve
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import gc
 import signal
@@ -48,6 +49,8 @@ EXIT_SAFE_STOP = 3
 _EVENT_SOURCE = "gateway"
 #: Simulated time the lockstep rig runs on after the gateway's shutdown, ns.
 _SETTLE_AFTER_NS = 200_000_000
+#: Event lines held back for stderr while the loop runs (the log keeps them all).
+_HELD_LINES = 200
 #: GIL switch interval while the real-time loop runs, s.
 _SWITCH_INTERVAL_S = 2e-4
 
@@ -99,17 +102,45 @@ def joint_configs(config: Config) -> list[Any]:
 
 
 class _Events:
-    """The drivers' and the gateway's event sink: stamps, logs, and echoes to stderr."""
+    """The drivers' and the gateway's event sink: stamps, logs, and echoes to stderr.
+
+    Inside the loop the echo is held back (the sink must not block the cycle on a slow
+    terminal) and printed when the loop is done; the log gets every event at once.
+    """
 
     def __init__(self, logger: McapLogger, now_ns: Callable[[], int], verbose: bool) -> None:
         self._logger = logger
         self._now_ns = now_ns
         self._verbose = verbose
+        self._held: collections.deque[str] | None = None
+        self._held_dropped = 0
 
     def event(self, level: int, name: str, text: str) -> None:
         self._logger.event(level, name, text, self._now_ns())
         if level >= LogLevel.WARN or self._verbose:
-            print(f"psmc-hil: {LogLevel(level).name.lower()}: {name}: {text}", file=sys.stderr)
+            line = f"psmc-hil: {LogLevel(level).name.lower()}: {name}: {text}"
+            if self._held is None:
+                print(line, file=sys.stderr)
+            elif len(self._held) < _HELD_LINES:
+                self._held.append(line)
+            else:
+                self._held_dropped += 1
+
+    @contextlib.contextmanager
+    def held_echo(self) -> Iterator[None]:
+        """Hold the stderr echo back while the loop runs; print it afterwards."""
+        self._held = collections.deque()
+        try:
+            yield
+        finally:
+            held, self._held = self._held, None
+            for line in held:
+                print(line, file=sys.stderr)
+            if self._held_dropped:
+                print(
+                    f"psmc-hil: {self._held_dropped} more events in the log", file=sys.stderr
+                )
+                self._held_dropped = 0
 
 
 @dataclass
@@ -338,7 +369,8 @@ def run_gateway(config: Config, options: RunOptions) -> int:
                 config.loop.priority, config.loop.mlockall, config.loop.cpu
             ):
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
-        result = _loop(config, options, rig, bus, group, kinematics, trajectory, law, logger)
+        with events.held_echo():
+            result = _loop(config, options, rig, bus, group, kinematics, trajectory, law, logger)
         code = _finish(result, group, events, clock)
     except DriveError as exc:
         events.event(LogLevel.FATAL, _EVENT_SOURCE, f"bring-up failed: {exc}")
@@ -426,10 +458,11 @@ def _loop(
 
 
 def _finish(result: LoopResult, group: Any, events: _Events, clock: Clock) -> int:
+    if result.trip is not None:
+        group.safe_stop(clock.now_ns())  # first: with a kernel SYNC the drives still run
     for line in _timing_lines(result.timing):
         events.event(LogLevel.INFO, "timing", line)
     if result.trip is not None:
-        group.safe_stop(clock.now_ns())
         line = result.trip.line(result.t_start_ns)
         events.event(LogLevel.FATAL, f"watchdog.{result.trip.name}", line)
         print(f"psmc-hil: {line}", file=sys.stderr)

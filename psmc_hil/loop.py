@@ -25,7 +25,7 @@ import can
 from drivers.cia402.drive import Health, HealthStatus
 from psmc_hil.clock import Clock
 from psmc_hil.control import Psmc, PsmcState
-from psmc_hil.errors import KinematicsError, NonFiniteInputError
+from psmc_hil.errors import KinematicsError, NonFiniteInputError, SingularPoseError
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.timing import LoopTiming
@@ -212,7 +212,10 @@ class ControlLoop:
     def _drain(self, t_ns: int) -> Trip | None:
         recv = self._bus.recv
         for _ in range(_DRAIN_LIMIT):
-            msg = recv(0.0)
+            try:
+                msg = recv(0.0)
+            except can.CanError as exc:
+                return Trip("bus_error", t_ns, f"receive failed: {exc}")
             if msg is None:
                 return None
             trip = self._dispatch(msg, t_ns)
@@ -229,7 +232,10 @@ class ControlLoop:
             remaining = deadline_ns - now
             if remaining <= 0:
                 return None
-            msg = recv(remaining / 1e9)
+            try:
+                msg = recv(remaining / 1e9)
+            except can.CanError as exc:
+                return Trip("bus_error", now, f"receive failed: {exc}")
             if msg is None:
                 return None
             trip = self._dispatch(msg, now)
@@ -337,6 +343,9 @@ class ControlLoop:
                     p, J, conditioning = self._kin.forward_jacobian_and_singularity(q)
                 except NonFiniteInputError as exc:
                     trip = Trip("non_finite", t_fb, str(exc))
+                    break
+                except SingularPoseError as exc:
+                    trip = Trip("singular_pose", t_fb, str(exc))
                     break
                 except KinematicsError as exc:
                     trip = Trip("workspace", t_fb, str(exc))

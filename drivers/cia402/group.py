@@ -235,6 +235,7 @@ class DriveGroup:
                 bringup.start(step)
         except BaseException:
             self._disable(steps, only=set(self._enabled_nodes))
+            self._enabled_nodes.clear()  # disabled now: shutdown() need not do it again
             raise
         finally:
             self._close_network(network, notifier)

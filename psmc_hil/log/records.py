@@ -68,7 +68,7 @@ class CycleRecord:
         self.p_d: Sequence[float] = [0.0] * n
         #: desired velocity, m/s (n).
         self.v_d: Sequence[float] = [0.0] * n
-        #: unconstrained force f* (eq. 29a), N (n).
+        #: unconstrained force f* (eq. 29b), N (n).
         self.f_star: Sequence[float] = [0.0] * n
         #: commanded force κ f*, N (n).
         self.f: Sequence[float] = [0.0] * n
@@ -78,9 +78,9 @@ class CycleRecord:
         self.tau: Sequence[float] = [0.0] * m
         #: κ of eq. 31 (1 when the allowable set is inactive).
         self.kappa = 1.0
-        #: PSMC state a(k), N·s (n).
+        #: PSMC state a(k), m·s (n) (eq. 16).
         self.a: Sequence[float] = [0.0] * n
-        #: PSMC state ∇a(k), N (n).
+        #: PSMC state ∇a(k), m·s (n).
         self.da: Sequence[float] = [0.0] * n
         #: statusword 0x6041 per joint (m).
         self.statusword: Sequence[int] = [0] * m

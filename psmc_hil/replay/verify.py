@@ -136,7 +136,7 @@ def rebuild(metadata: dict[str, dict[str, str]], n: int) -> Rebuilt:
     kinematics = config.robot.build_for_check()
 
     def jacobian(q: tuple[float, ...]) -> Any:
-        # The loop's call (forward_and_jacobian), so J is the same to the last bit.
+        # The same J as the loop's forward_jacobian_and_singularity, to the last bit.
         return kinematics.forward_and_jacobian(q)[1]
 
     return Rebuilt(law=law, jacobian=jacobian)
