@@ -172,6 +172,8 @@ class McapLogger:
         self._closing = False
         self._stats: LogStats | None = None
         self._close_lock = threading.Lock()
+        #: Guards what both threads change: the /events sequence and the drop counters.
+        self._count_lock = threading.Lock()
         try:
             if isinstance(path, (str, os.PathLike)):
                 stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - owned by ChunkedMcapFile
@@ -295,14 +297,16 @@ class McapLogger:
         if self._failed or self._closing:
             self._lost(CHANNEL_EVENTS)
             return
-        try:
-            seq = (self._seq[CHANNEL_EVENTS] + 1) & _U32
-            record = _event_record(seq, t_ns, level, name, text)
-        except CdrError as exc:
-            self._note_error(f"event not encodable at t={t_ns} ns: {exc}")
-            self._lost(CHANNEL_EVENTS)
-            return
-        self._seq[CHANNEL_EVENTS] = seq
+        with self._count_lock:
+            try:
+                seq = (self._seq[CHANNEL_EVENTS] + 1) & _U32
+                record = _event_record(seq, t_ns, level, name, text)
+            except CdrError as exc:
+                self._note_error(f"event not encodable at t={t_ns} ns: {exc}")
+                self._dropped[CHANNEL_EVENTS] += 1
+                self._drops_total += 1
+                return
+            self._seq[CHANNEL_EVENTS] = seq
         self._put(CHANNEL_EVENTS, t_ns, record)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -319,8 +323,9 @@ class McapLogger:
         self._queue.append((_ITEM_METADATA, 0, 0, (name, checked)))
 
     def _lost(self, channel_id: int) -> None:
-        self._dropped[channel_id] += 1
-        self._drops_total += 1
+        with self._count_lock:
+            self._dropped[channel_id] += 1
+            self._drops_total += 1
 
     def _note_error(self, text: str) -> None:
         if len(self._errors) < 100:
@@ -382,11 +387,12 @@ class McapLogger:
 
     def _report_drops(self, reported: int) -> int:
         """Write a WARN event about the drops since the last report; returns the new total."""
-        total = self._drops_total
-        per_topic = ", ".join(f"{_TOPICS[c]} {k}" for c, k in self._dropped.items() if k)
+        with self._count_lock:
+            total = self._drops_total
+            per_topic = ", ".join(f"{_TOPICS[c]} {k}" for c, k in self._dropped.items() if k)
+            seq = self._seq[CHANNEL_EVENTS] = (self._seq[CHANNEL_EVENTS] + 1) & _U32
         text = f"log queue overflow: {total - reported} messages dropped ({per_topic} in total)"
         t_ns = self._file.last_log_time
-        seq = self._seq[CHANNEL_EVENTS] = (self._seq[CHANNEL_EVENTS] + 1) & _U32
         record = _event_record(seq, t_ns, LogLevel.WARN, "logger", text)
         if self._guarded(lambda: self._file.add_message(CHANNEL_EVENTS, t_ns, record)):
             self._written[CHANNEL_EVENTS] += 1
