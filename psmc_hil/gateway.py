@@ -462,6 +462,8 @@ def _finish(result: LoopResult, group: Any, events: _Events, clock: Clock) -> in
         group.safe_stop(clock.now_ns())  # first: with a kernel SYNC the drives still run
     for line in _timing_lines(result.timing):
         events.event(LogLevel.INFO, "timing", line)
+    counters = ", ".join(f"{name} {count}" for name, count in group.counters.items())
+    events.event(LogLevel.INFO, "cia402.group", f"counters: {counters}")
     if result.trip is not None:
         line = result.trip.line(result.t_start_ns)
         events.event(LogLevel.FATAL, f"watchdog.{result.trip.name}", line)

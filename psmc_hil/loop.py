@@ -193,9 +193,9 @@ class ControlLoop:
     # -- frames -------------------------------------------------------------------------------
 
     def _dispatch(self, msg: can.Message, t_ns: int) -> Trip | None:
+        self._drives.on_frame(msg, t_ns)  # the driver counts error frames too
         if msg.is_error_frame:
             return self._on_error_frame(msg, t_ns)
-        self._drives.on_frame(msg, t_ns)
         return None
 
     def _on_error_frame(self, msg: can.Message, t_ns: int) -> Trip | None:
