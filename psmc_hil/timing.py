@@ -116,14 +116,13 @@ class TimingStat:
 class LoopTiming:
     """The loop's timing figures under stable dotted names (``loop.lateness`` …)."""
 
-    __slots__ = ("compute", "feedback", "lateness", "missed_deadlines", "overrun_streak")
+    __slots__ = ("compute", "feedback", "lateness", "missed_deadlines")
 
     def __init__(self) -> None:
         self.lateness = TimingStat()
         self.compute = TimingStat()
         self.feedback = TimingStat()
         self.missed_deadlines = 0
-        self.overrun_streak = 0
 
     def summaries(self) -> dict[str, Summary]:
         """``{"loop.lateness": …, "loop.compute": …, "loop.feedback": …}``."""
