@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -39,7 +40,17 @@ def wait_for(predicate: object, timeout: float = 5.0) -> bool:
 
 @contextlib.contextmanager
 def descriptors_used_up_to(limit: int) -> Iterator[None]:
-    """Open /dev/null until the next descriptor this process gets is at least ``limit``."""
+    """Open /dev/null until the next descriptor this process gets is at least ``limit``.
+
+    Raises the soft descriptor limit to the hard one for that (a common default is 1024,
+    select()'s own limit); skips the test where the hard limit is too low.
+    """
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    needed = limit + 64
+    if hard != resource.RLIM_INFINITY and hard < needed:
+        pytest.skip(f"needs {needed} file descriptors, the hard limit is {hard}")
+    if soft != resource.RLIM_INFINITY and soft < needed:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (needed, hard))
     opened: list[int] = []
     try:
         while True:
@@ -51,6 +62,7 @@ def descriptors_used_up_to(limit: int) -> Iterator[None]:
     finally:
         for fd in opened:
             os.close(fd)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
 
 
 @contextlib.contextmanager
