@@ -580,3 +580,14 @@ def test_tpdo_transmission_type_divides_the_sync(bench: Bench, master: canopen.R
     assert counts == [0, 0, 1] * 3
     with pytest.raises(SdoAbortedError):
         master.sdo[0x1800][2].raw = 255  # event-driven TPDOs: not supported by this drive
+
+
+@pytest.mark.parametrize(
+    ("option", "ends_in"), [(4, "SWITCH_ON_DISABLED"), (8, "QUICK_STOP_ACTIVE")]
+)
+def test_quick_stop_options_4_and_8_are_valid(option: int, ends_in: str) -> None:
+    # CiA 402 0x605A: 1-4 end in 'switch on disabled', 5-8 stay in 'quick stop active'.
+    machine = Cia402StateMachine(quick_stop_option=option)
+    machine.state = State.QUICK_STOP_ACTIVE
+    machine.after_quick_stop()
+    assert machine.state is State[ends_in]

@@ -261,7 +261,7 @@ class Cia402StateMachine:
 
     def after_quick_stop(self) -> None:
         """End the quick stop as 0x605A says, once the motor is torque free (transition 12)."""
-        if self.state is State.QUICK_STOP_ACTIVE and self.quick_stop_option <= 3:
+        if self.state is State.QUICK_STOP_ACTIVE and self.quick_stop_option <= 4:
             self.state = State.SWITCH_ON_DISABLED
 
 

@@ -634,8 +634,8 @@ class SimDrive:
         self._nm_per_permille = spec.sign * mnm * spec.gear_ratio * spec.efficiency / 1e6
 
     def _set_quick_stop_option(self, option: int) -> None:
-        if option == 4:
-            raise SdoAbortedError(ABORT_INVALID_VALUE)  # reserved
+        # 0x605A: 0 disable drive function, 1–4 stop then 'switch on disabled', 5–8 stop and
+        # stay in 'quick stop active' (the EDS limits the range).
         self._machine.quick_stop_option = option
 
     def _set_abort_option(self, option: int) -> None:
