@@ -69,7 +69,7 @@ def test_record_round_trip_and_validation() -> None:
     assert len(record) == RECORD_SIZE
     back = decode_record(record, allow_error=False)
     assert back.equals(msg, timestamp_delta=None)
-    assert back.timestamp == pytest.approx(1_700_000_000.123456789)
+    assert back.timestamp == pytest.approx(1_700_000_000.123456789, abs=1e-6)
     remote = decode_record(
         encode_record(
             can.Message(arbitration_id=5, is_extended_id=False, is_remote_frame=True, dlc=3), 0

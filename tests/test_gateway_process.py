@@ -18,10 +18,11 @@ VIRTUAL = ROOT / "configs" / "virtual.yaml"
 CLI = [sys.executable, "-c", "import sys; from psmc_hil.cli import main; sys.exit(main())"]
 
 
-def start(args: list[str]) -> subprocess.Popen[str]:
+def start(args: list[str], tmp: Path) -> subprocess.Popen[str]:
+    # TMPDIR: what a killed gateway cannot clean up (the rig's socket folder) stays in tmp.
     proc = subprocess.Popen(
         [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
+        start_new_session=True, env={**os.environ, "TMPDIR": str(tmp)},
     )
     assert proc.stdout is not None
     line = proc.stdout.readline()  # "psmc-hil: logging to PATH": bring-up is under way
@@ -32,7 +33,7 @@ def start(args: list[str]) -> subprocess.Popen[str]:
 def test_sigint_is_an_orderly_shutdown_with_exit_0(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     proc = start(["run", "--config", str(VIRTUAL), "--virtual", "--duration", "600",
-                  "--out", str(out)])
+                  "--out", str(out)], tmp_path)
     time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
@@ -60,7 +61,7 @@ def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
     )
     out = tmp_path / "rt.mcap"
     proc = start(["run", "--config", str(config), "--virtual", "--realtime", "--duration",
-                  "600", "--out", str(out)])
+                  "600", "--out", str(out)], tmp_path)
     try:
         deadline = time.monotonic() + 60
         while out.stat().st_size < 200_000 and time.monotonic() < deadline:
