@@ -29,6 +29,7 @@ from enum import Enum
 from typing import Any, Self
 
 from virtual_bus.errors import SpecError
+from virtual_bus.spec_keys import check_keys
 
 _NS_PER_S = 1_000_000_000
 
@@ -65,7 +66,7 @@ class PowerCut:
 
         :raises SpecError: unknown key, missing or bad value.
         """
-        _check_keys(mapping, path, {"kind", "start", "end", "mode", "joint"})
+        check_keys(mapping, path, {"kind", "start", "end", "mode", "joint"})
         start, end = _window(mapping, path)
         raw_mode = mapping.get("mode", PowerCutMode.VOLTAGE.value)
         try:
@@ -90,7 +91,7 @@ class EncoderGlitch:
 
         :raises SpecError: unknown key, missing or bad value.
         """
-        _check_keys(mapping, path, {"kind", "start", "increments", "joint"})
+        check_keys(mapping, path, {"kind", "start", "increments", "joint"})
         start = _time(mapping, path, "start")
         increments = _int(mapping, path, "increments")
         if increments == 0:
@@ -112,7 +113,7 @@ class Silent:
 
         :raises SpecError: unknown key, missing or bad value.
         """
-        _check_keys(mapping, path, {"kind", "start", "end", "joint"})
+        check_keys(mapping, path, {"kind", "start", "end", "joint"})
         start, end = _window(mapping, path)
         return cls(start, end, _joint(mapping, path))
 
@@ -131,7 +132,7 @@ class Overtemperature:
 
         :raises SpecError: unknown key, missing or bad value.
         """
-        _check_keys(mapping, path, {"kind", "start", "end", "joint"})
+        check_keys(mapping, path, {"kind", "start", "end", "joint"})
         start, end = _window(mapping, path)
         return cls(start, end, _joint(mapping, path))
 
@@ -229,12 +230,6 @@ class FaultTimeline:
 
 def _ns(t_s: float, origin_ns: int) -> int:
     return origin_ns + round(t_s * _NS_PER_S)
-
-
-def _check_keys(mapping: Mapping[str, Any], path: str, allowed: set[str]) -> None:
-    for key in mapping:
-        if key not in allowed:
-            raise SpecError(f"{path}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
 def _time(mapping: Mapping[str, Any], path: str, key: str) -> float:

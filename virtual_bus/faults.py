@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any, Final, Literal, Self
 import can
 
 from virtual_bus.errors import SpecError
+from virtual_bus.spec_keys import check_keys
 
 if TYPE_CHECKING:
     from virtual_bus.medium import Medium, _Frame
@@ -70,12 +71,6 @@ def _mapping(value: object, path: str) -> Mapping[str, Any]:
     if not isinstance(value, Mapping):
         raise SpecError(path, f"expected a mapping, got {type(value).__name__}")
     return value
-
-
-def _check_keys(m: Mapping[str, Any], path: str, allowed: set[str]) -> None:
-    for key in m:
-        if key not in allowed:
-            raise SpecError(f"{path}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
 def _number(m: Mapping[str, Any], key: str, path: str, default: float | None) -> float | None:
@@ -185,7 +180,7 @@ class DropFault:
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any], path: str) -> Self:
         """:raises SpecError: on an invalid entry."""
-        _check_keys(m, path, _SELECT_KEYS | {"probability"})
+        check_keys(m, path, _SELECT_KEYS | {"probability"})
         return cls(IdSelector.from_mapping(m, path), _probability(m, path),
                    Window.from_mapping(m, path))
 
@@ -201,7 +196,7 @@ class DelayFault:
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any], path: str) -> Self:
         """:raises SpecError: on an invalid entry (delay missing or not > 0)."""
-        _check_keys(m, path, _SELECT_KEYS | {"delay"})
+        check_keys(m, path, _SELECT_KEYS | {"delay"})
         delay = _number(m, "delay", path, None)
         if delay is None or delay <= 0:
             raise SpecError(f"{path}.delay", "required, seconds > 0")
@@ -220,7 +215,7 @@ class CorruptFault:
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any], path: str) -> Self:
         """:raises SpecError: on an invalid entry."""
-        _check_keys(m, path, _SELECT_KEYS | {"probability"})
+        check_keys(m, path, _SELECT_KEYS | {"probability"})
         return cls(IdSelector.from_mapping(m, path), _probability(m, path),
                    Window.from_mapping(m, path))
 
@@ -235,7 +230,7 @@ class BusOffFault:
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any], path: str) -> Self:
         """:raises SpecError: on an invalid entry (end is required)."""
-        _check_keys(m, path, {"kind", "start", "end"})
+        check_keys(m, path, {"kind", "start", "end"})
         return cls(Window.from_mapping(m, path, end_required=True))
 
 
@@ -253,7 +248,7 @@ class BabbleFault:
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any], path: str) -> Self:
         """:raises SpecError: on an invalid entry."""
-        _check_keys(m, path, {"kind", "id", "extended", "data", "rate", "start", "end"})
+        check_keys(m, path, {"kind", "id", "extended", "data", "rate", "start", "end"})
         extended = m.get("extended", False)
         if not isinstance(extended, bool):
             raise SpecError(f"{path}.extended", "expected true or false")

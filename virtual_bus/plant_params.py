@@ -45,6 +45,7 @@ from typing import Any, Self
 from psmc_hil.errors import ParameterError
 from psmc_hil.kinematics import PAPER_FIVE_BAR, FiveBarGeometry
 from virtual_bus.errors import SpecError
+from virtual_bus.spec_keys import check_keys
 
 Pair = tuple[float, float]
 
@@ -86,15 +87,6 @@ def _side_pair(value: Any, path: str) -> Pair:
         number = _number(value, path)
         return number, number
     return _vector(value, path)
-
-
-def _check_keys(mapping: Any, path: str, allowed: frozenset[str]) -> Mapping[str, Any]:
-    if not isinstance(mapping, Mapping):
-        raise SpecError(path, f"must be a mapping, got {type(mapping).__name__}")
-    for key in mapping:
-        if key not in allowed:
-            raise SpecError(f"{path}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
-    return mapping
 
 
 def _rebase(err: SpecError, path: str) -> SpecError:
@@ -143,7 +135,7 @@ class Wall:
 
         :raises SpecError: unknown key, missing or bad value.
         """
-        _check_keys(mapping, path, _WALL_KEYS)
+        check_keys(mapping, path, _WALL_KEYS)
         for key in ("point", "normal"):
             if key not in mapping:
                 raise SpecError(f"{path}.{key}", "missing")
@@ -178,7 +170,7 @@ class ForceWindow:
 
         :raises SpecError: unknown key, missing or bad value.
         """
-        _check_keys(mapping, path, _FORCE_KEYS)
+        check_keys(mapping, path, _FORCE_KEYS)
         for key in ("start", "end", "force"):
             if key not in mapping:
                 raise SpecError(f"{path}.{key}", "missing")
@@ -312,7 +304,7 @@ class PlantParams:
         :param path: dotted path of ``mapping`` in the configuration, e.g. ``rig.plant``.
         :raises SpecError: unknown key, wrong type or value out of range, with its path.
         """
-        _check_keys(mapping, path, _PLANT_KEYS)
+        check_keys(mapping, path, _PLANT_KEYS)
         kwargs: dict[str, Any] = {}
         for key, value in mapping.items():
             if key == "geometry":
@@ -350,7 +342,7 @@ _GEOMETRY_KEYS = frozenset({"base_separation", "proximal", "distal"})
 
 
 def _geometry_from_mapping(mapping: Any, path: str) -> FiveBarGeometry:
-    _check_keys(mapping, path, _GEOMETRY_KEYS)
+    check_keys(mapping, path, _GEOMETRY_KEYS)
     default = PAPER_FIVE_BAR
     d = _number(mapping.get("base_separation", default.base_separation), f"{path}.base_separation")
     proximal = _side_pair(mapping.get("proximal", default.proximal), f"{path}.proximal")
