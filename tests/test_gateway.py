@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 from mcap.reader import make_reader
 
@@ -20,6 +21,7 @@ from psmc_hil.cli import main
 from psmc_hil.log.writer import McapLogger
 from psmc_hil.replay.reader import read_log
 from virtual_bus.cia402_sim import State
+from virtual_bus.port import Port
 
 ROOT = Path(__file__).resolve().parent.parent
 VIRTUAL = ROOT / "configs" / "virtual.yaml"
@@ -183,6 +185,48 @@ def test_error_frames_trip_bus_error(tmp_path: Path, captured: Captured) -> None
     code, out = run(tmp_path, body)
     assert_safe_stop(code, out, captured, "bus_error")
     assert read_log(out).frames_rx["is_error"].any()
+
+
+def rogue_frame_at(
+    monkeypatch: pytest.MonkeyPatch, captured: Captured, after_s: float, msg: can.Message
+) -> None:
+    """Another node on the rig's bus sends ``msg`` ``after_s`` into the run (e.g. a second
+    master: a service tool left connected)."""
+    build = gateway._lockstep_rig
+
+    def with_rogue(config: Any, start: tuple[float, float]) -> Any:
+        made = build(config, start)
+        captured.rig = made.rig
+        rogue = Port(made.medium, name="rogue")
+        made.medium.schedule(made.medium.now_ns() + round(after_s * 1e9), lambda: rogue.send(msg))
+        return made
+
+    monkeypatch.setattr(gateway, "_lockstep_rig", with_rogue)
+
+
+def test_nmt_state_change_trips(
+    tmp_path: Path, captured: Captured, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # NMT enter pre-operational for node 2: its next heartbeat says so. (Its TPDOs stop too:
+    # the feedback watchdog is relaxed here so that the NMT watchdog is the one that acts; an
+    # NMT reset would make the drive fault first, by its abort connection option 0x6007.)
+    pre_op = can.Message(arbitration_id=0x000, data=[0x80, 2], is_extended_id=False)
+    rogue_frame_at(monkeypatch, captured, 0.8, pre_op)
+    code, out = run(tmp_path, "watchdogs:\n  feedback_missing_cycles: 1000\n")
+    assert_safe_stop(code, out, captured, "nmt_state")
+
+
+def test_drive_leaving_operation_enabled_trips(
+    tmp_path: Path, captured: Captured, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # An SDO download of controlword 0x0006 (shutdown) to node 1: 'ready to switch on'.
+    shutdown = can.Message(
+        arbitration_id=0x601, data=[0x2B, 0x40, 0x60, 0x00, 0x06, 0x00, 0, 0],
+        is_extended_id=False,
+    )
+    rogue_frame_at(monkeypatch, captured, 0.8, shutdown)
+    code, out = run(tmp_path, "")
+    assert_safe_stop(code, out, captured, "drive_disabled")
 
 
 def test_pose_outside_the_workspace_trips(tmp_path: Path, captured: Captured) -> None:
