@@ -69,7 +69,10 @@ def _serve(args: argparse.Namespace) -> int:
              args.bitrate, args.timing, len(faults))
     try:
         while not stop.wait(0.2):
-            pass
+            if not broker.serving:
+                print("python -m virtual_bus serve: the broker failed (see the log)",
+                      file=sys.stderr)
+                return 1
     finally:
         broker.close()
         medium.close()

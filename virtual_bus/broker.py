@@ -272,7 +272,20 @@ class Broker:
 
     # -- the broker's thread ---------------------------------------------------------------------
 
+    @property
+    def serving(self) -> bool:
+        """The broker's thread is running (False after :meth:`close` or a crash of the loop)."""
+        return self._thread.is_alive()
+
     def _loop(self) -> None:
+        try:
+            self._serve_forever()
+        except Exception:
+            # Logged with its traceback; ``serving`` turns False, so the command exits and
+            # its clients see the connection close instead of hanging.
+            LOG.exception("broker loop failed; the broker stops")
+
+    def _serve_forever(self) -> None:
         self._loop_ident = threading.get_ident()
         _fine_timer_slack()
         run_due = self.medium.run_due

@@ -166,6 +166,11 @@ class BusPort:
                 self.callback_errors += 1
                 LOG.exception("%s: device callback failed", self.name)
 
+    @property
+    def receiving(self) -> bool:
+        """The receive thread runs: False once the bus failed (e.g. the broker went away)."""
+        return self._rx.is_alive()
+
     def _rx_loop(self) -> None:
         while not self._closed.is_set():
             try:

@@ -83,6 +83,7 @@ class Rig:
     :param plant: the plant the drives move.
     :param drives: one per joint, in ``joints:`` order.
     :param closers: what :meth:`close` closes (ports).
+    :param connected: whether the drives still hear the bus.
     """
 
     def __init__(
@@ -91,11 +92,18 @@ class Rig:
         plant: FiveBarPlant,
         drives: Sequence[SimDrive],
         closers: Sequence[Callable[[], None]],
+        connected: Callable[[], bool] = lambda: True,
     ) -> None:
         self.spec = spec
         self.plant = plant
         self.drives = tuple(drives)
         self._closers = tuple(closers)
+        self._connected = connected
+
+    @property
+    def connected(self) -> bool:
+        """The drives still hear the bus (always True on an in-process medium)."""
+        return self._connected()
 
     @classmethod
     def build(
@@ -162,7 +170,7 @@ class Rig:
             for drive in drives:
                 drive.on_frame(msg)
 
-        rig = cls(spec, plant, drives, [port.close])
+        rig = cls(spec, plant, drives, [port.close], lambda: port.receiving)
         started = threading.Event()
         powered = threading.Event()
 

@@ -72,7 +72,8 @@ def load_spec(path: str) -> tuple[RigSpec, float]:
 def run(args: argparse.Namespace) -> int:
     """Run the rig until SIGINT/SIGTERM.
 
-    :return: 0 after a signal, 2 on a bad configuration or broker (one line on stderr).
+    :return: 0 after a signal, 2 on a bad configuration or broker, 1 when the bus is lost
+        (one line on stderr).
     """
     try:
         spec, t0 = load_spec(args.config)
@@ -107,7 +108,9 @@ def run(args: argparse.Namespace) -> int:
     LOG.info("simulated drives (nodes %s) on %s", nodes, args.socket)
     try:
         while not stop.wait(0.2):
-            pass
+            if not rig.connected:
+                print(f"{_PROG}: lost the bus at {args.socket}", file=sys.stderr)
+                return 1
     finally:
         rig.close()
         bus.shutdown()
