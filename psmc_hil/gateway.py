@@ -255,20 +255,24 @@ def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
     from psmc_hil.virtual_rig import RealtimeRig
 
     processes = RealtimeRig(config.resolved_yaml(), [j.node_id for j in config.joints], start)
+    bus: can.BusABC | None = None
     try:
         processes.start_broker()
         bus = can.Bus(interface="virtual_bus", channel=processes.socket)
         processes.start_drives(bus)
     except BaseException:
+        if bus is not None:
+            bus.shutdown()
         processes.stop()
         raise
+    opened = bus
     clock = _realtime_clock(config)
 
     def close() -> None:
-        bus.shutdown()
+        opened.shutdown()
         processes.stop()
 
-    return _Rig(bus, clock, time.time_ns() - clock.now_ns(), close=close)
+    return _Rig(opened, clock, time.time_ns() - clock.now_ns(), close=close)
 
 
 def _hardware_rig(config: Config) -> _Rig:
