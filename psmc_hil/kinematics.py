@@ -285,7 +285,7 @@ class FiveBar:
         return self.forward_and_jacobian(q)[1]
 
     def forward_and_jacobian(self, q: Vec2) -> tuple[Vec2, Mat2]:
-        """(p, J) in one closure solve: the call of the 1 kHz loop.
+        """(p, J) in one closure solve (that of :meth:`forward_jacobian_and_singularity`).
 
         RT-safe.
 
@@ -293,52 +293,15 @@ class FiveBar:
         :raises UnreachablePoseError: the linkage cannot close at q.
         :raises SingularPoseError: :meth:`singularity` is at or below the threshold.
         """
-        # The closure and the Jacobian of _close/_jacobian_checked, inlined: this is the
-        # loop's call, and the two calls and the 12-tuple cost a third of its time.
-        q0 = q[0]
-        q1 = q[1]
-        if q0 - q0 != 0.0 or q1 - q1 != 0.0:
-            raise NonFiniteInputError(f"joint angles q is not finite: ({q0!r}, {q1!r})")
-        cos = math.cos
-        sin = math.sin
-        cq0 = cos(q0)
-        sq0 = sin(q0)
-        cq1 = cos(q1)
-        sq1 = sin(q1)
-        a0 = self._a0
-        a1 = self._a1
-        b0sq = self._b0sq
-        b1sq = self._b1sq
-        e0x = self._bx0 + a0 * cq0
-        e0y = a0 * sq0
-        ux = self._bx1 + a1 * cq1 - e0x
-        uy = a1 * sq1 - e0y
-        l_sq = ux * ux + uy * uy
-        along = 0.5 * (b0sq - b1sq + l_sq)
-        h_sq = b0sq * l_sq - along * along
-        if h_sq < 0.0 or l_sq == 0.0:
-            raise self._not_closing(q0, q1, l_sq)
-        height = math.sqrt(h_sq)
-        w0x = (along * ux - height * uy) / l_sq
-        w0y = (along * uy + height * ux) / l_sq
-        w1x = w0x - ux
-        w1y = w0y - uy
-        c0 = a0 * (cq0 * w0y - sq0 * w0x)
-        c1 = a1 * (cq1 * w1y - sq1 * w1x)
-        det_a = w0x * w1y - w0y * w1x
-        if 2.0 * abs(det_a * c0 * c1) <= self._g_min * (c0 * c0 * b1sq + c1 * c1 * b0sq):
-            raise self._singular(q0, q1, det_a, c0, c1)
-        inv = 1.0 / det_a
-        return (e0x + w0x, e0y + w0y), (
-            (w1y * c0 * inv, -w0y * c1 * inv),
-            (-w1x * c0 * inv, w0x * c1 * inv),
-        )
+        p, J, _ = self.forward_jacobian_and_singularity(q)
+        return p, J
 
     def forward_jacobian_and_singularity(self, q: Vec2) -> tuple[Vec2, Mat2, float]:
         """(p, J, :meth:`singularity`) from one closure solve: the loop's call per cycle.
 
-        The same values (to the bit) and errors as :meth:`forward_and_jacobian` followed by
-        :meth:`singularity`. RT-safe.
+        The closure and the Jacobian of ``_close``/``_jacobian_checked``, inlined (this is the
+        loop's call; separate calls and their tuples cost a third of its time); the measure is
+        the same value, to the bit, as :meth:`singularity`. RT-safe.
 
         :raises NonFiniteInputError: q is not finite.
         :raises UnreachablePoseError: the linkage cannot close at q.
