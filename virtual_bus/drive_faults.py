@@ -100,8 +100,8 @@ class EncoderGlitch:
 
 
 @dataclass(frozen=True)
-class Silent:
-    """The node sends and receives nothing in ``[start, end)`` s."""
+class _Window:
+    """A fault that lasts over ``[start, end)`` s, on one joint's drive or on all."""
 
     start: float
     end: float
@@ -109,7 +109,7 @@ class Silent:
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], path: str) -> Self:
-        """Read ``{kind: silent, start, end, joint?}``.
+        """Read ``{kind, start, end, joint?}``.
 
         :raises SpecError: unknown key, missing or bad value.
         """
@@ -119,22 +119,13 @@ class Silent:
 
 
 @dataclass(frozen=True)
-class Overtemperature:
+class Silent(_Window):
+    """The node sends and receives nothing in ``[start, end)`` s."""
+
+
+@dataclass(frozen=True)
+class Overtemperature(_Window):
     """The power stage is too hot in ``[start, end)`` s: fault 0x4310, reset refused until end."""
-
-    start: float
-    end: float
-    joint: int | None = None
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any], path: str) -> Self:
-        """Read ``{kind: overtemperature, start, end, joint?}``.
-
-        :raises SpecError: unknown key, missing or bad value.
-        """
-        check_keys(mapping, path, {"kind", "start", "end", "joint"})
-        start, end = _window(mapping, path)
-        return cls(start, end, _joint(mapping, path))
 
 
 DriveFault = PowerCut | EncoderGlitch | Silent | Overtemperature
