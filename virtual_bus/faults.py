@@ -170,8 +170,8 @@ _SELECT_KEYS: Final = {"kind", "ids", "id_range", "start", "end"}
 
 
 @dataclass(frozen=True)
-class DropFault:
-    """Frames that match are lost before they reach the bus."""
+class _ChanceFault:
+    """Frames that match, within the window, are hit with a probability."""
 
     select: IdSelector
     probability: float
@@ -183,6 +183,11 @@ class DropFault:
         check_keys(m, path, _SELECT_KEYS | {"probability"})
         return cls(IdSelector.from_mapping(m, path), _probability(m, path),
                    Window.from_mapping(m, path))
+
+
+@dataclass(frozen=True)
+class DropFault(_ChanceFault):
+    """Frames that match are lost before they reach the bus."""
 
 
 @dataclass(frozen=True)
@@ -204,20 +209,9 @@ class DelayFault:
 
 
 @dataclass(frozen=True)
-class CorruptFault:
+class CorruptFault(_ChanceFault):
     """Frames that match are destroyed on the wire: every port receives a CRC error frame
     (``CAN_ERR_PROT | CAN_ERR_BUSERROR``) instead; the frame is not retransmitted."""
-
-    select: IdSelector
-    probability: float
-    window: Window
-
-    @classmethod
-    def from_mapping(cls, m: Mapping[str, Any], path: str) -> Self:
-        """:raises SpecError: on an invalid entry."""
-        check_keys(m, path, _SELECT_KEYS | {"probability"})
-        return cls(IdSelector.from_mapping(m, path), _probability(m, path),
-                   Window.from_mapping(m, path))
 
 
 @dataclass(frozen=True)
