@@ -187,6 +187,8 @@ class SimDrive:
         self._node.add_write_callback(self._on_sdo_write)
         # Application state; power-on values are set by _reset_application().
         self._machine = Cia402StateMachine()
+        # Inputs of the last controlword that changed nothing (see _apply_controlword).
+        self._idle_inputs: tuple[object, ...] | None = None
         self._abort_option = 1
         self._controlword = 0
         self._mode = 0
@@ -452,11 +454,25 @@ class SimDrive:
         self._controlword = controlword
         machine = self._machine
         before = machine.state
+        fault_present = self._fault_cause_present()
+        inputs = (
+            machine,
+            controlword,
+            self._voltage,
+            self._mode,
+            fault_present,
+            machine.quick_stop_option,
+            before,
+        )
+        if inputs == self._idle_inputs:
+            # The last call had these inputs and changed nothing: the automaton is at a fixed
+            # point for them (its bit 7 memory is this controlword's), so nothing would change.
+            return
         was_reset = machine.apply(
             controlword,
             voltage=self._voltage,
             cst_mode=self._mode == Mode.CYCLIC_SYNC_TORQUE,
-            fault_present=self._fault_cause_present(),
+            fault_present=fault_present,
         )
         if was_reset:
             self._error_code = EmcyCode.NO_ERROR
@@ -464,7 +480,10 @@ class SimDrive:
             self._send_emcy(EmcyCode.NO_ERROR, 0)
         machine.after_quick_stop()  # a torque drive is torque free at once
         if machine.state is not before:
+            self._idle_inputs = None
             self._state_changed()
+        else:
+            self._idle_inputs = None if was_reset else inputs
 
     def _state_changed(self) -> None:
         self._watchdog.disarm()
