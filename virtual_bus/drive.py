@@ -32,6 +32,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import operator
 import struct
 from collections.abc import Callable, Sequence
 from fractions import Fraction
@@ -76,6 +77,7 @@ _LIVE_ATTRIBUTES: dict[int, str] = {
     Obj.ERROR_REGISTER: "_error_register",
     Obj.ERROR_CODE: "_error_code",
     Obj.CONTROLWORD: "_controlword",
+    Obj.STATUSWORD: "statusword",
     Obj.MODES_OF_OPERATION: "_mode",
     Obj.MODES_OF_OPERATION_DISPLAY: "_mode",
     Obj.POSITION_ACTUAL: "_position",
@@ -604,13 +606,22 @@ class SimDrive:
         return int(value)
 
     def _recompile(self) -> None:
-        self._layout = compile_layout(self._od, self._raw, self._value_getter, self._value_setter)
+        self._layout = compile_layout(self._od, self._raw, self._tpdo_values, self._value_setter)
         self._layout_dirty = False
+
+    def _tpdo_values(self, objects: tuple[tuple[int, int], ...]) -> Callable[[], tuple[int, ...]]:
+        """A getter of the objects' current values, in order, for packing them into a TPDO.
+
+        A mapping of live objects only (the usual one) reads them with one ``attrgetter``.
+        """
+        names = [_LIVE_ATTRIBUTES[index] for index, _ in objects if index in _LIVE_ATTRIBUTES]
+        if len(names) > 1 and len(names) == len(objects):
+            return functools.partial(operator.attrgetter(*names), self)
+        getters = tuple(self._value_getter(index, sub) for index, sub in objects)
+        return lambda: tuple([get() for get in getters])
 
     def _value_getter(self, index: int, subindex: int) -> Callable[[], int]:
         """A getter of the object's current value, for packing it into a TPDO."""
-        if index == Obj.STATUSWORD:
-            return lambda: self.statusword
         attribute = _LIVE_ATTRIBUTES.get(index)
         if attribute is not None:  # position: the SYNC sample, not a fresh one
             return functools.partial(getattr, self, attribute)

@@ -45,7 +45,7 @@ def packable(var: ODVariable) -> bool:
 
 
 RawReader = Callable[[int, int], int]
-GetterFactory = Callable[[int, int], Callable[[], int]]
+ValuesFactory = Callable[[tuple[tuple[int, int], ...]], Callable[[], tuple[int, ...]]]
 SetterFactory = Callable[[int, int], Callable[[int], None]]
 
 
@@ -56,13 +56,13 @@ class TpdoLayout:
     :param cob_id: 11-bit identifier.
     :param transmission_type: 0 (on SYNC when changed) or 1–240 (every n-th SYNC).
     :param packer: ``struct`` of the mapped objects, in order.
-    :param getters: one value getter per mapped object.
+    :param values: returns the mapped objects' current values, in order.
     """
 
     cob_id: int
     transmission_type: int
     packer: struct.Struct
-    getters: tuple[Callable[[], int], ...]
+    values: Callable[[], tuple[int, ...]]
     _count: int = 0
     _last: bytes | None = field(default=None, repr=False)
 
@@ -74,7 +74,7 @@ class TpdoLayout:
             if self._count < kind:
                 return None
             self._count = 0
-        data = self.packer.pack(*[get() for get in self.getters])
+        data = self.packer.pack(*self.values())
         if kind == 0:
             if data == self._last:
                 return None
@@ -118,13 +118,14 @@ class PdoLayout:
 
 
 def compile_layout(
-    od: ObjectDictionary, raw: RawReader, getter: GetterFactory, setter: SetterFactory
+    od: ObjectDictionary, raw: RawReader, values: ValuesFactory, setter: SetterFactory
 ) -> PdoLayout:
     """Compile the enabled PDOs from the current PDO parameters.
 
     :param od: the drive's object dictionary (data types).
     :param raw: ``raw(index, subindex)`` → current integer value of a PDO parameter.
-    :param getter: ``getter(index, subindex)`` → callable returning the object's current value.
+    :param values: ``values(objects)`` → callable returning the current values of the
+        ``(index, subindex)`` objects, in order.
     :param setter: ``setter(index, subindex)`` → callable taking a received value.
     :return: the layout; PDOs with bit 31 set in their COB-ID or an unusable mapping are left out.
     """
@@ -134,9 +135,8 @@ def compile_layout(
         cob = raw(Obj.TPDO_COMM_FIRST + n, 1)
         if not cob & PDO_COB_INVALID:
             objects, packer = _mapping(od, raw, Obj.TPDO_MAP_FIRST + n)
-            getters = tuple(getter(index, sub) for index, sub in objects)
             kind = raw(Obj.TPDO_COMM_FIRST + n, 2)
-            tpdos.append(TpdoLayout(cob & 0x7FF, kind, packer, getters))
+            tpdos.append(TpdoLayout(cob & 0x7FF, kind, packer, values(objects)))
         cob = raw(Obj.RPDO_COMM_FIRST + n, 1)
         if not cob & PDO_COB_INVALID:
             objects, unpacker = _mapping(od, raw, Obj.RPDO_MAP_FIRST + n)
