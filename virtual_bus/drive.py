@@ -241,17 +241,21 @@ class SimDrive:
             Obj.QUICK_STOP_OPTION: lambda sub: self._machine.quick_stop_option,
             Obj.ABORT_CONNECTION_OPTION: lambda sub: self._abort_option,
         }
+        # Writers of objects without sub-indices take the value only: an RPDO calls them as is.
+        self._setters: dict[int, Callable[[int], None]] = {
+            Obj.CONTROLWORD: self._apply_controlword,
+            Obj.MODES_OF_OPERATION: self._write_mode,
+            Obj.TARGET_TORQUE: self._set_target,
+            Obj.MAX_TORQUE: self._set_max_torque,
+            Obj.MOTOR_RATED_TORQUE: self._set_rated,
+            Obj.QUICK_STOP_OPTION: self._set_quick_stop_option,
+            Obj.ABORT_CONNECTION_OPTION: self._set_abort_option,
+            Obj.PRODUCER_HEARTBEAT: self._restart_heartbeat,
+            Obj.COB_ID_SYNC: self._set_sync_cob,
+        }
         self._writers: dict[int, Callable[[int, int], None]] = {
             Obj.PREDEFINED_ERROR_FIELD: self._write_error_history,
-            Obj.CONTROLWORD: lambda sub, v: self._apply_controlword(v),
-            Obj.MODES_OF_OPERATION: lambda sub, v: self._write_mode(v),
-            Obj.TARGET_TORQUE: lambda sub, v: self._set_target(v),
-            Obj.MAX_TORQUE: lambda sub, v: self._set_max_torque(v),
-            Obj.MOTOR_RATED_TORQUE: lambda sub, v: self._set_rated(v),
-            Obj.QUICK_STOP_OPTION: lambda sub, v: self._set_quick_stop_option(v),
-            Obj.ABORT_CONNECTION_OPTION: lambda sub, v: self._set_abort_option(v),
-            Obj.PRODUCER_HEARTBEAT: lambda sub, v: self._restart_heartbeat(v),
-            Obj.COB_ID_SYNC: lambda sub, v: self._set_sync_cob(v),
+            **{index: _ignoring_subindex(setter) for index, setter in self._setters.items()},
         }
         self._dc_link_mv = self._default(Obj.DC_LINK_VOLTAGE)
         self._k = spec.gear_ratio * spec.counts_per_rev / (2.0 * math.pi)
@@ -632,6 +636,9 @@ class SimDrive:
 
     def _value_setter(self, index: int, subindex: int) -> Callable[[int], None]:
         """A setter for a value received in an RPDO (same checks as an SDO write)."""
+        setter = self._setters.get(index)
+        if setter is not None:
+            return setter
         writer = self._writers.get(index)
         if writer is not None:
             return lambda value: writer(subindex, value)
@@ -749,6 +756,11 @@ class SimDrive:
             full_scale = spec.rated_torque * spec.gear_ratio * spec.efficiency
             return min(math.ceil(1000.0 * spec.torque_limit / full_scale), high)
         return int(od.default or 0)
+
+
+def _ignoring_subindex(setter: Callable[[int], None]) -> Callable[[int, int], None]:
+    """The SDO writer of an object without sub-indices: ``writer(subindex, value)``."""
+    return lambda subindex, value: setter(value)
 
 
 def _wrap_int32(value: int) -> int:
