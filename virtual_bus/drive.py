@@ -77,7 +77,7 @@ _LIVE_ATTRIBUTES: dict[int, str] = {
     Obj.ERROR_REGISTER: "_error_register",
     Obj.ERROR_CODE: "_error_code",
     Obj.CONTROLWORD: "_controlword",
-    Obj.STATUSWORD: "statusword",
+    Obj.STATUSWORD: "_statusword",
     Obj.MODES_OF_OPERATION: "_mode",
     Obj.MODES_OF_OPERATION_DISPLAY: "_mode",
     Obj.POSITION_ACTUAL: "_position",
@@ -210,6 +210,8 @@ class SimDrive:
         self._blocked = False  # the plant failed: no reset clears it
         self._power_cut: PowerCutMode | None = None
         self._voltage = True
+        # 0x6041, kept current by _refresh_statusword wherever one of its inputs changes.
+        self._statusword = 0
         self._rpdo_pending: tuple[RpdoLayout, bytes] | None = None
         self._watchdog = LinkWatchdog(
             round(spec.sync_timeout * _NS_PER_S),
@@ -298,7 +300,15 @@ class SimDrive:
     @property
     def statusword(self) -> int:
         """Statusword 0x6041 now."""
-        return statusword(
+        return self._statusword
+
+    def _refresh_statusword(self) -> None:
+        """Recompute 0x6041 from its inputs: the state, the power stage, the mode, the limit.
+
+        Called where they change: :meth:`_update_output` (every state change, every change of
+        the power stage and every reset end there) and :meth:`_write_mode`.
+        """
+        self._statusword = statusword(
             self._machine.state,
             voltage=self._voltage,
             warning=self._power_cut is PowerCutMode.VOLTAGE,
@@ -448,6 +458,7 @@ class SimDrive:
             limited = permille != target
         self._limit_active = limited
         self._torque_demand = permille
+        self._refresh_statusword()
         if self._port is not None:
             now = self._port.now_ns()
             if now != self._plant_time_ns:  # torque changes between SYNCs act from now on
@@ -658,6 +669,7 @@ class SimDrive:
         if mode != self._mode and self._machine.state is State.OPERATION_ENABLED:
             raise SdoAbortedError(ABORT_APPLICATION_DEVICE_STATE)
         self._mode = mode
+        self._refresh_statusword()
 
     def _set_target(self, permille: int) -> None:
         self._target_torque = permille
