@@ -305,8 +305,9 @@ class SimDrive:
     def _refresh_statusword(self) -> None:
         """Recompute 0x6041 from its inputs: the state, the power stage, the mode, the limit.
 
-        Called where they change: :meth:`_update_output` (every state change, every change of
-        the power stage and every reset end there) and :meth:`_write_mode`.
+        Called where they change: a state change (:meth:`_state_changed`, which every change
+        of the automaton's state passes), the power stage (:meth:`_update_faults`), the mode
+        (:meth:`_write_mode`), the limit (:meth:`_update_output`) and the resets.
         """
         self._statusword = statusword(
             self._machine.state,
@@ -456,9 +457,10 @@ class SimDrive:
             target = self._target_torque
             permille = -limit if target < -limit else limit if target > limit else target
             limited = permille != target
-        self._limit_active = limited
+        if limited != self._limit_active:
+            self._limit_active = limited
+            self._refresh_statusword()
         self._torque_demand = permille
-        self._refresh_statusword()
         if self._port is not None:
             now = self._port.now_ns()
             if now != self._plant_time_ns:  # torque changes between SYNCs act from now on
@@ -503,6 +505,7 @@ class SimDrive:
             self._idle_inputs = None if was_reset else inputs
 
     def _state_changed(self) -> None:
+        self._refresh_statusword()
         self._watchdog.disarm()
         self._update_output()
 
@@ -538,6 +541,7 @@ class SimDrive:
         self._overheated = timeline.overheated(now)
         self._power_cut = timeline.power_cut(now)
         self._voltage = self._power_cut is None
+        self._refresh_statusword()
         state = self._machine.state
         if self._power_cut is PowerCutMode.UNDERVOLTAGE and state in (
             State.SWITCHED_ON,
@@ -751,6 +755,7 @@ class SimDrive:
         self._rpdo_pending = None
         self._watchdog.reset()
         self._reset_communication()
+        self._refresh_statusword()
         self._update_output()
 
     def _default(self, index: int, subindex: int = 0) -> int:
