@@ -198,6 +198,7 @@ class SimDrive:
         self._torque_demand = 0
         self._limit_active = False
         self._rated_torque_mnm = 1
+        self._full_scale_mnm = 1.0  # 0x6076 at the output axis, mN·m: 1000 ‰ of torque actual
         self._max_torque = 0
         self._error_code = 0
         self._error_register = 0
@@ -439,8 +440,7 @@ class SimDrive:
         counts = round(sign * (plant.joint_position(j) - spec.offset) * self._k) + glitch
         self._position = _wrap_int32(counts)
         self._velocity = _wrap_int32(round(sign * plant.joint_velocity(j) * self._k))
-        full_scale = self._rated_torque_mnm * spec.gear_ratio * spec.efficiency
-        permille = round(1_000_000.0 * sign * plant.applied_torque(j) / full_scale)
+        permille = round(1_000_000.0 * sign * plant.applied_torque(j) / self._full_scale_mnm)
         self._torque_actual = max(-32768, min(32767, permille))
 
     def _fresh_position(self) -> int:
@@ -684,6 +684,7 @@ class SimDrive:
     def _set_rated(self, mnm: int) -> None:
         self._rated_torque_mnm = mnm
         spec = self.spec
+        self._full_scale_mnm = mnm * spec.gear_ratio * spec.efficiency
         self._nm_per_permille = spec.sign * mnm * spec.gear_ratio * spec.efficiency / 1e6
 
     def _set_quick_stop_option(self, option: int) -> None:
