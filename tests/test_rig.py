@@ -231,25 +231,19 @@ def test_create_medium_carries_bus_faults() -> None:
 # -- the drives command ---------------------------------------------------------------------------
 
 
+def run_drives_command(config_file: Path, socket: Path) -> subprocess.CompletedProcess[str]:
+    """``python -m virtual_bus drives --config FILE --socket PATH``, to its end."""
+    return subprocess.run(
+        [sys.executable, "-m", "virtual_bus", "drives", "--config", str(config_file),
+         "--socket", str(socket)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+
+
 def test_drives_command_rejects_a_bad_file_in_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(config(drives=[{"efficiency": 2.0}])))
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "virtual_bus",
-            "drives",
-            "--config",
-            str(bad),
-            "--socket",
-            str(tmp_path / "none.sock"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    result = run_drives_command(bad, tmp_path / "none.sock")
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         f"python -m virtual_bus drives: {bad}: rig.drives[0].efficiency: must be in (0, 1], got 2.0"
@@ -259,22 +253,7 @@ def test_drives_command_rejects_a_bad_file_in_one_line(tmp_path: Path) -> None:
 def test_drives_command_without_broker_exits_2(tmp_path: Path) -> None:
     good = tmp_path / "good.yaml"
     good.write_text(yaml.safe_dump(config()))
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "virtual_bus",
-            "drives",
-            "--config",
-            str(good),
-            "--socket",
-            str(tmp_path / "none.sock"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    result = run_drives_command(good, tmp_path / "none.sock")
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1
     assert "cannot reach the broker" in result.stderr
