@@ -217,20 +217,17 @@ def test_busport_device_behind_the_broker(broker: Broker, sock_path: Path) -> No
             port.close()
 
 
+def serve_command(sock: Path, faults: Path) -> list[str]:
+    """``python -m virtual_bus serve --socket SOCK --faults FILE``."""
+    return [sys.executable, "-m", "virtual_bus", "serve", "--socket", str(sock),
+            "--faults", str(faults)]
+
+
 def test_cli_serves_and_stops_cleanly_on_sigterm(sock_path: Path, tmp_path: Path) -> None:
     faults = tmp_path / "faults.yaml"
     faults.write_text("bus_faults:\n  - {kind: drop, ids: [0x181]}\n")
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "virtual_bus",
-            "serve",
-            "--socket",
-            str(sock_path),
-            "--faults",
-            str(faults),
-        ],
+        serve_command(sock_path, faults),
         stderr=subprocess.PIPE,
         text=True,
     )
@@ -259,16 +256,7 @@ def test_cli_bad_fault_file_exits_2(sock_path: Path, tmp_path: Path) -> None:
     faults = tmp_path / "faults.yaml"
     faults.write_text("- {kind: drop, probability: 2}\n")
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "virtual_bus",
-            "serve",
-            "--socket",
-            str(sock_path),
-            "--faults",
-            str(faults),
-        ],
+        serve_command(sock_path, faults),
         capture_output=True,
         text=True,
         timeout=60,
