@@ -35,3 +35,7 @@ class SingularPoseError(KinematicsError):
 
 class ConfigError(HilError, ValueError):
     """A configuration file failed to load or validate. ``str()`` is the one-line message."""
+
+
+class LogWriteError(HilError, OSError):
+    """The log file cannot be created or written. ``str()`` is one line naming the file."""

@@ -105,8 +105,8 @@ class FiveBarGeometry:
     """
 
     base_separation: float
-    proximal: Vec2
-    distal: Vec2
+    proximal: tuple[float, ...]  # two, checked below (a Vec2 once constructed)
+    distal: tuple[float, ...]
 
     def __post_init__(self) -> None:
         d = _check_length("base_separation", self.base_separation)

@@ -351,7 +351,7 @@ def test_outputs_satisfy_the_algebraic_constraints_eq18_and_eq25(case: dict) -> 
         + norm(da1) / T
         + H * (norm(da1) + norm(da0)) / T**2
         + (H + T) * (norm(f_star) + norm(f) + L * norm(a0)) / D
-    )
+    ) + 1e-300  # a subnormal p can leave a subnormal residue where every scale is 0
     # eq. 25, second form: s = (H + T)/D (f* − f)
     s25 = [(H + T) / D * (f_star[i] - f[i]) for i in range(n)]
     assert norm([s[i] - s25[i] for i in range(n)]) <= tol_s

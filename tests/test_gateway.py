@@ -261,11 +261,19 @@ def test_non_finite_value_trips(
 def test_overrun_streak_trips(
     tmp_path: Path, captured: Captured, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    class LateClock(gateway.SimulatedClock):
+    simulated_clock = gateway.SimulatedClock
+
+    class LateClock:
         """Every reading is 2 ms late: each cycle's commands miss the next SYNC."""
 
+        def __init__(self, medium: Any) -> None:
+            self._clock = simulated_clock(medium)
+
         def now_ns(self) -> int:
-            return super().now_ns() + 2_000_000
+            return self._clock.now_ns() + 2_000_000
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._clock, name)
 
     monkeypatch.setattr(gateway, "SimulatedClock", LateClock)
     code, out = run(tmp_path, "watchdogs:\n  feedback_missing_cycles: 1000\n")

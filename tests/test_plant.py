@@ -329,7 +329,12 @@ def test_plant_imports_only_kinematics_and_errors_of_psmc_hil() -> None:
     loaded = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
     ).stdout.split()
-    assert set(loaded) <= {"psmc_hil", "psmc_hil.errors", "psmc_hil.kinematics"}
+    assert set(loaded) <= {
+        "psmc_hil",
+        "psmc_hil.errors",
+        "psmc_hil.kinematics",
+        "psmc_hil.native",
+    }
 
 
 # ---------------------------------------------------------------- parameters and errors

@@ -1,1 +1,5 @@
 """Virtual CAN bus, simulated CiA 402 drives and the manipulator plant."""
+
+import psmc_hil.native
+
+psmc_hil.native.select()  # first: compiled or source for the hot path

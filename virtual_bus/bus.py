@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -46,7 +45,9 @@ from virtual_bus.port import Port
 #: python-can's bus logger: ``BusABC.recv`` logs every frame it returns there (level 9).
 _CAN_BUS_LOG = logging.getLogger("can.bus")
 
-_MEDIA: weakref.WeakValueDictionary[str, Medium] = weakref.WeakValueDictionary()
+#: In-process media by channel name, while a bus uses them (the last bus to shut down removes
+#: its medium; a plain dict, as the compiled Medium takes no weak references).
+_MEDIA: dict[str, Medium] = {}
 _MEDIA_LOCK = threading.Lock()
 
 
@@ -60,6 +61,13 @@ def named_medium(name: str) -> Medium | None:
     with _MEDIA_LOCK:
         medium = _MEDIA.get(name)
         return None if medium is None or medium.closed else medium
+
+
+def _forget(medium: Medium) -> None:
+    """Drop ``medium`` from the registry (it is closed)."""
+    with _MEDIA_LOCK:
+        if _MEDIA.get(medium.name) is medium:
+            del _MEDIA[medium.name]
 
 
 def _parse_faults(faults: object) -> tuple[FaultSpec, ...]:
@@ -282,5 +290,6 @@ class VirtualBus(can.BusABC):
             medium = port.medium
             if self._owns_medium and medium.port_count == 0:
                 medium.close()
+                _forget(medium)
         if self._client is not None:
             self._client.close()

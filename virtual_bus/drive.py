@@ -2,12 +2,13 @@
 
 The drive is built the way the ``canopen`` library is cut (STYLE.md, "canopen"): the object
 dictionary comes from the shipped EDS through :class:`canopen.LocalNode`, whose SDO server
-answers every SDO request (nothing hand-written); a :class:`canopen.Network` subclass without a
-bus is the transport seam (``notify`` in, ``send_message`` out to the :class:`DevicePort`). The
-parts ``LocalNode`` lacks are here: NMT with boot-up and resets, the heartbeat producer and the
-watchdogs on the port's timers (so they run on simulated time in lockstep), EMCY, TPDOs packed
-on SYNC from the *current* mapping in the object dictionary, synchronous RPDOs applied at the
-next SYNC, and the CiA 402 automaton (:mod:`virtual_bus.cia402_sim`).
+answers every SDO request (nothing hand-written); a :class:`canopen.Network` without a bus
+(:mod:`virtual_bus.drive_network`) is the transport seam (``notify`` in, ``send_message`` out
+to the :class:`DevicePort`). The parts ``LocalNode`` lacks are here: NMT with boot-up and
+resets, the heartbeat producer and the watchdogs on the port's timers (so they run on
+simulated time in lockstep), EMCY, TPDOs packed on SYNC from the *current* mapping in the
+object dictionary, synchronous RPDOs applied at the next SYNC, and the CiA 402 automaton
+(:mod:`virtual_bus.cia402_sim`).
 
 Units inside the drive are CAN units: position in encoder increments (motor side), velocity in
 increments/s, torque in ‰ of the motor rated torque 0x6076 (mN·m). The plant works in SI at the
@@ -36,7 +37,7 @@ import operator
 import struct
 from collections.abc import Callable, Sequence
 from fractions import Fraction
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 import can
 import canopen
@@ -60,6 +61,7 @@ from virtual_bus.cia402_sim import (
     statusword,
 )
 from virtual_bus.drive_faults import DriveFault, FaultTimeline, PowerCutMode, fault_applies
+from virtual_bus.drive_network import PortNetwork
 from virtual_bus.drive_pdo import (
     PdoLayout,
     RpdoLayout,
@@ -99,10 +101,10 @@ _INT32 = 1 << 32
 class Nmt:
     """NMT states as the heartbeat carries them (CiA 301)."""
 
-    INITIALISING = 0x00
-    STOPPED = 0x04
-    OPERATIONAL = 0x05
-    PRE_OPERATIONAL = 0x7F
+    INITIALISING: Final = 0x00
+    STOPPED: Final = 0x04
+    OPERATIONAL: Final = 0x05
+    PRE_OPERATIONAL: Final = 0x7F
 
 
 _NMT_START, _NMT_STOP, _NMT_PRE_OP, _NMT_RESET_NODE, _NMT_RESET_COMM = 1, 2, 128, 129, 130
@@ -140,18 +142,6 @@ class JointPlant(Protocol):
         """Torque the actuator of joint ``i`` applies now (after the rise delay), N·m."""
 
 
-class _PortNetwork(canopen.Network):
-    """A canopen network with no bus: what canopen sends goes to the drive's port."""
-
-    def __init__(self, transmit: Callable[[int, bytes], None]) -> None:
-        super().__init__(None)
-        self._transmit = transmit
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        """Hand a frame of the node's services (SDO responses, EMCY) to the port."""
-        self._transmit(can_id, bytes(data))
-
-
 class SimDrive:
     """A CiA 402 servo drive node: OD from the EDS, SDO server, NMT, heartbeat, EMCY, PDOs.
 
@@ -179,7 +169,7 @@ class SimDrive:
         self._tx_messages: dict[int, can.Message] = {}
         self._node = canopen.LocalNode(spec.node_id, str(spec.eds))
         self._od = self._node.object_dictionary
-        self._network = _PortNetwork(self._transmit)
+        self._network = PortNetwork(self._transmit)
         self._network.add_node(self._node)
         # canopen's NmtSlave runs the heartbeat on the bus's send_periodic thread (wall clock)
         # and sends no boot-up after a reset; this drive owns NMT and the heartbeat itself.
@@ -605,9 +595,11 @@ class SimDrive:
         reader = self._readers.get(index)
         return reader(subindex) if reader is not None else None
 
-    def _on_sdo_write(self, *, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+    def _on_sdo_write(
+        self, *, index: int, subindex: int, od: ODVariable, data: bytes | bytearray
+    ) -> None:
         """LocalNode write callback: validate (raise SdoAbortedError to refuse), then act."""
-        value = od.decode_raw(data)
+        value = od.decode_raw(bytes(data))
         if isinstance(value, int):
             if od.min is not None and value < od.min:
                 raise SdoAbortedError(ABORT_VALUE_TOO_LOW)

@@ -511,12 +511,12 @@ class Medium:
         self._owner = threading.get_ident()
         self._hold = False
         self._faults = FaultInjector(self, faults, seed) if faults else None
-        self._thread: threading.Thread | None = None
+        self._wall_thread: threading.Thread | None = None
         self._external_wake: Callable[[], None] | None = None  # see drive_externally()
         if self._wall:
-            self._thread = threading.Thread(target=self._wall_loop, name=f"medium-{name}",
+            self._wall_thread = threading.Thread(target=self._wall_loop, name=f"medium-{name}",
                                             daemon=True)
-            self._thread.start()
+            self._wall_thread.start()
 
     # -- clock ---------------------------------------------------------------------------------
 
@@ -1033,7 +1033,7 @@ class Medium:
             self._check_open()
             self._external_wake = wake
             self._loop_cond.notify_all()
-        thread = self._thread
+        thread = self._wall_thread
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=5.0)
 
@@ -1073,6 +1073,6 @@ class Medium:
             self._closed = True
             self._loop_cond.notify_all()
             self._rx_cond.notify_all()
-        thread = self._thread
+        thread = self._wall_thread
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=5.0)

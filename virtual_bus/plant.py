@@ -104,7 +104,7 @@ class FiveBarPlant:
     def __init__(
         self,
         params: PlantParams,
-        q0: tuple[float, float],
+        q0: Sequence[float],
         events: Sequence[PlantEvent] = (),
     ) -> None:
         self.params = params

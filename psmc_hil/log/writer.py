@@ -40,7 +40,7 @@ from typing import IO, Any, Final, Literal
 import can
 
 from psmc_hil import __version__
-from psmc_hil.errors import HilError, ParameterError
+from psmc_hil.errors import LogWriteError, ParameterError
 from psmc_hil.log import schemas
 from psmc_hil.log.cdr import (
     OPCODE_MESSAGE,
@@ -76,10 +76,6 @@ _ITEM_MESSAGE: Final = 0
 _ITEM_METADATA: Final = 1
 #: MCAP message sequence numbers are u32 and wrap.
 _U32: Final = 0xFFFF_FFFF
-
-
-class LogWriteError(HilError, OSError):
-    """The log file cannot be created or written. ``str()`` is one line naming the file."""
 
 
 @dataclass(frozen=True)
@@ -199,8 +195,8 @@ class McapLogger:
         except OSError as exc:
             self._file.close_stream()
             raise LogWriteError(f"cannot write log {self._path}: {exc.strerror or exc}") from None
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
+        self._writer_thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._writer_thread.start()
 
     # ------------------------------------------------------------------ loop side
 
@@ -241,7 +237,7 @@ class McapLogger:
             self._space.clear()
             if len(self._queue) < self._maxsize:
                 break
-            if self._failed or not self._thread.is_alive():
+            if self._failed or not self._writer_thread.is_alive():
                 return False
             self._wake.set()  # do not let the writer sleep out its poll period
             self._space.wait(0.05)
@@ -429,7 +425,7 @@ class McapLogger:
                 return self._stats
             self._closing = True
             self._wake.set()
-            self._thread.join()
+            self._writer_thread.join()
             while self._queue:  # put by another thread after the writer's last look
                 kind, channel_id, _t_ns, _payload = self._queue.popleft()
                 if kind == _ITEM_MESSAGE:
@@ -467,9 +463,9 @@ def _event_record(seq: int, t_ns: int, level: int, name: str, text: str) -> byte
     return prefix + payload
 
 
-def _checked_metadata(name: str, data: Mapping[str, str]) -> dict[str, str]:
-    if not isinstance(name, str) or not all(
-        isinstance(k, str) and isinstance(v, str) for k, v in data.items()
-    ):
+def _checked_metadata(name: object, data: Mapping[Any, Any]) -> dict[str, str]:
+    # Typed as objects: the values come from callers, and a compiled build checks types.
+    checked = {k: v for k, v in data.items() if isinstance(k, str) and isinstance(v, str)}
+    if not isinstance(name, str) or len(checked) != len(data):
         raise ParameterError(f"metadata {name!r}: names, keys and values must be strings")
-    return dict(data)
+    return checked

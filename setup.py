@@ -1,0 +1,73 @@
+"""Build: compile the hot path (psmc_hil/native.py NATIVE_MODULES) with mypyc.
+
+Everything else is in pyproject.toml. The compiled modules are the same sources, type-checked
+and translated to C; ``PSMC_HIL_PURE=1`` at build time (or no C compiler) installs pure
+Python. ``native_build.json`` records each compiled source's SHA-256, so that
+``psmc_hil.native`` can tell a stale extension from a current one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import runpy
+import shutil
+import sysconfig
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_ext import build_ext
+
+ROOT = Path(__file__).resolve().parent
+NATIVE = runpy.run_path(str(ROOT / "psmc_hil" / "native.py"), run_name="psmc_hil_native_build")
+
+
+def _want_native() -> bool:
+    if os.environ.get("PSMC_HIL_PURE", "") not in ("", "0"):
+        return False
+    compiler = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    if shutil.which(compiler) is None:
+        print(f"psmc-hil: no C compiler ({compiler}): installing pure Python")
+        return False
+    return True
+
+
+class BuildExtWithManifest(build_ext):
+    """build_ext, then ``psmc_hil/native_build.json`` beside the compiled modules."""
+
+    def run(self) -> None:
+        if self.inplace:
+            self._remove_stale_extensions()
+        super().run()
+        manifest = {
+            module: NATIVE["source_digest"](NATIVE["source_path"](module, ROOT))
+            for module in NATIVE["NATIVE_MODULES"]
+        }
+        base = ROOT if self.inplace else Path(self.build_lib)
+        target = base / "psmc_hil" / NATIVE["MANIFEST_NAME"]
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+
+
+    def _remove_stale_extensions(self) -> None:
+        """In a source tree: delete extension files of modules no longer compiled (they would
+        shadow their ``.py``)."""
+        suffix = sysconfig.get_config_var("EXT_SUFFIX")
+        for package in ("psmc_hil", "drivers", "virtual_bus"):
+            for lib in (ROOT / package).rglob(f"*{suffix}"):
+                module = ".".join(lib.relative_to(ROOT).with_name(lib.name[: -len(suffix)]).parts)
+                if module not in NATIVE["NATIVE_MODULES"]:
+                    lib.unlink()
+
+
+def _extensions() -> list:
+    if not _want_native():
+        return []
+    from mypyc.build import mypycify
+
+    modules = NATIVE["NATIVE_MODULES"]
+    sources = [str(NATIVE["source_path"](m, ROOT).relative_to(ROOT)) for m in modules]
+    return mypycify(sources, opt_level="3", debug_level="0", group_name="psmc_hil_native")
+
+
+setup(ext_modules=_extensions(), cmdclass={"build_ext": BuildExtWithManifest})
