@@ -1,8 +1,15 @@
-"""The virtual rig in real time: a broker and the simulated drives in their own processes.
+"""The virtual rig in real time: the simulated drives and the plant in their own process.
 
-``psmc-hil run --virtual --realtime`` starts ``python -m virtual_bus serve`` and
-``python -m virtual_bus drives`` as child processes, waits until every configured drive has
-announced itself on the bus, and stops both (SIGTERM, then SIGKILL) when the run ends.
+``psmc-hil run --virtual --realtime`` starts ``python -m virtual_bus serve --drives FILE``: one
+child process, the broker, which hosts the simulated drives and the plant on its own medium
+(in-process ports). A SYNC then crosses one socket hop to reach the drives and their TPDOs
+one hop back, as on hardware, where the drives sit on the bus itself. The broker runs under
+SCHED_FIFO where that is permitted (:data:`RIG_PRIORITY`), else with normal scheduling.
+
+``drives_in_broker=False`` keeps the older layout, for comparison (``tools/bench_realtime.py
+--drives-process``): ``python -m virtual_bus serve`` plus ``python -m virtual_bus drives`` as a
+client of it, two hops each way. Either way the gateway waits until the rig is up and stops
+the children (SIGTERM, then SIGKILL) when the run ends.
 """
 
 from __future__ import annotations
@@ -26,6 +33,15 @@ from psmc_hil.errors import HilError
 #: How long the broker and the drives get to come up, s (wall clock).
 _START_TIMEOUT_S = 15.0
 _NMT_BOOTUP_BASE = 0x700
+#: SCHED_FIFO priority of the broker hosting the simulated drives: above every normal task
+#: (the gateway's log writer, other jobs), so a frame's end and the drives' reply to SYNC are
+#: processed when they are due; below the gateway's own loop when that asks for SCHED_FIFO
+#: (``loop.priority``, typically 50 or more). Refused (no root or CAP_SYS_NICE): normal
+#: scheduling, one warning in the broker's log.
+RIG_PRIORITY = 20
+#: The broker polls for the last this many s before each bus event (``serve --spin``), so the
+#: end of the SYNC and of the last TPDO are handled when they are due.
+RIG_SPIN_S = 50e-6
 _PR_SET_PDEATHSIG = 1
 
 
@@ -46,17 +62,34 @@ class RealtimeRig:
         filled in); the drives process builds its rig from it.
     :param node_ids: the drives to wait for.
     :param start: where the plant's tool starts, m (the trajectory's first point).
+    :param drives_in_broker: host the drives in the broker's process (default), else run them
+        in a second child process as a client of the broker.
+    :param priority: SCHED_FIFO priority of the broker, ``None`` for normal scheduling.
+    :param spin: the broker's ``--spin``, s; ``None``: it sleeps to every event.
     """
 
-    def __init__(self, resolved_yaml: str, node_ids: list[int], start: tuple[float, float]) -> None:
+    def __init__(
+        self,
+        resolved_yaml: str,
+        node_ids: list[int],
+        start: tuple[float, float],
+        *,
+        drives_in_broker: bool = True,
+        priority: int | None = RIG_PRIORITY,
+        spin: float | None = RIG_SPIN_S,
+    ) -> None:
         self._nodes = node_ids
         self._start = start
+        self._hosted = drives_in_broker
+        self._priority = priority
+        self._spin = spin
         self._dir = tempfile.mkdtemp(prefix="psmc-hil-")
         self._config = Path(self._dir) / "config.yaml"
         self._config.write_text(resolved_yaml, encoding="utf-8")
         #: the broker's Unix socket: the python-can channel of the gateway's bus.
         self.socket = os.path.join(self._dir, "bus.sock")
         self._procs: list[subprocess.Popen[bytes]] = []
+        self._broker: subprocess.Popen[bytes]
 
     def __enter__(self) -> RealtimeRig:
         return self
@@ -93,12 +126,23 @@ class RealtimeRig:
         last = err.splitlines()[-1] if err else f"exit code {proc.returncode}"
         return RigStartError(f"{what} did not start: {last}")
 
+    def _start_args(self) -> list[str]:
+        return ["--start", repr(self._start[0]), repr(self._start[1])]
+
     def start_broker(self) -> None:
-        """Start the broker and wait for its socket.
+        """Start the broker (hosting the drives, by default) and wait for its socket.
 
         :raises RigStartError: it exited or its socket did not appear in time.
         """
-        broker = self._spawn("serve", "--socket", self.socket)
+        args = ["serve", "--socket", self.socket]
+        if self._hosted:
+            args += ["--drives", str(self._config), *self._start_args()]
+        if self._priority is not None:
+            args += ["--priority", str(self._priority)]
+        if self._spin is not None:
+            args += ["--spin", repr(self._spin)]
+        broker = self._spawn(*args)
+        self._broker = broker
         deadline = time.monotonic() + _START_TIMEOUT_S
         while not self._accepting():
             if broker.poll() is not None or time.monotonic() > deadline:
@@ -119,19 +163,22 @@ class RealtimeRig:
         return True
 
     def start_drives(self, bus: can.BusABC) -> None:
-        """Start the simulated drives and wait, on ``bus``, for each one's boot-up message.
+        """Make sure the simulated drives are on ``bus``.
 
-        :raises RigStartError: the drives process exited or a drive stayed silent.
+        Hosted in the broker, they were powered up before its socket accepted anyone: nothing
+        to wait for (the gateway's bring-up resets each node and waits for its boot-up).
+        Otherwise: start the drives process and wait, on ``bus``, for each one's boot-up.
+
+        :raises RigStartError: the broker or the drives process exited, or a drive stayed
+            silent.
         """
+        if self._hosted:
+            if self._broker.poll() is not None:
+                raise self._fail(self._broker, "the virtual bus broker")
+            return
         drives = self._spawn(
-            "drives",
-            "--config",
-            str(self._config),
-            "--socket",
-            self.socket,
-            "--start",
-            repr(self._start[0]),
-            repr(self._start[1]),
+            "drives", "--config", str(self._config), "--socket", self.socket,
+            *self._start_args(),
         )
         waiting = {_NMT_BOOTUP_BASE + n for n in self._nodes}
         deadline = time.monotonic() + _START_TIMEOUT_S

@@ -1,7 +1,17 @@
 """``python -m virtual_bus``: run the cross-process broker, or simulated drives against one.
 
-- ``serve --socket PATH [--bitrate N] [--timing exact|worst] [--faults FILE] [--seed N]``
+- ``serve --socket PATH [--bitrate N] [--timing exact|worst] [--faults FILE] [--seed N]
+  [--drives FILE [--start X Y]] [--priority N] [--cpu N] [--spin S]``
 - ``drives ...`` (arguments defined by :mod:`virtual_bus.rig_cli`, imported only when used)
+
+``serve --drives FILE`` hosts the simulated drives and the plant of a gateway YAML file inside
+the broker's process, on the broker's medium (:func:`virtual_bus.rig_cli.host_on_medium`):
+they are powered up before the socket accepts anyone, so a client finds them in NMT
+pre-operational (their boot-up went out before it connected; an NMT reset brings a new one).
+The medium then carries the file's ``rig.bus_faults`` (unless ``--faults`` is given) with its
+``scenario.seed`` (unless ``--seed`` is). ``--priority N`` runs the broker under SCHED_FIFO at
+N, ``--cpu N`` pins it to one CPU; either, when refused, is one warning line and the broker
+runs without it.
 
 Exit codes: 0 done (SIGINT/SIGTERM is a clean stop), 2 usage or setup error, one line on stderr.
 """
@@ -11,11 +21,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import signal
 import sys
 import threading
 from collections.abc import Sequence
 from types import FrameType
+from typing import Any
 
 import yaml
 
@@ -47,13 +59,60 @@ def load_fault_file(path: str) -> tuple[FaultSpec, ...]:
     return faults_from_sequence(doc, f"{path}: faults")
 
 
+def _realtime_settings(priority: int | None, cpu: int | None) -> None:
+    """SCHED_FIFO and CPU affinity of this process (the broker's thread inherits them, it is
+    started afterwards); each refused setting is one warning, and serving goes on without it."""
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            LOG.info("pinned to CPU %d", cpu)
+        except (OSError, ValueError) as exc:
+            LOG.warning("CPU affinity %d not set (%s); running on any CPU", cpu, exc)
+    if priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            LOG.info("SCHED_FIFO priority %d", priority)
+        except (OSError, AttributeError) as exc:
+            LOG.warning("SCHED_FIFO priority %d not permitted (%s: needs root or CAP_SYS_NICE); "
+                        "running with normal scheduling", priority, exc)
+
+
 def _serve(args: argparse.Namespace) -> int:
-    faults = load_fault_file(args.faults) if args.faults else ()
+    hosted: Any = None
+    spec: Any = None
+    rig_file: Any = None
+    file_seed = 0
+    if args.drives:
+        hosted = importlib.import_module("virtual_bus.rig_cli")
+        try:
+            rig_file = hosted.load_rig_file(args.drives)
+            spec, file_seed = rig_file.spec, rig_file.seed
+        except SpecError as exc:
+            where = f"{args.drives}: {exc.path}" if exc.path else args.drives
+            raise SpecError(where, exc.problem) from None
+    if args.faults:
+        faults = load_fault_file(args.faults)
+    else:
+        faults = tuple(spec.bus_faults) if spec is not None else ()
+    seed = args.seed if args.seed is not None else file_seed
     medium = Medium(bitrate=args.bitrate, timing=args.timing, clock="wall", faults=faults,
-                    seed=args.seed, name=args.socket)
+                    seed=seed, name=args.socket)
+    rig = None
+    broker = None
     try:
-        broker = Broker(args.socket, medium)
+        broker = Broker(args.socket, medium, spin_ns=round(args.spin * 1e9))
+        if hosted is not None:
+            start = (args.start[0], args.start[1]) if args.start else None
+            try:
+                rig = hosted.host_on_medium(
+                    medium, spec, start=start, first_sync_at=rig_file.t0,
+                    sync_period=rig_file.period,
+                    expect=broker.poll_window if args.spin > 0 else None)
+            except SpecError as exc:
+                raise SpecError(f"{args.drives}: {exc.path}", exc.problem) from None
     except VirtualBusError:
+        if broker is not None:
+            broker.close()
         medium.close()
         raise
     stop = threading.Event()
@@ -64,9 +123,13 @@ def _serve(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    _realtime_settings(args.priority, args.cpu)
     broker.start()
     LOG.info("virtual_bus broker on %s (%d bit/s, %s timing, %d faults)", args.socket,
              args.bitrate, args.timing, len(faults))
+    if rig is not None:
+        LOG.info("simulated drives (nodes %s) of %s on the broker's bus",
+                 ", ".join(str(d.node_id) for d in rig.drives), args.drives)
     try:
         while not stop.wait(0.2):
             if not broker.serving:
@@ -75,6 +138,8 @@ def _serve(args: argparse.Namespace) -> int:
                 return 1
     finally:
         broker.close()
+        if rig is not None:
+            rig.close()
         medium.close()
     return 0
 
@@ -83,6 +148,27 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
         raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def _fifo_priority(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 99:
+        raise argparse.ArgumentTypeError("must be 1..99")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError("must be >= 0")
+    return value
+
+
+def _spin_seconds(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 0.001:
+        raise argparse.ArgumentTypeError("must be 0..0.001 s")
     return value
 
 
@@ -98,7 +184,21 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--timing", choices=("exact", "worst"), default="exact",
                        help="frame length: stuffing from the bits, or worst case 55+10n")
     serve.add_argument("--faults", help="YAML file with bus faults (the rig.bus_faults spec)")
-    serve.add_argument("--seed", type=int, default=0, help="fault random seed")
+    serve.add_argument("--seed", type=int, default=None,
+                       help="fault random seed (default: the --drives file's scenario.seed, 0)")
+    serve.add_argument("--drives", metavar="FILE",
+                       help="gateway YAML file: host its simulated drives and plant in this "
+                            "process, on the broker's bus")
+    serve.add_argument("--start", nargs=2, type=float, metavar=("X", "Y"),
+                       help="with --drives: start point of the tool in m, when the file has "
+                            "no rig.start")
+    serve.add_argument("--priority", type=_fifo_priority, default=None,
+                       help="SCHED_FIFO priority 1..99 of the broker (default: normal)")
+    serve.add_argument("--cpu", type=_nonnegative_int, default=None,
+                       help="pin the broker to this CPU (default: any)")
+    serve.add_argument("--spin", type=_spin_seconds, default=0.0, metavar="S",
+                       help="poll instead of sleeping for the last S s before each bus event "
+                            "(0..0.001; default 0: sleep)")
     sub.add_parser("drives", add_help=False,
                    help="run simulated drives and the plant against a broker (see drives -h)")
     return parser

@@ -199,18 +199,26 @@ class Broker:
     :param medium: a wall-clock medium (its faults apply to every client).
     :param max_backlog: bytes queued for a client that does not read before it is dropped.
     :param max_clients: connections served at once; more are refused.
+    :param spin_ns: wake up this long before the medium's next event and poll until it is due
+        (``select`` with no timeout) instead of sleeping through it: a thread woken from
+        sleep starts tens of µs late on a virtual machine (about 30 µs here), a frame's end
+        is then handled that late. 0 (default): always sleep. Costs up to ``spin_ns`` of
+        CPU per event.
     :raises VirtualBusInitializationError: lockstep medium, the socket cannot be created, or
         this process already has descriptors beyond what ``select()`` can watch.
     """
 
     def __init__(self, path: str, medium: Medium, *, max_backlog: int = 1 << 20,
-                 max_clients: int = 64) -> None:
+                 max_clients: int = 64, spin_ns: int = 0) -> None:
         if medium.clock != "wall":
             raise VirtualBusInitializationError("the broker needs a wall-clock medium")
         self.path = path
         self.medium = medium
         self._max_backlog = max_backlog
         self._max_clients = max_clients
+        self._spin_ns = max(0, spin_ns)
+        self._poll_from = 0  # poll_window(): monotonic ns
+        self._poll_until = 0
         self._listener = listen_unix(path)
         self._inode = os.stat(path).st_ino
         self._wake_r, self._wake_w = socket.socketpair()
@@ -232,6 +240,8 @@ class Broker:
         self._by_fd: dict[int, _Client] = {}
         self._clients: list[_Client] = []
         self._to_flush: list[_Client] = []
+        self._last_msg: can.Message | None = None  # the frame last encoded by _deliver
+        self._last_record = b""
         self._count = 0
         self._stop = False
         self._thread = threading.Thread(target=self._loop, name="broker", daemon=True)
@@ -250,10 +260,16 @@ class Broker:
     # -- medium side (the broker's thread, medium lock held) -------------------------------------
 
     def _deliver(self, client: _Client, msg: can.Message) -> None:
-        """A frame for ``client``: queued, written after the medium's due events have run."""
+        """A frame for ``client``: queued, written after the medium's due events have run.
+
+        The medium hands one message object per frame to every receiver: it is encoded once.
+        """
         if client.closed:
             return
-        client.outbuf += encode_record(msg, round(msg.timestamp * 1e9))
+        if msg is not self._last_msg:
+            self._last_msg = msg
+            self._last_record = encode_record(msg, round(msg.timestamp * 1e9))
+        client.outbuf += self._last_record
         if not client.queued:
             client.queued = True
             self._to_flush.append(client)
@@ -269,6 +285,16 @@ class Broker:
             self._wake_pending = True
         with contextlib.suppress(BlockingIOError):
             self._wake_w.send(b"\0")
+
+    def poll_window(self, start_ns: int, end_ns: int) -> None:
+        """Between these ``time.monotonic_ns()`` times, poll the sockets instead of sleeping
+        (a client's frame is expected then, e.g. the next SYNC; a sleeping thread would pick
+        it up tens of µs late on a virtual machine). Replaces the previous window;
+        ``(0, 0)`` clears it. Call it from the broker's thread (a device callback on its
+        medium); from another thread it takes effect at the loop's next wake-up.
+        """
+        self._poll_from = start_ns
+        self._poll_until = end_ns
 
     # -- the broker's thread ---------------------------------------------------------------------
 
@@ -291,12 +317,25 @@ class Broker:
         run_due = self.medium.run_due
         monotonic_ns = time.monotonic_ns
         by_fd = self._by_fd
+        spin_ns = self._spin_ns
         while not self._stop:
             next_ns = run_due()
             if self._to_flush:
                 self._flush_queued()
-            timeout = None if next_ns is None else max(0.0, (next_ns - monotonic_ns()) / 1e9)
+            now = monotonic_ns()
+            wait = None if next_ns is None else next_ns - now - spin_ns
+            if self._poll_until > now:  # a poll window is open or ahead
+                ahead = self._poll_from - now
+                if wait is None or ahead < wait:
+                    wait = ahead
+            timeout = None if wait is None else max(0.0, wait / 1e9)
             readable, writable, _ = select.select(self._read_fds, self._write_fds, (), timeout)
+            if readable:
+                # The events that fell due while this thread waited or was not on a CPU run
+                # first: a frame that ended meanwhile frees the bus at its end time, so a frame
+                # read now enters arbitration now, not at that earlier end (the medium starts
+                # the next pending frame at the end time of the last one).
+                run_due()
             for fd in readable:
                 client = by_fd.get(fd)
                 if client is not None:

@@ -9,6 +9,11 @@ The start pose is ``rig.start`` of the file, else ``--start X Y``, else the cent
 paper's figure-eight. The first SYNC the drives receive is at the file's ``scenario.t0``
 (experiment time of the gateway's first cycle, default 0): fault, wall and force windows
 count from the experiment's time 0, as in the lockstep rig.
+
+The same rig can also live inside the broker's process (``python -m virtual_bus serve
+--drives FILE``): :func:`host_on_medium` attaches every drive to the broker's medium as an
+in-process port, so a SYNC from a client reaches the drives and their TPDOs reach the bus
+without a second socket hop.
 """
 
 from __future__ import annotations
@@ -19,15 +24,25 @@ import math
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 import yaml
 
-from virtual_bus.errors import SpecError, VirtualBusError
-from virtual_bus.rig import Rig
+from virtual_bus.drive import SimDrive
+from virtual_bus.errors import (
+    SpecError,
+    VirtualBusError,
+    VirtualBusInitializationError,
+    VirtualBusOperationError,
+)
+from virtual_bus.medium import Medium, Timer
+from virtual_bus.plant import FiveBarPlant
+from virtual_bus.port import Port
+from virtual_bus.rig import Rig, start_angles
 from virtual_bus.spec import RigSpec
 
 LOG = logging.getLogger(__name__)
@@ -53,6 +68,27 @@ def load_spec(path: str) -> tuple[RigSpec, float]:
     :raises SpecError: unreadable file, not a mapping, or an invalid rig (``.path`` is the
         key path; the file is named in the message by :func:`run`).
     """
+    rig_file = load_rig_file(path)
+    return rig_file.spec, rig_file.t0
+
+
+class RigFile(NamedTuple):
+    """What the broker needs of a gateway YAML file to host its rig."""
+
+    spec: RigSpec
+    #: experiment time of the first cycle, s (``scenario.t0``, default 0)
+    t0: float
+    #: seed of the bus faults (``scenario.seed``, default 0)
+    seed: int
+    #: the host's SYNC period, s (``loop.period``, default 0.001)
+    period: float
+
+
+def load_rig_file(path: str) -> RigFile:
+    """The rig of a gateway YAML file and the few keys around it that the rig uses.
+
+    :raises SpecError: as :func:`load_spec`.
+    """
     try:
         with open(path, encoding="utf-8") as f:
             document: Any = yaml.safe_load(f)
@@ -63,10 +99,223 @@ def load_spec(path: str) -> tuple[RigSpec, float]:
     if not isinstance(document, dict):
         raise SpecError("", "must be a YAML mapping")
     scenario = document.get("scenario") or {}
-    t0 = scenario.get("t0", 0.0) if isinstance(scenario, dict) else 0.0
+    if not isinstance(scenario, dict):
+        scenario = {}
+    t0 = scenario.get("t0", 0.0)
     if isinstance(t0, bool) or not isinstance(t0, int | float) or not math.isfinite(t0):
         raise SpecError("scenario.t0", f"must be a number of seconds, got {t0!r}")
-    return RigSpec.from_config_mapping(document, base_dir=Path(path).parent), float(t0)
+    seed = scenario.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise SpecError("scenario.seed", f"must be an integer, got {seed!r}")
+    loop = document.get("loop") or {}
+    period = loop.get("period", 0.001) if isinstance(loop, dict) else 0.001
+    if (isinstance(period, bool) or not isinstance(period, int | float)
+            or not math.isfinite(period) or period <= 0):
+        raise SpecError("loop.period", f"must be a positive number of seconds, got {period!r}")
+    spec = RigSpec.from_config_mapping(document, base_dir=Path(path).parent)
+    return RigFile(spec, float(t0), seed, float(period))
+
+
+class _RigClock:
+    """A drive's port on the broker's medium, seen on the rig's clock: 0 at power-up, so the
+    plant integrates from 0 (the medium's wall clock is ``time.monotonic_ns()``)."""
+
+    def __init__(self, port: Port, origin_ns: int) -> None:
+        self._port = port
+        self._origin = origin_ns
+
+    def send(self, msg: can.Message) -> None:
+        """Submit on the medium now."""
+        self._port.send(msg)
+
+    def now_ns(self) -> int:
+        """Rig time, ns since power-up."""
+        return self._port.now_ns() - self._origin
+
+    def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
+        """Run ``callback()`` at rig time ``t_ns`` (a medium timer)."""
+        return self._port.schedule(t_ns + self._origin, callback)
+
+
+#: How far ahead of the expected SYNC the ticker leaves the plant, ns.
+PLANT_LEAD_NS = 200_000
+#: The ticker never schedules itself closer than this to now, ns.
+_MIN_TICK_GAP_NS = 100_000
+#: The poll window around the expected end of the next SYNC: from this long before it ...
+POLL_BEFORE_NS = 100_000
+#: ... to this long after it, ns.
+POLL_AFTER_NS = 100_000
+#: The SYNC's COB-ID the ticker watches for (CiA 301 default; with another one the plant is
+#: integrated every period and no poll window is asked for: slower, never wrong).
+SYNC_COB_ID = 0x80
+#: Where scenario time 0 is parked between power-up and the first SYNC: a day ahead, ns.
+_PARKED_SCENARIO_NS = 86_400 * 1_000_000_000
+
+#: ``expect(start_ns, end_ns)``: the broker should poll, not sleep, between these medium times
+#: (:meth:`virtual_bus.broker.Broker.poll_window`).
+PollWindow = Callable[[int, int], None]
+
+
+class PlantTicker:
+    """Integrates the plant on the medium's clock ahead of the drives' samples.
+
+    The drives integrate the plant when they sample it (at SYNC, and when a torque command
+    changes), about 25 µs per simulated ms here, before their TPDOs go out. Two things made
+    that cost land where it hurts, in front of the TPDOs:
+
+    - between power-up and the first SYNC (the host's bring-up, a second or more) nobody
+      samples: integrated all at once at the first SYNC, the first replies came tens of ms
+      late;
+    - at 1 kHz, each SYNC integrated the whole period before the TPDO could be packed.
+
+    So a medium timer integrates the plant up to now once per ``period``: while SYNCs come
+    once per period, :data:`PLANT_LEAD_NS` before the next one is due (predicted from the end
+    of the last one), so a SYNC integrates only the last fraction of the period; without
+    SYNCs, every period. The motion does not change: the torque is constant between the
+    drives' updates, and the plant integrates on its own fixed sub-step grid however the
+    interval is split (a split only cuts one sub-step in two). One wake-up per period of the
+    thread that drives the medium.
+
+    At that tick it can also tell the broker when the next SYNC should arrive (``expect``), so
+    that the broker polls its sockets then instead of sleeping: a thread woken from sleep on
+    this virtual machine starts tens of µs late, and the SYNC would enter arbitration that
+    much later than it was sent.
+
+    :param plant: the rig's plant.
+    :param clock: a port on the rig's clock (any of the drives').
+    :param period: the host's SYNC period, ns (``loop.period``).
+    :param origin_ns: medium time of the rig clock's 0, ns.
+    :param expect: where to report the poll window, or ``None``.
+    """
+
+    def __init__(self, plant: FiveBarPlant, clock: _RigClock, period: int, origin_ns: int,
+                 expect: PollWindow | None = None) -> None:
+        self._plant = plant
+        self._clock = clock
+        self._period = period
+        self._origin = origin_ns
+        self._expect = expect
+        self.last_sync_ns: int | None = None  #: rig time the last SYNC ended at
+
+    def start(self) -> None:
+        """Schedule the first tick, one period from now."""
+        self._clock.schedule(self._clock.now_ns() + self._period, self.tick)
+
+    def watch(self, on_frame: Callable[[can.Message], None]) -> Callable[[can.Message], None]:
+        """A port callback that notes each SYNC's end, then hands the frame to ``on_frame``."""
+        clock = self._clock
+
+        def watching(msg: can.Message) -> None:
+            if msg.arbitration_id == SYNC_COB_ID and not msg.is_extended_id:
+                self.last_sync_ns = clock.now_ns()
+                if self._expect is not None:
+                    self._expect(0, 0)  # it came: the broker may sleep again
+            on_frame(msg)
+
+        return watching
+
+    def next_sync(self, now: int) -> int | None:
+        """Rig time the next SYNC should end at, after ``now``: one period after the last
+        one (or a whole number of periods, if some did not come); ``None`` when none came in
+        the last three periods."""
+        period = self._period
+        last = self.last_sync_ns
+        if last is None or now - last >= 3 * period:
+            return None
+        expected = last + period
+        while expected <= now:
+            expected += period
+        return expected
+
+    def tick(self) -> None:
+        """Medium timer: integrate the plant up to now, schedule the next tick, and report
+        when the next SYNC should come."""
+        now = self._clock.now_ns()
+        try:
+            self._plant.advance_to(now)
+        except VirtualBusOperationError:
+            return  # the mechanism failed: the drives find out at their next sample
+        expected = self.next_sync(now)
+        if expected is None:
+            self._clock.schedule(now + self._period, self.tick)
+            return
+        following = expected - PLANT_LEAD_NS
+        while following < now + _MIN_TICK_GAP_NS:
+            following += self._period
+        self._clock.schedule(following, self.tick)
+        if self._expect is not None:
+            sync_end = expected + self._origin
+            self._expect(sync_end - POLL_BEFORE_NS, sync_end + POLL_AFTER_NS)
+
+
+def host_on_medium(
+    medium: Medium,
+    spec: RigSpec,
+    *,
+    start: tuple[float, float] | None = None,
+    first_sync_at: float = 0.0,
+    sync_period: float = 0.001,
+    expect: PollWindow | None = None,
+) -> Rig:
+    """Power the rig's drives up on a wall-clock medium, each on its own in-process port.
+
+    Every drive callback (frames at their end time, timers) then runs in the thread that
+    drives the medium (the broker's), under the medium's lock, as on the lockstep rig; a
+    drive's frames enter arbitration at the wall-clock instant it sends them. The power-up
+    itself is a medium timer, so it too runs in that thread; it happens the next time the
+    medium runs its due events (at once on a medium that runs its own thread, at the first
+    turn of the broker's loop otherwise).
+
+    The rig's clock (drives and plant) reads 0 at power-up; scenario time is set by the first
+    SYNC, which is at ``first_sync_at`` s of experiment time (the gateway's ``scenario.t0``),
+    as in :meth:`Rig.attach_bus`.
+
+    :param medium: a wall-clock medium (the broker's). Bus faults belong to it.
+    :param spec: the rig.
+    :param start: start point of the tool, m (when the spec has no ``rig.start``).
+    :param first_sync_at: experiment time of the first SYNC, s.
+    :param sync_period: the host's SYNC period, s (``loop.period``): when the
+        :class:`PlantTicker` integrates the plant ahead of the next SYNC. Another period only
+        makes that less effective, never wrong.
+    :param expect: told, once per period, when the next SYNC should reach the bus
+        (:class:`PlantTicker`); the broker's :meth:`~virtual_bus.broker.Broker.poll_window`.
+    :raises SpecError: unreachable start pose.
+    :raises VirtualBusError: lockstep or closed medium.
+    """
+    if medium.clock != "wall":
+        raise VirtualBusInitializationError("host_on_medium() needs a wall-clock medium")
+    plant = FiveBarPlant(spec.plant, start_angles(spec, None, start), spec.plant_events)
+    drives = [SimDrive(d, plant, spec.faults) for d in spec.drives]
+    ports: list[Port] = []
+
+    def close() -> None:
+        for port in ports:
+            port.close()
+
+    rig = Rig(spec, plant, drives, [close])
+    shift = round(first_sync_at * 1e9)
+    period_ns = max(1, round(sync_period * 1e9))
+
+    def power_up() -> None:
+        # In the medium's thread, lock held: no frame reaches a drive before all have booted.
+        origin = medium.now_ns()
+        clocks = []
+        for drive in drives:
+            port = Port(medium, drive.on_frame, name=f"drive{drive.node_id}")
+            ports.append(port)
+            clocks.append(_RigClock(port, origin))
+            drive.start(clocks[-1])
+        # Placed once now, far ahead so that no window opens before the first SYNC moves
+        # it: the first placement runs cold code (about 0.5 ms here), which would otherwise
+        # delay the replies to the first SYNC by as much.
+        rig.start_scenario(clocks[0].now_ns() + _PARKED_SCENARIO_NS)
+        drives[0].on_first_sync = lambda t_ns: rig.start_scenario(t_ns - shift)
+        ticker = PlantTicker(plant, clocks[0], period_ns, origin, expect)
+        ports[0].on_frame = ticker.watch(drives[0].on_frame)
+        ticker.start()
+
+    medium.schedule(0, power_up)
+    return rig
 
 
 def run(args: argparse.Namespace) -> int:
