@@ -4,7 +4,11 @@
 child process, the broker, which hosts the simulated drives and the plant on its own medium
 (in-process ports). A SYNC then crosses one socket hop to reach the drives and their TPDOs
 one hop back, as on hardware, where the drives sit on the bus itself. The broker runs under
-SCHED_FIFO where that is permitted (:data:`RIG_PRIORITY`), else with normal scheduling.
+SCHED_FIFO where that is permitted (:data:`RIG_PRIORITY`), else with normal scheduling; it
+polls instead of sleeping just before each bus event and around the expected SYNC
+(:data:`RIG_SPIN_S`); on a machine with two or more CPUs it gets a CPU of its own and the
+gateway's process the others (:func:`split_cpus`), as real drives compute on their own
+processors.
 
 ``drives_in_broker=False`` keeps the older layout, for comparison (``tools/bench_realtime.py
 --drives-process``): ``python -m virtual_bus serve`` plus ``python -m virtual_bus drives`` as a
@@ -27,6 +31,7 @@ from pathlib import Path
 from types import TracebackType
 
 import can
+import yaml
 
 from psmc_hil.errors import HilError
 
@@ -51,6 +56,28 @@ def _die_with_parent() -> None:
     libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
+def split_cpus(allowed: set[int], gateway_cpu: int | None) -> tuple[int, set[int]] | None:
+    """One CPU for the broker hosting the simulated drives, the rest for the gateway.
+
+    :param allowed: the CPUs this process may run on.
+    :param gateway_cpu: the gateway loop's own CPU (``loop.cpu``), never given to the broker.
+    :return: ``(broker CPU, gateway CPUs)``, or ``None`` with fewer than two CPUs.
+    """
+    candidates = sorted(allowed - {gateway_cpu})
+    if len(allowed) < 2 or not candidates:
+        return None
+    broker = candidates[-1]
+    return broker, allowed - {broker}
+
+
+def _configured_cpu(resolved_yaml: str) -> int | None:
+    """``loop.cpu`` of the gateway's resolved configuration (validated already)."""
+    document = yaml.safe_load(resolved_yaml)
+    loop = document.get("loop") if isinstance(document, dict) else None
+    cpu = loop.get("cpu") if isinstance(loop, dict) else None
+    return cpu if isinstance(cpu, int) and not isinstance(cpu, bool) else None
+
+
 class RigStartError(HilError, RuntimeError):
     """The broker or the simulated drives did not come up."""
 
@@ -66,6 +93,9 @@ class RealtimeRig:
         in a second child process as a client of the broker.
     :param priority: SCHED_FIFO priority of the broker, ``None`` for normal scheduling.
     :param spin: the broker's ``--spin``, s; ``None``: it sleeps to every event.
+    :param pin_cpus: with the drives in the broker, give the broker a CPU of its own and the
+        gateway's process (this thread and those it starts later) the others, until
+        :meth:`stop` (:func:`split_cpus`; nothing with fewer than two CPUs).
     """
 
     def __init__(
@@ -77,12 +107,16 @@ class RealtimeRig:
         drives_in_broker: bool = True,
         priority: int | None = RIG_PRIORITY,
         spin: float | None = RIG_SPIN_S,
+        pin_cpus: bool = True,
     ) -> None:
         self._nodes = node_ids
         self._start = start
         self._hosted = drives_in_broker
         self._priority = priority
         self._spin = spin
+        self._pin = pin_cpus and drives_in_broker and hasattr(os, "sched_getaffinity")
+        self._gateway_cpu = _configured_cpu(resolved_yaml)
+        self._affinity_before: set[int] | None = None
         self._dir = tempfile.mkdtemp(prefix="psmc-hil-")
         self._config = Path(self._dir) / "config.yaml"
         self._config.write_text(resolved_yaml, encoding="utf-8")
@@ -141,6 +175,13 @@ class RealtimeRig:
             args += ["--priority", str(self._priority)]
         if self._spin is not None:
             args += ["--spin", repr(self._spin)]
+        split = split_cpus(os.sched_getaffinity(0), self._gateway_cpu) if self._pin else None
+        if split is not None:
+            broker_cpu, gateway_cpus = split
+            args += ["--cpu", str(broker_cpu)]
+            # A woken SCHED_FIFO broker on the gateway's CPU would preempt the loop there.
+            self._affinity_before = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, gateway_cpus)
         broker = self._spawn(*args)
         self._broker = broker
         deadline = time.monotonic() + _START_TIMEOUT_S
@@ -190,7 +231,11 @@ class RealtimeRig:
                 waiting.discard(msg.arbitration_id)
 
     def stop(self) -> None:
-        """Stop the child processes (drives first); idempotent."""
+        """Stop the child processes (drives first), give the gateway its CPUs back;
+        idempotent."""
+        if self._affinity_before is not None:
+            os.sched_setaffinity(0, self._affinity_before)
+            self._affinity_before = None
         for proc in reversed(self._procs):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)

@@ -306,10 +306,16 @@ def host_on_medium(
             clocks.append(_RigClock(port, origin))
             drive.start(clocks[-1])
         # Placed once now, far ahead so that no window opens before the first SYNC moves
-        # it: the first placement runs cold code (about 0.5 ms here), which would otherwise
-        # delay the replies to the first SYNC by as much.
+        # it: the first placement runs cold code (about 0.5 ms here).
         rig.start_scenario(clocks[0].now_ns() + _PARKED_SCENARIO_NS)
-        drives[0].on_first_sync = lambda t_ns: rig.start_scenario(t_ns - shift)
+
+        def first_sync(t_ns: int) -> None:
+            # Placing the scenario takes about 0.2 ms (the plant and every drive): done
+            # half a period later, after this SYNC's replies, with its time 0 exact. A window
+            # that would open within that half period opens that much late.
+            clocks[0].schedule(t_ns + period_ns // 2, lambda: rig.start_scenario(t_ns - shift))
+
+        drives[0].on_first_sync = first_sync
         ticker = PlantTicker(plant, clocks[0], period_ns, origin, expect)
         ports[0].on_frame = ticker.watch(drives[0].on_frame)
         ticker.start()
