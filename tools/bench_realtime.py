@@ -2,19 +2,24 @@
 
 First a bare loop (the gateway's own RealTimeClock sleeping to absolute deadlines, no work) runs
 for ``--seconds``; then ``psmc-hil run --virtual --realtime`` (the simulated drives and the plant
-in their own processes behind the broker, the gateway on the wall clock, everything logged)
-runs for the same time. Both report wake-up lateness p50/p99/p99.9/max and missed cycles
+hosted in the broker's process, the gateway on the wall clock, everything logged) runs for the
+same time; ``--drives-process`` runs the older layout instead (the drives in a second process,
+a client of the broker). It also prints how many cycles missed the feedback deadline and the
+exit code (3: a watchdog ended the run early; the figures then cover the cycles run).
+Both report wake-up lateness p50/p99/p99.9/max and missed cycles
 (a cycle whose commands went out after the next SYNC; for the bare loop, a wake-up a whole
 period late). Target: the gateway's p99 within 1.5× of the bare loop's, and no missed cycle
 except where the bare loop misses too. The gateway's figures are read back from its MCAP log.
 
-Usage: ``python tools/bench_realtime.py [--seconds 60] [--config configs/virtual.yaml]``
+Usage: ``python tools/bench_realtime.py [--seconds 60] [--config configs/virtual.yaml]
+[--drives-process]``
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import sys
 import tempfile
@@ -72,7 +77,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "virtual.yaml")
+    parser.add_argument("--drives-process", action="store_true",
+                        help="the drives in their own process, not hosted in the broker")
     args = parser.parse_args()
+    if args.drives_process:
+        import psmc_hil.virtual_rig as virtual_rig
+
+        virtual_rig.RealtimeRig = functools.partial(  # type: ignore[misc]
+            virtual_rig.RealtimeRig, drives_in_broker=False)
     config = load_config(args.config, virtual=True).with_overrides(duration=args.seconds)
     margin = round(config.loop.sleep_margin * 1e9)
     print(f"bare loop, {args.seconds:g} s ...", file=sys.stderr)
@@ -86,13 +98,19 @@ def main() -> None:
         wall = time.perf_counter() - started
         states = read_log(out).states
     late = np.asarray(states["lateness_ns"], dtype=np.int64)
-    missed = int(np.sum((np.asarray(states["flags"]) & CycleFlag.DEADLINE_MISSED) != 0))
+    flags = np.asarray(states["flags"])
+    missed = int(np.sum((flags & CycleFlag.DEADLINE_MISSED) != 0))
+    no_feedback = int(np.sum((flags & CycleFlag.FEEDBACK_MISSING) != 0))
+    feedback_us = np.asarray(states["feedback_ns"], dtype=np.int64) / 1e3
     print(f"real-time loop at 1 kHz, {args.seconds:g} s each, same session")
     bare_line, bare_p99 = describe("bare", bare, bare_missed)
     gw_line, gw_p99 = describe("gateway", late, missed)
     print(bare_line)
     print(gw_line)
     print(f"  gateway exit code {code}, {len(late)} cycles logged, wall {wall:.1f} s")
+    fb50, fb99 = np.percentile(feedback_us, [50, 99])
+    print(f"  feedback after SYNC p50 {fb50:.0f} us  p99 {fb99:.0f} us (deadline "
+          f"{config.loop.feedback_deadline * 1e6:.0f} us); cycles without it: {no_feedback}")
     print(f"  ratio p99 gateway / bare: {gw_p99 / bare_p99:.2f} (target <= 1.5)")
 
 
