@@ -88,7 +88,8 @@ class LoopConfig:
         ``kernel`` (python-can ``send_periodic``).
     :param feedback_deadline: feedback is awaited until this long after SYNC, s.
     :param sleep_margin: wake up this long before a deadline, then spin, s.
-    :param spin: busy-wait the last ``sleep_margin`` before a deadline.
+    :param spin: busy-wait the last ``sleep_margin`` before a deadline, and poll for feedback
+        without sleeping (real time).
     :param priority: SCHED_FIFO priority 1..99, or ``None`` for the default scheduler.
     :param mlockall: lock the process memory.
     :param cpu: pin the loop to this CPU, or ``None``.

@@ -433,6 +433,7 @@ def _loop(
         produce_sync=not kernel_sync,
         t_start_ns=t_start,
         stamp_offset_ns=rig.stamp_offset_ns,
+        spin_feedback=isinstance(clock, RealTimeClock) and config.loop.spin,
     )
     stop = _Stop()
     progress = _Progress(config.scenario.duration) if options.progress else None

@@ -131,6 +131,8 @@ class LoopSettings:
     :param t_start_ns: clock time of the first cycle (a period boundary), ns; if the clock is
         already past it when the loop starts, the next period boundary.
     :param stamp_offset_ns: added to clock time for log stamps (epoch offset in real time).
+    :param spin_feedback: poll the bus without sleeping while waiting for feedback (real time
+        with ``loop.spin``: no OS wake-up latency between a TPDO's arrival and its reading).
     """
 
     period_ns: int
@@ -140,6 +142,7 @@ class LoopSettings:
     produce_sync: bool
     t_start_ns: int
     stamp_offset_ns: int = 0
+    spin_feedback: bool = False
 
 
 @dataclass(slots=True)
@@ -225,16 +228,19 @@ class ControlLoop:
         clock = self._clock
         drives = self._drives
         recv = self._bus.recv
+        spin = self._s.spin_feedback
         while not drives.feedback_complete:
             now = clock.now_ns()
             remaining = deadline_ns - now
             if remaining <= 0:
                 return None
             try:
-                msg = recv(remaining / 1e9)
+                msg = recv(0.0 if spin else remaining / 1e9)
             except can.CanError as exc:
                 return Trip("bus_error", now, f"receive failed: {exc}")
             if msg is None:
+                if spin:
+                    continue
                 return None
             trip = self._dispatch(msg, now)
             if trip is not None:

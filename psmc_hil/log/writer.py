@@ -70,8 +70,11 @@ _CHANNELS: Final = {
 _TOPICS: Final = {channel_id: topic for channel_id, (topic, _schema) in _CHANNELS.items()}
 #: Items the writer thread handles before it lets other threads have the GIL.
 _BATCH: Final = 256
-#: Writer-thread poll period when the queue is empty, s.
+#: Writer-thread poll period when the queue is empty, s (lockstep).
 _POLL_S: Final = 0.002
+#: Real time: the writer sleeps until a cycle's state is logged (the cycle's slack after its
+#: RPDOs), so it never holds the GIL while the loop waits for feedback; this long at most, s.
+_REALTIME_IDLE_WAIT_S: Final = 0.05
 _ITEM_MESSAGE: Final = 0
 _ITEM_METADATA: Final = 1
 #: MCAP message sequence numbers are u32 and wrap.
@@ -283,6 +286,8 @@ class McapLogger:
         record = self._states.record(CHANNEL_STATE, seq, t_ns, rec, extra)
         if self._put(CHANNEL_STATE, t_ns, record):
             self._drops_flagged = drops
+        if self._realtime:
+            self._wake.set()  # the cycle is done: the writer has its slack until the next SYNC
 
     def event(self, level: int, name: str, text: str, t_ns: int) -> None:
         """Log one event on ``/events`` (``rcl_interfaces/msg/Log``). RT-safe, but encodes
@@ -373,7 +378,7 @@ class McapLogger:
             ):
                 self._guarded(self._file.close_open_chunks)
                 idle_since = time.monotonic()
-            self._wake.wait(_POLL_S)
+            self._wake.wait(_REALTIME_IDLE_WAIT_S if self._realtime else _POLL_S)
             self._wake.clear()
         if not self._failed:
             if self._drops_total != reported:
