@@ -55,6 +55,7 @@ NATIVE_MODULES: tuple[str, ...] = (
     "virtual_bus.faults",
     "virtual_bus.medium",
     "virtual_bus.plant",
+    "virtual_bus.port",
 )
 
 #: Set to run every module of :data:`NATIVE_MODULES` from its source.

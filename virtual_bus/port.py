@@ -189,16 +189,21 @@ class BusPort:
         cond = self._timer_cond
         while not self._closed.is_set():
             with cond:
-                now = time.monotonic_ns()
-                if not timers:
-                    cond.wait()
-                    continue
-                if timers[0][0] > now:
-                    cond.wait((timers[0][0] - now) / 1e9)
-                    continue
-                timer = heapq.heappop(timers)[2]
-            if not timer.cancelled and not self._closed.is_set():
+                timer = self._due_timer(timers, cond)
+            if timer is not None and not timer.cancelled and not self._closed.is_set():
                 self._run(timer.callback)
+
+    @staticmethod
+    def _due_timer(timers: list[tuple[int, int, Timer]], cond: threading.Condition) -> Timer | None:
+        """The first timer if it is due, else wait (under ``cond``) until it may be."""
+        now = time.monotonic_ns()
+        if not timers:
+            cond.wait()
+            return None
+        if timers[0][0] > now:
+            cond.wait((timers[0][0] - now) / 1e9)
+            return None
+        return heapq.heappop(timers)[2]
 
     def close(self) -> None:
         """Stop both threads (waits for them); idempotent."""
