@@ -67,7 +67,13 @@ def _extensions() -> list:
 
     modules = NATIVE["NATIVE_MODULES"]
     sources = [str(NATIVE["source_path"](m, ROOT).relative_to(ROOT)) for m in modules]
-    return mypycify(sources, opt_level="3", debug_level="0", group_name="psmc_hil_native")
+    # The same translation wherever it is built (an isolated build environment has no runtime
+    # dependencies installed; a development one may): installed packages are not read, so
+    # python-can, canopen and numpy are Any to the compiler, never checked at run time.
+    options = ["--no-site-packages", "--no-warn-unused-ignores"]
+    return mypycify(
+        options + sources, opt_level="3", debug_level="0", group_name="psmc_hil_native"
+    )
 
 
 setup(ext_modules=_extensions(), cmdclass={"build_ext": BuildExtWithManifest})

@@ -39,3 +39,7 @@ class ConfigError(HilError, ValueError):
 
 class LogWriteError(HilError, OSError):
     """The log file cannot be created or written. ``str()`` is one line naming the file."""
+
+
+class CdrError(HilError, ValueError):
+    """A CDR payload does not match the schema (too short, bad header, bad length)."""

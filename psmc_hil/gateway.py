@@ -28,7 +28,7 @@ from typing import Any
 
 import can
 
-from psmc_hil import __version__
+from psmc_hil import __version__, native
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config import Config
 from psmc_hil.control import Psmc
@@ -299,6 +299,7 @@ def _run_metadata(config: Config, options: RunOptions, clock: Clock, started: da
         "config_file": str(config.source_path),
         "host": socket.gethostname(),
         "python_can": can.__version__,
+        "native": "compiled" if native.COMPILED else f"source ({native.WHY_INTERPRETED})",
     }
 
 

@@ -28,3 +28,14 @@ class SpecError(VirtualBusError, ValueError):
         super().__init__(f"{path}: {problem}")
         self.path = path
         self.problem = problem
+
+
+class PlantError(VirtualBusOperationError):
+    """The plant was driven outside what it models, or called with a bad argument.
+
+    Raised for time going backwards, a bad joint index, a non-finite torque, and a pose where
+    the mechanism leaves its working mode (singular or not closing; possible only with stops
+    that do not exclude singular poses, or without stops). In the last case the
+    plant keeps its state at the last good sub-step and raises again on every further
+    :meth:`virtual_bus.plant.FiveBarPlant.advance_to`: a jammed mechanism.
+    """

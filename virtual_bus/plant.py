@@ -46,7 +46,7 @@ from collections.abc import Sequence
 
 from psmc_hil.errors import KinematicsError, NonFiniteInputError
 from psmc_hil.kinematics import FiveBar
-from virtual_bus.errors import SpecError, VirtualBusOperationError
+from virtual_bus.errors import PlantError, SpecError
 from virtual_bus.plant_params import (
     PLANT_EVENT_KINDS,
     ForceWindow,
@@ -75,17 +75,6 @@ PLANT_SINGULAR_LIMIT = 1e-3
 _NEVER = 1 << 62  # ns: later than any simulated time
 #: Lengths of short sub-steps whose torque-lag factors are kept (the cache then starts over).
 _LAG_CACHE_SIZE = 1024
-
-
-class PlantError(VirtualBusOperationError):
-    """The plant was driven outside what it models, or called with a bad argument.
-
-    Raised for time going backwards, a bad joint index, a non-finite torque, and a pose where
-    the mechanism leaves its working mode (singular or not closing; possible only with stops
-    that do not exclude singular poses, or without stops). In the last case the
-    plant keeps its state at the last good sub-step and raises again on every further
-    :meth:`FiveBarPlant.advance_to`: a jammed mechanism.
-    """
 
 
 class FiveBarPlant:

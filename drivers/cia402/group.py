@@ -10,7 +10,6 @@ each frame to :meth:`~DriveGroup.on_frame` (python-can buses are single-consumer
 from __future__ import annotations
 
 import functools
-import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -29,6 +28,7 @@ from drivers.cia402.drive import (
     HealthStatus,
     Reason,
 )
+from drivers.cia402.listener import NOTIFIER_POLL_S, ReceiveErrors
 from drivers.cia402.objects import Command
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
@@ -36,8 +36,6 @@ from drivers.errors import BringUpError, CommandError, DriveConfigError, DriveSt
 from drivers.events import EventSink, Level
 
 _NAME: Final = "cia402.group"
-#: Notifier poll period during SDO phases, s: bounds how long stopping it takes.
-_NOTIFIER_POLL_S: Final = 0.02
 
 
 _new_message: Final = functools.partial(can.Message.__new__, can.Message)
@@ -60,27 +58,6 @@ def _rpdo_message(stamp: float, cob_id: int, data: bytearray) -> can.Message:
     msg.bitrate_switch = False
     msg.error_state_indicator = False
     return msg
-
-
-class _ReceiveErrors(can.Listener):
-    """Keeps the Notifier thread quiet and slow when the bus fails under it.
-
-    python-can's Notifier re-raises an unhandled receive error on its thread (a traceback on
-    stderr) and retries at once when it is handled; this handles it, remembers the first one
-    for the events, and waits one poll period so a dead bus is not polled in a busy loop.
-    """
-
-    def __init__(self) -> None:
-        self.error: Exception | None = None
-
-    def on_message_received(self, msg: can.Message) -> None:
-        """Frames are for canopen's listener."""
-
-    def on_error(self, exc: Exception) -> None:
-        """Remember the first receive error; pause before the Notifier retries."""
-        if self.error is None:
-            self.error = exc
-        time.sleep(_NOTIFIER_POLL_S)
 
 
 class DriveGroup:
@@ -139,7 +116,7 @@ class DriveGroup:
         self._brought_up = False
         self._shut_down = False
         self._enabled_nodes: list[int] = []
-        self._receive_errors = _ReceiveErrors()
+        self._receive_errors = ReceiveErrors()
 
     # --- feedback views (live lists, updated in place) ---------------------------
     @property
@@ -267,9 +244,9 @@ class DriveGroup:
         self,
     ) -> tuple[canopen.Network, can.Notifier, list[bringup.NodeSteps]]:
         network = canopen.Network(self.bus)
-        self._receive_errors = _ReceiveErrors()
+        self._receive_errors = ReceiveErrors()
         notifier = can.Notifier(
-            self.bus, [*network.listeners, self._receive_errors], timeout=_NOTIFIER_POLL_S
+            self.bus, [*network.listeners, self._receive_errors], timeout=NOTIFIER_POLL_S
         )
         network.notifier = notifier
         steps = []

@@ -29,7 +29,7 @@ from typing import Any, Final, NamedTuple
 import can
 import numpy as np
 
-from psmc_hil.errors import HilError
+from psmc_hil.errors import CdrError
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CYCLE_STATE_FIELDS
 
@@ -57,10 +57,6 @@ _PRIMITIVES: Final[dict[str, tuple[str, int, str]]] = {
     "int64": ("q", 8, "<i8"),
     "float64": ("d", 8, "<f8"),
 }
-
-
-class CdrError(HilError, ValueError):
-    """A CDR payload does not match the schema (too short, bad header, bad length)."""
 
 
 @dataclass(frozen=True)
