@@ -23,6 +23,7 @@ DATA = Path(__file__).resolve().parent / "data" / "config"
 SHIPPED = sorted(
     [
         REPO / "configs" / "virtual.yaml",
+        REPO / "configs" / "virtual-realtime.yaml",
         REPO / "configs" / "robot-example.yaml",
         *(REPO / "configs" / "paper").glob("*.yaml"),
     ]

@@ -33,6 +33,7 @@ MINIMAL = (DATA / "minimal.yaml").read_text()
 SHIPPED = sorted(
     [
         REPO / "configs" / "virtual.yaml",
+        REPO / "configs" / "virtual-realtime.yaml",
         REPO / "configs" / "robot-example.yaml",
         *(REPO / "configs" / "paper").glob("*.yaml"),
     ]
