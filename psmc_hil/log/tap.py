@@ -103,6 +103,14 @@ class TappedBus(can.BusABC):
         self._inner.send(msg, timeout)
         self._log.frame("tx", msg, t_ns)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Receive through the wrapped bus and log the frame on ``/can/rx``.
+
+        Filters live on the wrapped bus (:meth:`set_filters`), so this skips ``BusABC.recv``'s
+        generic filter-and-retry loop: it is on the per-frame path of every cycle.
+        """
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         msg = self._inner.recv(timeout)
         if msg is None:
