@@ -369,7 +369,9 @@ def test_outputs_satisfy_the_algebraic_constraints_eq18_and_eq25(case: dict) -> 
             assert out.kappa == 0.0
 
     # 18c: f(k) = L a(k) + K ∇a(k)/T + B ∇²a(k)/T²
-    tol_c = 1e-9 * (L * norm(a1) + K * norm(da1) / T + B * (norm(da1) + norm(da0)) / T**2 + norm(f))
+    tol_c = 1e-9 * (
+        L * norm(a1) + K * norm(da1) / T + B * (norm(da1) + norm(da0)) / T**2 + norm(f)
+    ) + 1e-300  # as tol_s: subnormal residues
     coupling = [L * a1[i] + K * da1[i] / T + B * dda[i] / T**2 for i in range(n)]
     assert norm([f[i] - coupling[i] for i in range(n)]) <= tol_c
 

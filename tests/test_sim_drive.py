@@ -425,6 +425,15 @@ def test_fault_reset_over_rpdo_sends_error_reset_emcy(bench: Bench) -> None:
     assert emcy_codes(bench.sync()) == []
 
 
+def test_no_emcy_in_nmt_stopped(spec: DriveSpec) -> None:
+    bench = Bench(spec, [Overtemperature(0.020, 0.050)])
+    bench.run()
+    bench.send(0, bytes((2, NODE)))  # NMT stop, drive not enabled: no fault of its own
+    frames = bench.run(30.0)
+    assert bench.drive.error_code == EmcyCode.DRIVE_OVERTEMPERATURE  # the fault is there ...
+    assert emcy_codes(frames) == []  # ... but a stopped node sends no EMCY (CiA 301)
+
+
 def test_nmt_stop_while_enabled_faults(bench: Bench) -> None:
     bench.enable()
     bench.send(0, bytes((2, NODE)))

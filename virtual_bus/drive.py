@@ -93,6 +93,7 @@ _ENABLED = State.OPERATION_ENABLED
 _CST = int(Mode.CYCLIC_SYNC_TORQUE)
 _NS_PER_S = 1_000_000_000
 _EMCY = struct.Struct("<HB5s")
+_COB_INVALID = 1 << 31
 _VENDOR_ZERO = bytes(5)
 _HISTORY = 4  # sub-indices of 0x1003
 _INT32 = 1 << 32
@@ -566,7 +567,11 @@ class SimDrive:
         self._transmit(0x700 + self.node_id, bytes((self._nmt,)))
 
     def _send_emcy(self, code: int, register: int) -> None:
-        self._transmit(0x80 + self.node_id, _EMCY.pack(code, register, _VENDOR_ZERO))
+        """EMCY on the COB-ID of 0x1014 (bit 31: not valid), never in NMT *stopped* (CiA 301)."""
+        cob = self._raw(Obj.COB_ID_EMCY, 0)
+        if self._nmt == Nmt.STOPPED or cob & _COB_INVALID:
+            return
+        self._transmit(cob & 0x7FF, _EMCY.pack(code, register, _VENDOR_ZERO))
 
     def _transmit(self, can_id: int, data: bytes) -> None:
         if self._silent or self._port is None:
