@@ -35,10 +35,11 @@ Point = tuple[float, float]
 _POWER_UP_TIMEOUT = 10.0  # s, wall clock
 
 
-class _ShiftedClock:
-    """A port seen on a clock that reads 0 at ``origin_ns`` (the plant integrates from 0)."""
+class ShiftedClock:
+    """A port seen on a clock that reads 0 at ``origin_ns`` (the plant integrates from 0):
+    what a simulated drive gets as its port when the medium's clock does not start at 0."""
 
-    def __init__(self, port: BusPort, origin_ns: int) -> None:
+    def __init__(self, port: BusPort | Port, origin_ns: int) -> None:
         self._port = port
         self._origin = origin_ns
 
@@ -164,7 +165,7 @@ class Rig:
         plant = FiveBarPlant(spec.plant, start_angles(spec, q0, start), spec.plant_events)
         drives = [SimDrive(d, plant, spec.faults) for d in spec.drives]
         port = BusPort(bus, name="rig")
-        clock = _ShiftedClock(port, port.now_ns())
+        clock = ShiftedClock(port, port.now_ns())
 
         def fan_out(msg: can.Message) -> None:
             for drive in drives:

@@ -39,10 +39,10 @@ from virtual_bus.errors import (
     VirtualBusInitializationError,
     VirtualBusOperationError,
 )
-from virtual_bus.medium import Medium, Timer
+from virtual_bus.medium import Medium
 from virtual_bus.plant import FiveBarPlant
 from virtual_bus.port import Port
-from virtual_bus.rig import Rig, start_angles
+from virtual_bus.rig import Rig, ShiftedClock, start_angles
 from virtual_bus.spec import RigSpec
 
 LOG = logging.getLogger(__name__)
@@ -116,27 +116,6 @@ def load_rig_file(path: str) -> RigFile:
     return RigFile(spec, float(t0), seed, float(period))
 
 
-class _RigClock:
-    """A drive's port on the broker's medium, seen on the rig's clock: 0 at power-up, so the
-    plant integrates from 0 (the medium's wall clock is ``time.monotonic_ns()``)."""
-
-    def __init__(self, port: Port, origin_ns: int) -> None:
-        self._port = port
-        self._origin = origin_ns
-
-    def send(self, msg: can.Message) -> None:
-        """Submit on the medium now."""
-        self._port.send(msg)
-
-    def now_ns(self) -> int:
-        """Rig time, ns since power-up."""
-        return self._port.now_ns() - self._origin
-
-    def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
-        """Run ``callback()`` at rig time ``t_ns`` (a medium timer)."""
-        return self._port.schedule(t_ns + self._origin, callback)
-
-
 #: How far ahead of the expected SYNC the ticker leaves the plant, ns.
 PLANT_LEAD_NS = 200_000
 #: The ticker never schedules itself closer than this to now, ns.
@@ -188,7 +167,7 @@ class PlantTicker:
     :param expect: where to report the poll window, or ``None``.
     """
 
-    def __init__(self, plant: FiveBarPlant, clock: _RigClock, period: int, origin_ns: int,
+    def __init__(self, plant: FiveBarPlant, clock: ShiftedClock, period: int, origin_ns: int,
                  expect: PollWindow | None = None) -> None:
         self._plant = plant
         self._clock = clock
@@ -303,7 +282,7 @@ def host_on_medium(
         for drive in drives:
             port = Port(medium, drive.on_frame, name=f"drive{drive.node_id}")
             ports.append(port)
-            clocks.append(_RigClock(port, origin))
+            clocks.append(ShiftedClock(port, origin))
             drive.start(clocks[-1])
         # Placed once now, far ahead so that no window opens before the first SYNC moves
         # it: the first placement runs cold code (about 0.5 ms here).
