@@ -15,7 +15,7 @@ import shutil
 import sysconfig
 from pathlib import Path
 
-from setuptools import setup
+from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
@@ -48,7 +48,6 @@ class BuildExtWithManifest(build_ext):
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n", encoding="utf-8")
 
-
     def _remove_stale_extensions(self) -> None:
         """In a source tree: delete extension files of modules no longer compiled (they would
         shadow their ``.py``)."""
@@ -60,7 +59,7 @@ class BuildExtWithManifest(build_ext):
                     lib.unlink()
 
 
-def _extensions() -> list:
+def _extensions() -> list[Extension]:
     if not _want_native():
         return []
     from mypyc.build import mypycify
@@ -71,9 +70,10 @@ def _extensions() -> list:
     # dependencies installed; a development one may): installed packages are not read, so
     # python-can, canopen and numpy are Any to the compiler, never checked at run time.
     options = ["--no-site-packages", "--no-warn-unused-ignores"]
-    return mypycify(
+    extensions: list[Extension] = mypycify(
         options + sources, opt_level="3", debug_level="0", group_name="psmc_hil_native"
     )
+    return extensions
 
 
 setup(ext_modules=_extensions(), cmdclass={"build_ext": BuildExtWithManifest})
