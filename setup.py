@@ -38,13 +38,21 @@ class BuildExtWithManifest(build_ext):
     def run(self) -> None:
         if self.inplace:
             self._remove_stale_extensions()
+        for ext in self.extensions:  # so that what exists afterwards was built by this run
+            Path(self.get_ext_fullpath(ext.name)).unlink(missing_ok=True)
         super().run()
+        base = ROOT if self.inplace else Path(self.build_lib)
+        target = base / "psmc_hil" / NATIVE["MANIFEST_NAME"]
+        if not all(Path(self.get_ext_fullpath(ext.name)).is_file() for ext in self.extensions):
+            # The extensions are optional: a failed compile (no Python headers, say) leaves a
+            # pure-Python install, which psmc_hil.native recognises by the missing manifest.
+            target.unlink(missing_ok=True)
+            print("psmc-hil: compiling the hot path failed: installed pure Python (slower)")
+            return
         manifest = {
             module: NATIVE["source_digest"](NATIVE["source_path"](module, ROOT))
             for module in NATIVE["NATIVE_MODULES"]
         }
-        base = ROOT if self.inplace else Path(self.build_lib)
-        target = base / "psmc_hil" / NATIVE["MANIFEST_NAME"]
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n", encoding="utf-8")
 
@@ -73,6 +81,8 @@ def _extensions() -> list[Extension]:
     extensions: list[Extension] = mypycify(
         options + sources, opt_level="3", debug_level="0", group_name="psmc_hil_native"
     )
+    for extension in extensions:
+        extension.optional = True
     return extensions
 
 
