@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 import pytest
+from bus_helpers import std, wait_for
 
 from virtual_bus.__main__ import load_fault_file
 from virtual_bus.__main__ import main as cli_main
@@ -48,19 +49,6 @@ def broker(sock_path: Path) -> Iterator[Broker]:
     yield b
     b.close()
     medium.close()
-
-
-def std(can_id: int, data: bytes = b"") -> can.Message:
-    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
-
-
-def wait_for(predicate: object, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():  # type: ignore[operator]
-            return True
-        time.sleep(0.005)
-    return False
 
 
 def test_record_round_trip_and_validation() -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 import pytest
+from bus_helpers import std
 
 from psmc_hil.virtual_rig import split_cpus
 from virtual_bus.__main__ import main as cli_main
@@ -27,10 +28,6 @@ from virtual_bus.rig_cli import (
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "virtual.yaml"
 PERIOD = 1_000_000
-
-
-def std(can_id: int, data: bytes = b"") -> can.Message:
-    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
 
 
 def recv_id(bus: can.BusABC, wanted: set[int], timeout: float = 5.0) -> dict[int, can.Message]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import can
 import pytest
+from bus_helpers import std, wait_for
 
 from virtual_bus.broker import Broker, BrokerClient
 from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
@@ -23,19 +24,6 @@ from virtual_bus.medium import Medium
 from virtual_bus.port import Port
 
 _SELECT_LIMIT = 1024
-
-
-def std(can_id: int, data: bytes = b"") -> can.Message:
-    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
-
-
-def wait_for(predicate: object, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():  # type: ignore[operator]
-            return True
-        time.sleep(0.005)
-    return False
 
 
 @contextlib.contextmanager

@@ -6,6 +6,7 @@ import threading
 
 import can
 import pytest
+from bus_helpers import std
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,11 +21,6 @@ from virtual_bus.medium import (
     worst_frame_bits,
 )
 from virtual_bus.port import Port
-
-
-def std(can_id: int, data: bytes = b"") -> can.Message:
-    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
-
 
 # -- an independent, bit-by-bit reference of ISO 11898-1 framing -------------------------------
 

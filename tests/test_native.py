@@ -28,10 +28,24 @@ PROBE = (
 )
 
 
+def environment(extra: dict[str, str]) -> dict[str, str]:
+    """This process's environment without the interpreted switch, plus ``extra``."""
+    env = {k: v for k, v in os.environ.items() if k != native.INTERPRETED_ENV}
+    env.update(extra)
+    return env
+
+
+def copy_packages(tmp: Path) -> Path:
+    """A copy of the three packages (with any compiled files in them) under ``tmp``."""
+    copy = tmp / "tree"
+    for package in ("psmc_hil", "drivers", "virtual_bus"):
+        shutil.copytree(ROOT / package, copy / package)
+    return copy
+
+
 def probe(env_extra: dict[str, str], root: Path = ROOT) -> tuple[bool, bool, str, str]:
     """(compiled?, plant loaded from .py?, why not compiled, stderr) in a fresh interpreter."""
-    env = {k: v for k, v in os.environ.items() if k != native.INTERPRETED_ENV}
-    env.update(env_extra)
+    env = environment(env_extra)
     env["PYTHONPATH"] = str(root)
     done = subprocess.run(
         [sys.executable, "-c", PROBE], capture_output=True, text=True, check=True, env=env,
@@ -69,9 +83,7 @@ def test_the_environment_switch_runs_the_sources() -> None:
 @pytest.mark.skipif(not native.COMPILED, reason="needs a compiled install")
 def test_a_changed_source_is_run_from_source_with_a_warning(tmp_path: Path) -> None:
     # A copy of the tree with the compiled files, where one source then changes.
-    copy = tmp_path / "tree"
-    for package in ("psmc_hil", "drivers", "virtual_bus"):
-        shutil.copytree(ROOT / package, copy / package)
+    copy = copy_packages(tmp_path)
     for lib in ROOT.glob("psmc_hil_native__mypyc*"):
         shutil.copy2(lib, copy / lib.name)
     assert probe({}, copy)[:2] == (True, False)
@@ -83,9 +95,7 @@ def test_a_changed_source_is_run_from_source_with_a_warning(tmp_path: Path) -> N
 
 
 def test_a_missing_or_broken_manifest_means_source(tmp_path: Path) -> None:
-    copy = tmp_path / "tree"
-    for package in ("psmc_hil", "drivers", "virtual_bus"):
-        shutil.copytree(ROOT / package, copy / package)
+    copy = copy_packages(tmp_path)
     manifest = copy / "psmc_hil" / native.MANIFEST_NAME
     manifest.unlink(missing_ok=True)
     assert probe({}, copy)[:3] == (False, True, "not compiled")
@@ -112,8 +122,7 @@ def _run_log(tmp: Path, name: str, env_extra: dict[str, str]) -> list[tuple[str,
         encoding="utf-8",
     )
     out = tmp / f"{name}.mcap"
-    env = {k: v for k, v in os.environ.items() if k != native.INTERPRETED_ENV}
-    env.update(env_extra)
+    env = environment(env_extra)
     subprocess.run(
         [sys.executable, "-c", "import sys; from psmc_hil.cli import main; sys.exit(main())",
          "run", "--config", str(config), "--virtual", "--duration", "0.8", "--out", str(out)],
