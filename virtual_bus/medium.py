@@ -220,38 +220,28 @@ def exact_frame_bits(arbitration_id: int, is_extended: bool, is_remote: bool, dl
 
 
 class ExactTiming:
-    """:func:`exact_frame_bits` with bounded caches: the header digests of recent ids, and
-    the bit lengths of recent frames keyed on their whole content (id, format, dlc and data
-    bytes), so a frame sent again (SYNC, heartbeats, a repeated command) costs one lookup.
+    """:func:`exact_frame_bits` with a bounded cache of the header digests of recent ids: per
+    frame only the data bytes and the CRC are run (a few hundred ns compiled; a cache of whole
+    frames cost more on a hit than this on every frame, and PDO data changes every cycle).
 
     :param max_headers: header digests kept before the cache starts over.
-    :param max_frames: frame lengths kept before that cache starts over.
     """
 
-    def __init__(self, max_headers: int = 4096, max_frames: int = 16384) -> None:
-        self._headers: dict[tuple[int, bool, bool, int], HeaderState] = {}
+    def __init__(self, max_headers: int = 4096) -> None:
+        self._headers: dict[int, HeaderState] = {}
         self._max = max_headers
-        self._frames: dict[tuple[int, bool, bool, int, bytes], int] = {}
-        self._max_frames = max_frames
 
     def bits(self, arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int,
              data: bytes | bytearray) -> int:
         """Bit length of the frame (see :func:`exact_frame_bits`). RT-safe."""
-        frame_key = (arbitration_id, is_extended, is_remote, dlc, bytes(data))
-        bits = self._frames.get(frame_key)
-        if bits is not None:
-            return bits
-        key = (arbitration_id, is_extended, is_remote, dlc)
+        key = arbitration_id << 6 | (32 if is_extended else 0) | (16 if is_remote else 0) | dlc
         header = self._headers.get(key)
         if header is None:
             if len(self._headers) >= self._max:
                 self._headers.clear()
-            header = self._headers[key] = header_state(*key)
-        bits = bits_after_header(header, data)
-        if len(self._frames) >= self._max_frames:
-            self._frames.clear()
-        self._frames[frame_key] = bits
-        return bits
+            header = self._headers[key] = header_state(arbitration_id, is_extended, is_remote,
+                                                       dlc)
+        return bits_after_header(header, data)
 
 
 def worst_frame_bits(is_extended: bool, is_remote: bool, nbytes: int) -> int:
