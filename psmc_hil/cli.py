@@ -13,7 +13,8 @@ Exit codes:
 - 0: done (also after SIGINT/SIGTERM, which the gateway turns into an orderly shutdown);
 - 2: usage or configuration error: bad arguments, a configuration that fails to validate,
   a configuration the drives layer rejects (``drivers.errors.DriveConfigError``, e.g. a bus
-  load above the ceiling), an input or output file that cannot be opened (``OSError``);
+  load above the ceiling), an input or output file or the CAN interface that cannot be
+  opened (``OSError``, ``BusOpenError``);
   any error of ``psmc-hil replay``;
 - 3: safe stop: the gateway's own safe stop, or any other error of the package's kinds
   (``HilError``, ``DriveError``, python-can's ``CanError``) escaping the gateway;

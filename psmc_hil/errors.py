@@ -37,6 +37,13 @@ class ConfigError(HilError, ValueError):
     """A configuration file failed to load or validate. ``str()`` is the one-line message."""
 
 
+class BusOpenError(HilError, OSError):
+    """The configured CAN interface cannot be opened (no such device, no permission, no driver).
+
+    Nothing has moved yet: like a file that cannot be opened, it exits 2, not 3 (safe stop).
+    """
+
+
 class LogWriteError(HilError, OSError):
     """The log file cannot be created or written. ``str()`` is one line naming the file."""
 

@@ -32,7 +32,7 @@ from psmc_hil import __version__, native
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config import Config
 from psmc_hil.control import Psmc
-from psmc_hil.errors import HilError
+from psmc_hil.errors import BusOpenError, HilError
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.tap import TappedBus
@@ -280,7 +280,7 @@ def _hardware_rig(config: Config) -> _Rig:
     try:
         bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate, **b.options)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise HilError(f"cannot open CAN bus {b.interface}:{b.channel}: {exc}") from None
+        raise BusOpenError(f"cannot open CAN bus {b.interface}:{b.channel}: {exc}") from None
     clock = _realtime_clock(config)
     return _Rig(bus, clock, time.time_ns() - clock.now_ns(), close=bus.shutdown)
 
@@ -312,8 +312,8 @@ def _timing_lines(timing: LoopTiming) -> list[str]:
 def run_gateway(config: Config, options: RunOptions) -> int:
     """Run the configured experiment once; see the module docstring for the exit codes.
 
-    :raises HilError: the bus or the rig cannot be opened, the log cannot be created
-        (nothing has moved yet; the CLI prints the line).
+    :raises HilError: the bus (:class:`BusOpenError`) or the rig cannot be opened, the log
+        cannot be created (nothing has moved yet; the CLI prints the line).
     """
     from drivers.cia402.group import DriveGroup
     from drivers.errors import DriveError

@@ -337,6 +337,21 @@ def test_console_exit_codes_in_a_subprocess(tmp_path: Path) -> None:
     assert unknown.returncode == 2 and "invalid choice: 'fly'" in unknown.stderr
 
 
+def test_an_interface_that_cannot_be_opened_exits_2_before_anything_runs(tmp_path: Path) -> None:
+    """A hardware config whose SocketCAN channel does not exist (here: no CAN in the kernel,
+    or no such device): one line, exit 2, no log; the channel is one no robot has."""
+    text = (REPO / "configs" / "robot-example.yaml").read_text(encoding="utf-8")
+    assert "  channel: can0\n" in text
+    config = tmp_path / "robot.yaml"
+    config.write_text(text.replace("  channel: can0\n", "  channel: psmc-nocan9\n"))
+    out = tmp_path / "never.mcap"
+    run = _console("run", "--config", str(config), "--out", str(out), cwd=tmp_path)
+    assert run.returncode == 2, run.stderr
+    line = one_line(run.stderr)
+    assert line.startswith("psmc-hil: error: cannot open CAN bus socketcan:psmc-nocan9: "), line
+    assert not out.exists() and run.stdout == ""
+
+
 def test_parser_lists_every_command() -> None:
     parser: Any = cli.build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
