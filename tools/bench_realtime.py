@@ -99,7 +99,11 @@ def main() -> None:
         states = read_log(out).states
     late = np.asarray(states["lateness_ns"], dtype=np.int64)
     flags = np.asarray(states["flags"])
-    missed = int(np.sum((flags & CycleFlag.DEADLINE_MISSED) != 0))
+    cycle = np.asarray(states["cycle"], dtype=np.int64)
+    # Missed: commands after the next SYNC, plus the cycles a late wake-up skipped (not logged;
+    # the bare loop counts those too).
+    skipped = int(cycle[-1] + 1 - len(cycle)) if len(cycle) else 0
+    missed = int(np.sum((flags & CycleFlag.DEADLINE_MISSED) != 0)) + skipped
     no_feedback = int(np.sum((flags & CycleFlag.FEEDBACK_MISSING) != 0))
     feedback_us = np.asarray(states["feedback_ns"], dtype=np.int64) / 1e3
     print(f"real-time loop at 1 kHz, {args.seconds:g} s each, same session")
@@ -107,7 +111,8 @@ def main() -> None:
     gw_line, gw_p99 = describe("gateway", late, missed)
     print(bare_line)
     print(gw_line)
-    print(f"  gateway exit code {code}, {len(late)} cycles logged, wall {wall:.1f} s")
+    print(f"  gateway exit code {code}, {len(late)} cycles logged ({skipped} skipped after a "
+          f"late wake-up), wall {wall:.1f} s")
     fb50, fb99 = np.percentile(feedback_us, [50, 99])
     print(f"  feedback after SYNC p50 {fb50:.0f} us  p99 {fb99:.0f} us (deadline "
           f"{config.loop.feedback_deadline * 1e6:.0f} us); cycles without it: {no_feedback}")
