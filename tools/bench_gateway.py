@@ -5,7 +5,9 @@ the paper's experiment) in this process several times and reports the median wal
 whole run (bring-up, loop, shutdown, log closed) and of the loop alone, with the real-time
 factor (target ≥ 10×). The baseline, measured in the same run, is the bare virtual rig driven by
 the minimal master of tools/bench_rig.py (the same frames, no control law, no logging): the
-ratio says what the gateway costs on top of the simulation it drives.
+ratio says what the gateway costs on top of the simulation it drives. It also times DESIGN.md's
+yardstick of a machine's speed, two ``simple_pid.PID`` calls (about 2.4 µs where its targets were
+set), and prints the whole run's factor scaled to that speed.
 
 Usage: ``python tools/bench_gateway.py [--repeat 3] [--duration 9]``
 """
@@ -30,6 +32,27 @@ import psmc_hil.loop as loop_module  # noqa: E402
 from psmc_hil.config import load_config  # noqa: E402
 from psmc_hil.gateway import run_gateway  # noqa: E402
 from psmc_hil.options import RunOptions  # noqa: E402
+
+#: Two simple_pid.PID calls on the machine DESIGN.md's targets were set on, µs.
+REFERENCE_PID_PAIR_US = 2.4
+
+
+def pid_pair_us(calls: int = 20_000, batches: int = 15) -> float:
+    """Median time of two ``simple_pid.PID`` calls on this machine now, µs."""
+    from simple_pid import PID
+
+    pid_x = PID(80000.0, 0.0, 300.0, setpoint=0.0, sample_time=None)
+    pid_y = PID(80000.0, 0.0, 300.0, setpoint=0.0, sample_time=None)
+    times = []
+    for _ in range(batches):
+        start = time.perf_counter()
+        for k in range(calls):  # as tools/bench_control.py's baseline: setpoints, then calls
+            pid_x.setpoint = k * 1e-6
+            pid_y.setpoint = -k * 1e-6
+            pid_x(0.0, dt=1e-3)
+            pid_y(0.0, dt=1e-3)
+        times.append((time.perf_counter() - start) / calls * 1e6)
+    return statistics.median(times)
 
 
 def one_run(duration: float, out: Path) -> tuple[float, float]:
@@ -79,6 +102,10 @@ def main() -> None:
     print(f"  baseline, bare rig + minimal master: wall {rig:.3f} s, "
           f"real-time factor {args.duration / rig:.1f}x")
     print(f"  ratio loop / bare rig: {loop / rig:.2f}")
+    pair = pid_pair_us()
+    print(f"  machine speed: two simple_pid.PID calls take {pair:.2f} us here "
+          f"(DESIGN.md's targets: {REFERENCE_PID_PAIR_US} us); the whole run at that speed: "
+          f"{args.duration / total * pair / REFERENCE_PID_PAIR_US:.1f}x")
 
 
 if __name__ == "__main__":
