@@ -14,7 +14,8 @@ from psmc_hil.virtual_rig import split_cpus
 from virtual_bus.__main__ import main as cli_main
 from virtual_bus.broker import Broker
 from virtual_bus.errors import SpecError, VirtualBusInitializationError
-from virtual_bus.medium import Medium, exact_frame_bits
+from virtual_bus.frame_timing import exact_frame_bits
+from virtual_bus.medium import Medium
 from virtual_bus.rig import Rig
 from virtual_bus.rig_cli import (
     PLANT_LEAD_NS,

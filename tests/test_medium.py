@@ -11,8 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
-from virtual_bus.medium import (
-    Medium,
+from virtual_bus.frame_timing import (
     arbitration_key,
     crc15,
     exact_frame_bits,
@@ -20,6 +19,7 @@ from virtual_bus.medium import (
     unstuffed_bits,
     worst_frame_bits,
 )
+from virtual_bus.medium import Medium
 from virtual_bus.port import Port
 
 # -- an independent, bit-by-bit reference of ISO 11898-1 framing -------------------------------

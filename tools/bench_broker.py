@@ -36,7 +36,8 @@ from pathlib import Path
 import can
 
 from virtual_bus.broker import RECORD_SIZE
-from virtual_bus.medium import NS_PER_S, exact_frame_bits
+from virtual_bus.bus_load import NS_PER_S
+from virtual_bus.frame_timing import exact_frame_bits
 
 SYNC_ID = 0x80
 REPLY_ID = 0x181
