@@ -33,7 +33,8 @@ from pathlib import Path
 import can
 
 import psmc_hil
-from psmc_hil.config import Config, load_config
+from psmc_hil.config import load_config
+from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
 from psmc_hil.options import RunOptions
 

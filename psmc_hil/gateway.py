@@ -30,7 +30,7 @@ import can
 
 from psmc_hil import __version__, native
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
-from psmc_hil.config import Config
+from psmc_hil.config_model import Config
 from psmc_hil.control import Psmc
 from psmc_hil.errors import BusOpenError, HilError
 from psmc_hil.log.records import CycleRecord

@@ -11,7 +11,7 @@ class RunOptions:
     """Options of one ``psmc-hil run`` / ``psmc-hil --virtual`` invocation.
 
     The CLI has already applied ``duration``, ``seed`` and ``out`` to the configuration
-    (:meth:`psmc_hil.config.Config.with_overrides`); they are repeated here so the gateway
+    (:meth:`psmc_hil.config_model.Config.with_overrides`); they are repeated here so the gateway
     can tell what the user overrode.
 
     :param virtual: run on the virtual rig (simulated drives and plant) instead of hardware.

@@ -14,7 +14,7 @@ import pytest
 
 import psmc_hil
 from psmc_hil import cli
-from psmc_hil.config import Config
+from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError, SingularPoseError
 from psmc_hil.options import RunOptions
 

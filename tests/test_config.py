@@ -15,15 +15,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from psmc_hil import kinematics
-from psmc_hil.config import (
+from psmc_hil.config import load_config, parse_config
+from psmc_hil.config_model import (
     Config,
     FigureEightConfig,
     HardwareEvent,
     HoldConfig,
     JumpEvent,
     StepConfig,
-    load_config,
-    parse_config,
 )
 from psmc_hil.errors import ConfigError
 
@@ -786,7 +785,7 @@ def test_reference_too_close_to_a_singularity(in_tmp: Path) -> None:
 
 
 def test_every_key_is_documented() -> None:
-    import psmc_hil.config as module
+    import psmc_hil.config_model as module
 
     docs = (REPO / "docs" / "configuration.md").read_text()
     sections = [
