@@ -33,7 +33,11 @@ from virtual_bus.port import BusPort
 
 def start_broker(path: Path, **medium_kw: object) -> tuple[Broker, Medium]:
     medium = Medium(clock="wall", name=str(path), **medium_kw)  # type: ignore[arg-type]
-    broker = Broker(str(path), medium)
+    try:
+        broker = Broker(str(path), medium)
+    except BaseException:
+        medium.close()  # its clock thread would outlive the test
+        raise
     broker.start()
     return broker, medium
 
@@ -144,8 +148,10 @@ def test_refuses_non_socket_and_live_socket_removes_stale(tmp_path: Path) -> Non
     dead.close()  # leaves the file behind, nobody listening
     broker, medium = start_broker(stale)
     try:
+        other = Medium(clock="wall")
         with pytest.raises(VirtualBusInitializationError, match="already"):
-            Broker(str(stale), Medium(clock="wall"))
+            Broker(str(stale), other)
+        other.close()
     finally:
         broker.close()
         medium.close()
