@@ -9,7 +9,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
-import threading
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -29,27 +28,6 @@ def set_fifo_priority(priority: int) -> tuple[bool, str]:
     except (OSError, AttributeError) as exc:
         return False, f"SCHED_FIFO priority {priority} not available: {exc}"
     return True, f"SCHED_FIFO priority {priority}"
-
-
-#: Niceness of the background threads of a real-time run (the log writer): the lowest weight.
-BACKGROUND_NICE = 19
-
-
-def lower_thread_priority() -> bool:
-    """Give the calling thread nice 19: it runs when the loop thread leaves its CPU idle.
-
-    On Linux ``setpriority`` with a thread id changes that thread alone. In a real-time run the
-    loop (normal scheduling) and the log writer share the gateway's CPU; with equal weights a
-    writer closing a chunk takes half of the CPU from the loop while that waits for feedback.
-    Raising one's own niceness needs no privilege.
-
-    :returns: whether it was applied (False where threads have no niceness of their own).
-    """
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BACKGROUND_NICE)
-    except (OSError, AttributeError):
-        return False
-    return True
 
 
 def lock_memory() -> tuple[bool, str]:

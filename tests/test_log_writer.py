@@ -144,37 +144,6 @@ def test_realtime_drops_are_counted_flagged_and_reported(tmp_path: Path) -> None
     assert len(warnings) == 1 and "15 messages dropped" in warnings[0].msg
 
 
-def _writer_nice(logger: McapLogger) -> int:
-    """The writer thread's niceness once it runs (it sets its own as it starts)."""
-    tid = logger._writer_thread.native_id
-    assert tid is not None
-    deadline = time.monotonic() + 10
-    nice = os.getpriority(os.PRIO_PROCESS, tid)
-    while nice == os.getpriority(os.PRIO_PROCESS, 0) and time.monotonic() < deadline:
-        time.sleep(0.01)
-        nice = os.getpriority(os.PRIO_PROCESS, tid)
-    return nice
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread niceness: Linux")
-def test_realtime_writer_runs_at_the_lowest_priority_lockstep_writer_does_not(
-    tmp_path: Path,
-) -> None:
-    """In real time the writer shares the loop's CPU: nice 19 keeps it out of the loop's way."""
-    own = os.getpriority(os.PRIO_PROCESS, 0)
-    realtime = McapLogger(str(tmp_path / "rt.mcap"), n=2, m=2, channel_name="vcan0",
-                          mode="realtime")
-    lockstep = McapLogger(str(tmp_path / "ls.mcap"), n=2, m=2, channel_name="vcan0")
-    try:
-        assert _writer_nice(realtime) == 19
-        time.sleep(0.05)
-        assert os.getpriority(os.PRIO_PROCESS, lockstep._writer_thread.native_id or 0) == own
-        assert os.getpriority(os.PRIO_PROCESS, 0) == own  # the caller's thread is untouched
-    finally:
-        realtime.close()
-        lockstep.close()
-
-
 def test_lockstep_never_drops_even_with_a_tiny_queue(tmp_path: Path) -> None:
     stats = _write_run(str(tmp_path / "x.mcap"), 3000, queue_size=4).close()
     assert stats.dropped_total == 0 and stats.written["/psmc/state"] == 3000

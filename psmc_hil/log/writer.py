@@ -53,7 +53,6 @@ from psmc_hil.log.cdr import (
 from psmc_hil.log.mcapfile import ChunkedMcapFile, Compression, choose_compression
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag, LogLevel
-from psmc_hil.rtos import lower_thread_priority
 
 Mode = Literal["lockstep", "realtime"]
 
@@ -336,8 +335,6 @@ class McapLogger:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
-        if self._realtime:
-            lower_thread_priority()  # the loop thread comes first on the shared CPU
         idle_since = time.monotonic()
         reported = 0
         queue = self._queue
