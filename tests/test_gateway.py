@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 
 import psmc_hil.gateway as gateway
 from psmc_hil.cli import main
+from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.log.writer import McapLogger
 from psmc_hil.replay.reader import read_log
 from virtual_bus.cia402_sim import State
@@ -141,6 +142,27 @@ def test_feedback_missing_trips(tmp_path: Path, captured: Captured) -> None:
     body = scenario_event("{kind: silent, start: 0.1, end: 0.5, joint: 1}")
     code, out = run(tmp_path, body)
     assert_safe_stop(code, out, captured, "feedback_missing")
+
+
+def test_feedback_later_than_the_deadline_is_missing_feedback(
+    tmp_path: Path, captured: Captured
+) -> None:
+    """A TPDO delayed past loop.feedback_deadline (0.55 ms; it ends about 0.69 ms after SYNC)
+    counts as missing, in lockstep as in real time, though reading it moves the simulated
+    clock to its end; the frame itself is still logged (the next cycle reads it)."""
+    body = (
+        "rig:\n  bus_faults:\n"
+        "    - {kind: delay, ids: [0x182], delay: 0.0004, start: 0.5, end: 100.0}\n"
+    )
+    code, out = run(tmp_path, body)
+    assert_safe_stop(code, out, captured, "feedback_missing")
+    log = read_log(out)
+    flags = log.states["flags"]
+    missing = (flags & CycleFlag.FEEDBACK_MISSING) != 0
+    assert missing[-2:].all() and int(missing.sum()) == 2  # the third one trips before its log
+    assert len(flags) > 400
+    late = log.frames_rx["id"] == 0x182
+    assert int(late.sum()) >= len(flags) - 1  # every cycle's TPDO is logged, late or not
 
 
 def test_encoder_jump_trips(tmp_path: Path, captured: Captured) -> None:
