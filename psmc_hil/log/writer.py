@@ -73,7 +73,7 @@ _BATCH: Final = 256
 #: Writer-thread poll period when the queue is empty, s (lockstep).
 _POLL_S: Final = 0.002
 #: Real time: the writer sleeps until a cycle's state is logged (the cycle's slack after its
-#: RPDOs), so it never holds the GIL while the loop waits for feedback; this long at most, s.
+#: RPDOs), so it works in the slack, not while the loop waits for feedback; this long at most, s.
 _REALTIME_IDLE_WAIT_S: Final = 0.05
 _ITEM_MESSAGE: Final = 0
 _ITEM_METADATA: Final = 1
