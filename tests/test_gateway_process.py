@@ -79,9 +79,9 @@ def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
         if _group_alive(proc.pid):  # the broker and the drives, if they outlived the gateway
             os.killpg(proc.pid, signal.SIGKILL)
     log = read_log(out)
-    assert log.report.truncated
+    assert log.report.truncated, "the killed run left a complete file"
     stamps = log.states["stamp_ns"]
-    assert len(stamps) > 500
+    assert len(stamps) > 500, f"only {len(stamps)} cycle states read back"
     lost = (killed_at - int(stamps[-1])) / 1e9
     assert lost <= 0.5, f"the last {lost:.3f} s before the kill are missing"
 
