@@ -5,8 +5,8 @@ One cycle of period T (DESIGN.md "How data flows"):
 1. sleep to the absolute deadline t_k (overruns are counted and skipped, never caught up);
 2. drain frames that arrived since the last cycle (heartbeats, EMCY, late TPDOs), then SYNC
    (when the gateway produces it);
-3. feedback from every drive until a deadline inside the cycle (a frame read after it is the
-   next cycle's: its drain dispatches it);
+3. feedback from every drive until a deadline inside the cycle (in lockstep a frame that ends
+   after it is the next cycle's: its drain dispatches it);
 4. joint angles → forward kinematics, Jacobian; v by time difference of p (as in the paper);
 5. the trajectory's p_d, v_d; PSMC (eq. 29 with the allowable set of eq. 30/31) → τ = Jᵀf;
 6. RPDOs sent; the cycle's state handed to the logger (which never blocks in real time).
@@ -191,8 +191,9 @@ class ControlLoop:
         self._progress = progress
         self.timing = LoopTiming()
         self._error_frames: list[int] = []
-        #: A frame read after the feedback deadline: the next cycle's drain dispatches it.
+        #: Lockstep: a frame that ended after the feedback deadline; the next drain dispatches it.
         self._late: can.Message | None = None
+        self._simulated = clock.kind == "simulated"
 
     # -- frames -------------------------------------------------------------------------------
 
@@ -251,11 +252,12 @@ class ControlLoop:
                 if spin:
                     continue
                 return None
-            if clock.now_ns() > deadline_ns:
-                # It came after the deadline: not this cycle's feedback. Read in the next
-                # cycle's drain, as a frame that reaches the socket after the deadline is; in
-                # lockstep, where reading a frame moves the clock to its end, this is what
-                # keeps a TPDO delayed past the deadline from counting as fresh.
+            if self._simulated and clock.now_ns() > deadline_ns:
+                # Lockstep: reading a frame moves the clock to its end, so this one ended after
+                # the deadline: not this cycle's feedback (a TPDO delayed past it would count as
+                # fresh). The next cycle's drain reads it, as on a bus. In real time a frame
+                # that a receive begun before the deadline returns has arrived by then; only
+                # the reader's wake-up was later.
                 self._late = msg
                 return None
             trip = self._dispatch(msg, now)
