@@ -38,6 +38,11 @@ def summary_lines(
         lines.append(f"wake-up lateness: {result.timing.lateness.summary().describe()}")
         lines.append(f"feedback after SYNC: {result.timing.feedback.summary().describe()}")
         lines.append(f"compute: {result.timing.compute.summary().describe()}")
+        if medium is not None:
+            lines.append(
+                "(lockstep: simulated bus times; computing takes none, 'compute' is the wait "
+                "behind the first RPDO)"
+            )
     try:
         summary = summarize(read_log(out))
     except LogReadError as exc:

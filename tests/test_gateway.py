@@ -116,6 +116,7 @@ def test_virtual_run_completes_and_logs_every_topic(
         assert drive.state is State.SWITCH_ON_DISABLED
     printed = capsys.readouterr().out
     assert "tracking (normal operation)" in printed and str(out) in printed
+    assert "(lockstep: simulated bus times" in printed
 
 
 def test_two_lockstep_runs_log_identical_message_data(tmp_path: Path) -> None:
