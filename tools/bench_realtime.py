@@ -31,7 +31,7 @@ import numpy as np
 from psmc_hil.clock import RealTimeClock
 from psmc_hil.config import load_config
 from psmc_hil.gateway import run_gateway
-from psmc_hil.log.schemas import CycleFlag
+from psmc_hil.log.schemas import CycleFlag, LogLevel
 from psmc_hil.options import RunOptions
 from psmc_hil.replay.reader import read_log
 
@@ -96,7 +96,8 @@ def main() -> None:
         with contextlib.redirect_stdout(io.StringIO()):
             code = run_gateway(config, RunOptions(virtual=True, realtime=True, out=out))
         wall = time.perf_counter() - started
-        states = read_log(out).states
+        log = read_log(out)
+        states = log.states
     late = np.asarray(states["lateness_ns"], dtype=np.int64)
     flags = np.asarray(states["flags"])
     cycle = np.asarray(states["cycle"], dtype=np.int64)
@@ -113,6 +114,9 @@ def main() -> None:
     print(gw_line)
     print(f"  gateway exit code {code}, {len(late)} cycles logged ({skipped} skipped after a "
           f"late wake-up), wall {wall:.1f} s")
+    for _, level, name, msg in log.events:
+        if level == LogLevel.FATAL:  # why the run ended early
+            print(f"  {name}: {msg}")
     fb50, fb99 = np.percentile(feedback_us, [50, 99])
     print(f"  feedback after SYNC p50 {fb50:.0f} us  p99 {fb99:.0f} us (deadline "
           f"{config.loop.feedback_deadline * 1e6:.0f} us); cycles without it: {no_feedback}")
