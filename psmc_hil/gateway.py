@@ -423,6 +423,10 @@ def _loop(
     )
     kernel_sync = config.loop.sync == "kernel"
     t_start = (clock.now_ns() // period_ns + 1) * period_ns
+    if kernel_sync:
+        # The SYNC task starts one period before the first cycle, on a period boundary still
+        # to come: it sends at its start, so its SYNCs keep that phase (not bring-up's end).
+        t_start += period_ns
     if rig.rig is not None:
         # Scenario windows (power cut, contact, faults) are in experiment time: 0 is t0 away.
         rig.rig.start_scenario(t_start - round(config.scenario.t0 * 1e9))

@@ -6,7 +6,8 @@ One cycle of period T (DESIGN.md "How data flows"):
 2. drain frames that arrived since the last cycle (heartbeats, EMCY, late TPDOs), then SYNC
    (when the gateway produces it);
 3. feedback from every drive until a deadline inside the cycle (in lockstep a frame that ends
-   after it is the next cycle's: its drain dispatches it);
+   after it is the next cycle's; one the drain reads that ends after the wake-up is this
+   cycle's);
 4. joint angles → forward kinematics, Jacobian; v by time difference of p (as in the paper);
 5. the trajectory's p_d, v_d; PSMC (eq. 29 with the allowable set of eq. 30/31) → τ = Jᵀf;
 6. RPDOs sent; the cycle's state handed to the logger (which never blocks in real time).
@@ -191,9 +192,14 @@ class ControlLoop:
         self._progress = progress
         self.timing = LoopTiming()
         self._error_frames: list[int] = []
-        #: Lockstep: a frame that ended after the feedback deadline; the next drain dispatches it.
-        self._late: can.Message | None = None
+        # Lockstep: reading a frame moves the clock to its end, so a receive can return a frame
+        # that ends after the phase it is read in (the drain: after the wake-up; the feedback
+        # wait: after the deadline). Such a frame is held, with its end, for the phase it
+        # belongs to, as on a bus it would not have arrived yet. In real time a frame that a
+        # receive returns has arrived; only the reader's wake-up may have been later.
         self._simulated = clock.kind == "simulated"
+        self._held: can.Message | None = None
+        self._held_ns = 0
 
     # -- frames -------------------------------------------------------------------------------
 
@@ -214,13 +220,25 @@ class ControlLoop:
             return Trip("bus_error", t_ns, f"{len(window)} error frames within 1 s")
         return None
 
+    def _hold(self, msg: can.Message, end_ns: int) -> None:
+        self._held = msg
+        self._held_ns = end_ns
+
+    def _release(self, until_ns: int, t_ns: int) -> tuple[bool, Trip | None]:
+        """Dispatch the held frame if it ends by ``until_ns``: ``(nothing held any more, trip)``."""
+        held = self._held
+        if held is None:
+            return True, None
+        if self._held_ns > until_ns:
+            return False, None
+        self._held = None
+        return True, self._dispatch(held, t_ns)
+
     def _drain(self, t_ns: int) -> Trip | None:
-        late = self._late
-        if late is not None:
-            self._late = None
-            trip = self._dispatch(late, t_ns)
-            if trip is not None:
-                return trip
+        free, trip = self._release(t_ns, t_ns)
+        if trip is not None or not free:
+            return trip
+        clock = self._clock
         recv = self._bus.recv
         for _ in range(_DRAIN_LIMIT):
             try:
@@ -229,6 +247,11 @@ class ControlLoop:
                 return Trip("bus_error", t_ns, f"receive failed: {exc}")
             if msg is None:
                 return None
+            if self._simulated:
+                end = clock.now_ns()
+                if end > t_ns:  # it ends after the wake-up: this cycle's (after its SYNC)
+                    self._hold(msg, end)
+                    return None
             trip = self._dispatch(msg, t_ns)
             if trip is not None:
                 return trip
@@ -237,6 +260,9 @@ class ControlLoop:
     def _collect(self, deadline_ns: int) -> Trip | None:
         clock = self._clock
         drives = self._drives
+        free, trip = self._release(deadline_ns, clock.now_ns())
+        if trip is not None or not free:
+            return trip  # held past the deadline: the frames behind it end later still
         recv = self._bus.recv
         spin = self._s.spin_feedback
         while not drives.feedback_complete:
@@ -252,14 +278,11 @@ class ControlLoop:
                 if spin:
                     continue
                 return None
-            if self._simulated and clock.now_ns() > deadline_ns:
-                # Lockstep: reading a frame moves the clock to its end, so this one ended after
-                # the deadline: not this cycle's feedback (a TPDO delayed past it would count as
-                # fresh). The next cycle's drain reads it, as on a bus. In real time a frame
-                # that a receive begun before the deadline returns has arrived by then; only
-                # the reader's wake-up was later.
-                self._late = msg
-                return None
+            if self._simulated:
+                end = clock.now_ns()
+                if end > deadline_ns:  # not this cycle's feedback: the next drain reads it
+                    self._hold(msg, end)
+                    return None
             trip = self._dispatch(msg, now)
             if trip is not None:
                 return trip
@@ -451,4 +474,7 @@ class ControlLoop:
             if self._progress is not None and k >= next_progress:
                 self._progress(k / s.cycles)
                 next_progress = k + 250
+        if self._held is not None:  # read (and logged) but its phase never came
+            drives.on_frame(self._held, self._held_ns)
+            self._held = None
         return LoopResult(k, trip, interrupted, t_start, timing)

@@ -119,6 +119,17 @@ def test_virtual_run_completes_and_logs_every_topic(
     assert "(lockstep: simulated bus times" in printed
 
 
+def test_kernel_sync_runs_in_phase_with_the_cycles(tmp_path: Path) -> None:
+    """loop.sync: kernel in lockstep: the SYNC task starts on a period boundary one period
+    before the first cycle, so every cycle gets both TPDOs (it tripped feedback_missing after
+    3 cycles when the task started wherever bring-up ended)."""
+    code, out = run(tmp_path, "loop: {sync: kernel}\n", duration=1.0)
+    assert code == 0
+    flags = read_log(out).states["flags"]
+    assert len(flags) == 1000
+    assert not ((flags & CycleFlag.FEEDBACK_MISSING) != 0).any()
+
+
 def test_two_lockstep_runs_log_identical_message_data(tmp_path: Path) -> None:
     body = (
         "scenario:\n  seed: 7\n  t0: -0.2\n  events:\n"
