@@ -109,14 +109,17 @@ def main() -> None:
     feedback_us = np.asarray(states["feedback_ns"], dtype=np.int64) / 1e3
     print(f"real-time loop at 1 kHz, {args.seconds:g} s each, same session")
     bare_line, bare_p99 = describe("bare", bare, bare_missed)
-    gw_line, gw_p99 = describe("gateway", late, missed)
     print(bare_line)
-    print(gw_line)
+    if len(late):
+        gw_line, gw_p99 = describe("gateway", late, missed)
+        print(gw_line)
     print(f"  gateway exit code {code}, {len(late)} cycles logged ({skipped} skipped after a "
           f"late wake-up), wall {wall:.1f} s")
     for _, level, name, msg in log.events:
         if level == LogLevel.FATAL:  # why the run ended early
             print(f"  {name}: {msg}")
+    if not len(late):
+        return
     fb50, fb99 = np.percentile(feedback_us, [50, 99])
     print(f"  feedback after SYNC p50 {fb50:.0f} us  p99 {fb99:.0f} us (deadline "
           f"{config.loop.feedback_deadline * 1e6:.0f} us); cycles without it: {no_feedback}")
