@@ -220,9 +220,16 @@ class ControlLoop:
             return Trip("bus_error", t_ns, f"{len(window)} error frames within 1 s")
         return None
 
-    def _hold(self, msg: can.Message, end_ns: int) -> None:
+    def _held_back(self, msg: can.Message, limit_ns: int) -> bool:
+        """Lockstep: hold ``msg`` if reading it moved the clock past ``limit_ns``."""
+        if not self._simulated:
+            return False
+        end = self._clock.now_ns()
+        if end <= limit_ns:
+            return False
         self._held = msg
-        self._held_ns = end_ns
+        self._held_ns = end
+        return True
 
     def _release(self, until_ns: int, t_ns: int) -> tuple[bool, Trip | None]:
         """Dispatch the held frame if it ends by ``until_ns``: ``(nothing held any more, trip)``."""
@@ -238,7 +245,6 @@ class ControlLoop:
         free, trip = self._release(t_ns, t_ns)
         if trip is not None or not free:
             return trip
-        clock = self._clock
         recv = self._bus.recv
         for _ in range(_DRAIN_LIMIT):
             try:
@@ -247,11 +253,8 @@ class ControlLoop:
                 return Trip("bus_error", t_ns, f"receive failed: {exc}")
             if msg is None:
                 return None
-            if self._simulated:
-                end = clock.now_ns()
-                if end > t_ns:  # it ends after the wake-up: this cycle's (after its SYNC)
-                    self._hold(msg, end)
-                    return None
+            if self._held_back(msg, t_ns):  # it ends after the wake-up: for the feedback wait
+                return None
             trip = self._dispatch(msg, t_ns)
             if trip is not None:
                 return trip
@@ -278,11 +281,8 @@ class ControlLoop:
                 if spin:
                     continue
                 return None
-            if self._simulated:
-                end = clock.now_ns()
-                if end > deadline_ns:  # not this cycle's feedback: the next drain reads it
-                    self._hold(msg, end)
-                    return None
+            if self._held_back(msg, deadline_ns):  # not this cycle's: the next drain reads it
+                return None
             trip = self._dispatch(msg, now)
             if trip is not None:
                 return trip
