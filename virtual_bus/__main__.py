@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
-import os
 import signal
 import sys
 import threading
@@ -31,6 +30,7 @@ from typing import Any
 
 import yaml
 
+from psmc_hil.rtos import apply_realtime
 from virtual_bus.broker import Broker
 from virtual_bus.errors import SpecError, VirtualBusError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
@@ -62,19 +62,8 @@ def load_fault_file(path: str) -> tuple[FaultSpec, ...]:
 def _realtime_settings(priority: int | None, cpu: int | None) -> None:
     """SCHED_FIFO and CPU affinity of this process (the broker's thread inherits them, it is
     started afterwards); each refused setting is one warning, and serving goes on without it."""
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-            LOG.info("pinned to CPU %d", cpu)
-        except (OSError, ValueError) as exc:
-            LOG.warning("CPU affinity %d not set (%s); running on any CPU", cpu, exc)
-    if priority is not None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            LOG.info("SCHED_FIFO priority %d", priority)
-        except (OSError, AttributeError) as exc:
-            LOG.warning("SCHED_FIFO priority %d not permitted (%s: needs root or CAP_SYS_NICE); "
-                        "running with normal scheduling", priority, exc)
+    for ok, message in apply_realtime(priority, False, cpu):
+        LOG.log(logging.INFO if ok else logging.WARNING, "%s", message)
 
 
 def _serve(args: argparse.Namespace) -> int:
