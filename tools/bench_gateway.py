@@ -26,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
+import bench_control  # noqa: E402
 import bench_rig  # noqa: E402
 
 import psmc_hil.loop as loop_module  # noqa: E402
@@ -37,22 +38,12 @@ from psmc_hil.options import RunOptions  # noqa: E402
 REFERENCE_PID_PAIR_US = 2.4
 
 
-def pid_pair_us(calls: int = 20_000, batches: int = 15) -> float:
-    """Median time of two ``simple_pid.PID`` calls on this machine now, µs."""
-    from simple_pid import PID
-
-    pid_x = PID(80000.0, 0.0, 300.0, setpoint=0.0, sample_time=None)
-    pid_y = PID(80000.0, 0.0, 300.0, setpoint=0.0, sample_time=None)
-    times = []
-    for _ in range(batches):
-        start = time.perf_counter()
-        for k in range(calls):  # as tools/bench_control.py's baseline: setpoints, then calls
-            pid_x.setpoint = k * 1e-6
-            pid_y.setpoint = -k * 1e-6
-            pid_x(0.0, dt=1e-3)
-            pid_y(0.0, dt=1e-3)
-        times.append((time.perf_counter() - start) / calls * 1e6)
-    return statistics.median(times)
+def pid_pair_us(cycles: int = 200, batches: int = 101) -> float:
+    """Median time of two ``simple_pid.PID`` calls on this machine now, µs: tools/bench_control.py's
+    baseline, measured its way."""
+    run = bench_control.pid_batch(bench_control.make_inputs(cycles, error=1e-4))
+    run()  # warm up
+    return statistics.median(bench_control.us_per_step(run, cycles) for _ in range(batches))
 
 
 def one_run(duration: float, out: Path) -> tuple[float, float]:
