@@ -1,6 +1,9 @@
 """Build: compile the hot path (psmc_hil/native.py NATIVE_MODULES) with mypyc.
 
-Everything else is in pyproject.toml. The compiled modules are the same sources, type-checked
+Also the package list: the three packages, and the top-level ``configs/`` (one copy in the
+repository, where the README's ``configs/...`` paths point) carried in the wheel as the package
+data ``psmc_hil/configs/`` (:mod:`psmc_hil.package_data` finds either). Everything else is in
+pyproject.toml. The compiled modules are the same sources, type-checked
 and translated to C; ``PSMC_HIL_PURE=1`` at build time (or no C compiler) installs pure
 Python. ``native_build.json`` records each compiled source's SHA-256, so that
 ``psmc_hil.native`` can tell a stale extension from a current one.
@@ -15,7 +18,7 @@ import shutil
 import sysconfig
 from pathlib import Path
 
-from setuptools import Extension, setup
+from setuptools import Extension, find_packages, setup
 from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
@@ -86,4 +89,9 @@ def _extensions() -> list[Extension]:
     return extensions
 
 
-setup(ext_modules=_extensions(), cmdclass={"build_ext": BuildExtWithManifest})
+setup(
+    packages=[*find_packages(include=["psmc_hil*", "drivers*", "virtual_bus*"]), "psmc_hil.configs"],
+    package_dir={"psmc_hil.configs": "configs"},
+    ext_modules=_extensions(),
+    cmdclass={"build_ext": BuildExtWithManifest},
+)

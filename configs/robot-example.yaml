@@ -141,8 +141,8 @@ watchdogs:
   overrun_streak: 20          # consecutive cycles whose commands missed the next SYNC
   singularity_min: 0.05       # kinematic conditioning below this → stop
 
-# The MCAP log: everything, every frame (relative to this file).
+# The MCAP log: everything, every frame. path left out: runs/{name}-{time}.mcap under the
+# directory psmc-hil is started in; a path written here is relative to this file.
 log:
-  path: ../runs/{name}-{time}.mcap
   queue_size: 65536
   flush_interval: 0.25        # s; a crash loses at most this much

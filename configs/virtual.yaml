@@ -80,6 +80,6 @@ drives:
 # (virtual_bus.plant.PlantParams: harmonic drives, ~10 N·m joint friction as in the paper).
 rig: {}
 
-# The MCAP log, next to the repository's configs/ directory: runs/virtual-<UTC time>.mcap.
-log:
-  path: ../runs/{name}-{time}.mcap
+# The MCAP log: log.path left out, so runs/virtual-<UTC time>.mcap under the directory
+# psmc-hil is started in (--out FILE.mcap names another file).
+log: {}

@@ -2,11 +2,15 @@
 
 ::
 
-    psmc-hil --virtual                   the default virtual rig (configs/virtual.yaml), lockstep
-    psmc-hil run --config FILE [--virtual] [--realtime] [--duration S] [--out FILE.mcap] [--seed N]
+    psmc-hil --virtual [RUN OPTIONS]     the default virtual rig (configs/virtual.yaml), lockstep
+    psmc-hil run --config FILE [--virtual] [RUN OPTIONS]
     psmc-hil replay FILE.mcap [...]      post-analysis of a log (psmc_hil.replay.cli)
     psmc-hil check-config FILE           validate a configuration
     psmc-hil --version
+
+RUN OPTIONS (one definition, :func:`add_run_arguments`, for ``run`` and ``--virtual``):
+``--config FILE --realtime --duration S --out FILE.mcap --force --seed N``; everywhere
+``-q``/``-v`` (the level of the ``psmc_hil`` logger, :mod:`psmc_hil.cli_logging`).
 
 Exit codes:
 
@@ -14,7 +18,7 @@ Exit codes:
 - 2: usage or configuration error: bad arguments, a configuration that fails to validate,
   a configuration the drives layer rejects (``drivers.errors.DriveConfigError``, e.g. a bus
   load above the ceiling), an input or output file or the CAN interface that cannot be
-  opened (``OSError``, ``BusOpenError``);
+  opened (``OSError``, ``BusOpenError``), a log file refused (:mod:`psmc_hil.log_target`);
   any error of ``psmc-hil replay``;
 - 3: safe stop: the gateway's own safe stop, or any other error of the package's kinds
   (``HilError``, ``DriveError``, python-can's ``CanError``) escaping the gateway;
@@ -33,10 +37,12 @@ from pathlib import Path
 import can
 
 import psmc_hil
+from psmc_hil.cli_logging import configure_logging
 from psmc_hil.config import load_config
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
 from psmc_hil.options import RunOptions
+from psmc_hil.package_data import configs_dir, find_config
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -44,8 +50,57 @@ EXIT_SAFE_STOP = 3
 EXIT_INTERRUPTED = 130
 
 DEFAULT_VIRTUAL_CONFIG = Path("configs") / "virtual.yaml"
-"""``psmc-hil --virtual`` runs this file, looked up in the current directory, then in the
-repository the package is installed from (editable install)."""
+"""``psmc-hil --virtual`` runs this file: in the current directory if there is one, else the
+shipped one (:func:`psmc_hil.package_data.configs_dir`)."""
+
+EXIT_CODES = """exit codes:
+  0    done (also after Ctrl-C / SIGTERM: orderly shutdown)
+  2    usage or configuration error, a file that cannot be read or written (one line)
+  3    safe stop: a watchdog or drive fault stopped the run (one line says which and when)
+  130  interrupted before the run started"""
+
+_MAIN_EPILOG = f"""examples:
+  psmc-hil --virtual                                  the paper's experiment, lockstep
+  psmc-hil --virtual --duration 2 --out x.mcap        2 s, log to x.mcap
+  psmc-hil --virtual --config configs/paper/A.yaml    another configuration
+  psmc-hil run --config configs/robot-example.yaml    on the robot's CAN bus
+  psmc-hil replay x.mcap --plot x.png                 analyse and plot a log
+  psmc-hil check-config configs/robot-example.yaml    validate without running
+
+Logs go to ./runs/ of the current directory unless --out (or log.path) says otherwise.
+Without ./configs/, configs/... names the configurations shipped with the package.
+
+{EXIT_CODES}"""
+
+_RUN_EPILOG = f"""examples:
+  psmc-hil run --config configs/paper/C.yaml --duration 2.5 --seed 7
+  psmc-hil run --config configs/robot-example.yaml --virtual --realtime
+  psmc-hil run --config configs/virtual.yaml --out x.mcap --force
+
+{EXIT_CODES}"""
+
+_CHECK_EPILOG = """examples:
+  psmc-hil check-config configs/virtual.yaml
+  psmc-hil check-config my-robot.yaml && psmc-hil run --config my-robot.yaml
+
+exit codes:
+  0    the configuration is valid (one line: ok: FILE (...))
+  2    it is not (one line: FILE:LINE: key.path: problem)"""
+
+_REPLAY_EPILOG = """examples:
+  psmc-hil replay x.mcap                     summary table
+  psmc-hil replay x.mcap --json              the same as JSON
+  psmc-hil replay x.mcap --plot x.png        Fig. 7-style plot
+  psmc-hil replay x.mcap --verify            re-run the control law on the log
+  psmc-hil replay --compare A.mcap B.mcap    side by side
+
+exit codes:
+  0    done
+  1    --verify found a deviation above the tolerance
+  2    usage error, or a log or output that cannot be used (one line)"""
+
+#: Destinations of the run options (for "given where they do not belong").
+_RUN_DESTS = ("config", "realtime", "duration", "out", "force", "seed")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -60,17 +115,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(args_list)
+        configure_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0))
         if args.default_virtual and args.command is not None:
             parser.error("--virtual alone runs the default rig; with a command, use run --virtual")
+        given = [d for d in _RUN_DESTS if hasattr(args, d)]
+        if args.command != "run" and not args.default_virtual and given:
+            parser.error(f"--{given[0]} is an option of run and of --virtual")
     except SystemExit as exc:  # argparse: --help, --version (0) and usage errors (2)
         return _exit_code(exc)
     try:
         if args.command == "check-config":
-            return _check_config(Path(args.file))
+            return _check_config(find_config(Path(args.file)))
         if args.command == "run":
-            return _run(args, Path(args.config), virtual=args.virtual)
+            return _run(args, find_config(Path(args.config)), virtual=args.virtual)
         if args.default_virtual:
-            return _run(args, find_default_virtual_config(), virtual=True)
+            config = getattr(args, "config", None)
+            path = find_default_virtual_config() if config is None else find_config(Path(config))
+            return _run(args, path, virtual=True)
     except ConfigError as exc:
         return _fail(str(exc), EXIT_USAGE)
     except KeyboardInterrupt:
@@ -79,58 +140,114 @@ def main(argv: Sequence[str] | None = None) -> int:
     return _fail("psmc-hil: error: give a command, or --virtual", EXIT_USAGE)
 
 
+def add_verbosity_arguments(parser: argparse.ArgumentParser) -> None:
+    """``-q``/``-v`` (repeatable; counted across the main parser and a command's)."""
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=argparse.SUPPRESS,
+        help="more messages (the psmc_hil logger at DEBUG)",
+    )
+    parser.add_argument(
+        "-q", "--quiet", action="count", default=argparse.SUPPRESS,
+        help="fewer messages: -q warnings and errors only, -qq errors only",
+    )
+
+
+def add_run_arguments(parser: argparse.ArgumentParser, *, config_required: bool) -> None:
+    """The options of one run, shared by ``run`` and ``--virtual``.
+
+    Defaults are left out of the namespace (``argparse.SUPPRESS``): an option is an attribute
+    only if given, so the main parser's and the command's do not overwrite each other.
+    """
+    parser.add_argument(
+        "--config",
+        required=config_required,
+        default=argparse.SUPPRESS,
+        metavar="FILE",
+        help="configuration (YAML)"
+        + ("" if config_required else f"; default: {DEFAULT_VIRTUAL_CONFIG}"),
+    )
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="virtual rig on the wall clock, drives in their own process (default: lockstep)",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=argparse.SUPPRESS, metavar="S",
+        help="override scenario.duration, s",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=argparse.SUPPRESS, metavar="FILE.mcap",
+        help="the log file (override log.path); default: ./runs/NAME-TIME.mcap",
+    )
+    parser.add_argument(
+        "--force", action="store_true", default=argparse.SUPPRESS,
+        help="write over an existing log file (never over an input of the run)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=argparse.SUPPRESS, metavar="N", help="override scenario.seed"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``psmc-hil`` (``replay`` is listed, and parsed by its own)."""
+    raw = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(
         prog="psmc-hil",
         description="PSMC drive gateway over CAN: run, replay, validate configurations.",
+        epilog=_MAIN_EPILOG,
+        formatter_class=raw,
     )
     parser.add_argument("--version", action="version", version=f"psmc-hil {psmc_hil.__version__}")
     parser.add_argument(
         "--virtual",
         dest="default_virtual",
         action="store_true",
-        help=f"run the default virtual rig ({DEFAULT_VIRTUAL_CONFIG}) in lockstep",
+        help=f"run the default virtual rig ({DEFAULT_VIRTUAL_CONFIG}) in lockstep; "
+        "takes the run options below",
     )
+    add_verbosity_arguments(parser)
+    add_run_arguments(parser, config_required=False)
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    run = commands.add_parser("run", help="run the gateway on a configuration")
-    run.add_argument("--config", required=True, metavar="FILE", help="configuration (YAML)")
+    run = commands.add_parser(
+        "run", help="run the gateway on a configuration", epilog=_RUN_EPILOG, formatter_class=raw
+    )
     run.add_argument(
         "--virtual",
         action="store_true",
         help="on the virtual rig (simulated drives and plant) instead of the configured bus",
     )
-    run.add_argument(
-        "--realtime",
-        action="store_true",
-        help="virtual rig on the wall clock, drives in their own process (default: lockstep)",
-    )
-    run.add_argument("--duration", type=float, metavar="S", help="override scenario.duration, s")
-    run.add_argument("--out", type=Path, metavar="FILE.mcap", help="override log.path")
-    run.add_argument("--seed", type=int, metavar="N", help="override scenario.seed")
+    add_run_arguments(run, config_required=True)
+    add_verbosity_arguments(run)
 
     commands.add_parser(
         "replay", help="analyse an MCAP log (see psmc-hil replay --help)", add_help=False
     )
 
-    check = commands.add_parser("check-config", help="validate a configuration and exit")
+    check = commands.add_parser(
+        "check-config",
+        help="validate a configuration and exit",
+        epilog=_CHECK_EPILOG,
+        formatter_class=raw,
+    )
     check.add_argument("file", metavar="FILE", help="configuration (YAML)")
+    add_verbosity_arguments(check)
     return parser
 
 
 def find_default_virtual_config() -> Path:
-    """``configs/virtual.yaml`` in the current directory, else in the package's repository.
+    """``configs/virtual.yaml`` in the current directory, else the shipped one.
 
     :raises ConfigError: neither exists.
     """
     here = DEFAULT_VIRTUAL_CONFIG
-    repository = Path(psmc_hil.__file__).resolve().parent.parent / DEFAULT_VIRTUAL_CONFIG
-    for candidate in (here, repository):
+    shipped = configs_dir().joinpath(*DEFAULT_VIRTUAL_CONFIG.parts[1:])
+    for candidate in (here, shipped):
         if candidate.is_file():
             return candidate
     raise ConfigError(
-        f"{here}: not found here nor at {repository}; use psmc-hil run --config FILE --virtual"
+        f"{here}: not found here nor at {shipped}; use psmc-hil run --config FILE --virtual"
     )
 
 
@@ -162,6 +279,7 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
         out=out,
         seed=seed,
         progress=sys.stdout.isatty(),
+        force=bool(getattr(args, "force", False)),
     )
     from psmc_hil.gateway import run_gateway
 
@@ -187,11 +305,16 @@ def _replay(argv: list[str]) -> int:
     from psmc_hil.replay.cli import add_arguments, run
 
     parser = argparse.ArgumentParser(
-        prog="psmc-hil replay", description="Analyse, plot, verify or export an MCAP log."
+        prog="psmc-hil replay",
+        description="Analyse, plot, verify or export an MCAP log.",
+        epilog=_REPLAY_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_arguments(parser)
+    add_verbosity_arguments(parser)
     try:
         args = parser.parse_args(argv)
+        configure_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0))
     except SystemExit as exc:
         return _exit_code(exc)
     try:

@@ -512,7 +512,8 @@ def _log(top: Section) -> LogConfig:
         if name not in LOG_PLACEHOLDERS:
             allowed = ", ".join("{" + p + "}" for p in LOG_PLACEHOLDERS)
             raise s.error("path", f"unknown placeholder {{{name}}}; allowed: {allowed}")
-    directory = s.document.locate(s.key_path("path")).directory
+    # Written: relative to its file. Left out: ./runs/ of the directory the run starts in.
+    directory = s.document.locate(s.key_path("path")).directory if s.has("path") else Path.cwd()
     return LogConfig(
         path=str(absolute_path(directory / template)),
         queue_size=s.integer("queue_size", d.queue_size, ge=1),

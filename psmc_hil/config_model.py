@@ -352,12 +352,13 @@ class WatchdogsConfig:
 class LogConfig:
     """``log:`` the MCAP log.
 
-    :param path: output file template (absolute) with ``{time}`` / ``{name}`` placeholders.
+    :param path: output file template (absolute) with ``{time}`` / ``{name}`` placeholders;
+        left out: ``runs/{name}-{time}.mcap`` under the current directory.
     :param queue_size: entries of the bounded queue between the loop and the writer.
     :param flush_interval: longest time between chunk flushes, s.
     """
 
-    path: str = "runs/{time}.mcap"
+    path: str = "runs/{name}-{time}.mcap"
     queue_size: int = 65536
     flush_interval: float = 0.25
 

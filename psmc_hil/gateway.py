@@ -37,6 +37,7 @@ from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.tap import TappedBus
 from psmc_hil.log.writer import LogStats, McapLogger
+from psmc_hil.log_target import log_target
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.rtos import apply_realtime, set_timer_slack
@@ -200,13 +201,15 @@ def _prompt_wakeups(realtime: bool) -> Iterator[None]:
 
 
 class _Progress:
-    """``t = 3.2 / 9.0 s`` on a terminal, overwritten in place."""
+    """``t = 3.2 s of -1.0 … 8.0 s`` (experiment time, as in the log) on a terminal, in place."""
 
-    def __init__(self, duration: float) -> None:
+    def __init__(self, t0: float, duration: float) -> None:
+        self._t0 = t0
         self._duration = duration
 
     def __call__(self, fraction: float) -> None:
-        sys.stdout.write(f"\r  t = {fraction * self._duration:5.1f} / {self._duration:.1f} s")
+        t, end = self._t0 + fraction * self._duration, self._t0 + self._duration
+        sys.stdout.write(f"\r  t = {t:5.1f} s of {self._t0:.1f} … {end:.1f} s")
         sys.stdout.flush()
 
     def done(self) -> None:
@@ -319,7 +322,7 @@ def run_gateway(config: Config, options: RunOptions) -> int:
     from drivers.errors import DriveError
 
     started = datetime.now(UTC)
-    out = options.out if options.out is not None else config.output_path(started)
+    out = log_target(config, started, options.out, force=options.force)
     out.parent.mkdir(parents=True, exist_ok=True)
     kinematics = config.robot.build_for_check()
     trajectory = build_trajectory(config)
@@ -376,7 +379,7 @@ def run_gateway(config: Config, options: RunOptions) -> int:
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         with events.held_echo():
             result = _loop(config, options, rig, bus, group, kinematics, trajectory, law, logger)
-        code = _finish(result, group, events, clock)
+        code = _finish(result, group, events, config.scenario.t0)
     except DriveError as exc:
         events.event(LogLevel.FATAL, _EVENT_SOURCE, f"bring-up failed: {exc}")
         print(f"psmc-hil: safe stop: bring-up failed: {exc}", file=sys.stderr)
@@ -441,7 +444,9 @@ def _loop(
         spin_feedback=isinstance(clock, RealTimeClock) and config.loop.spin,
     )
     stop = _Stop()
-    progress = _Progress(config.scenario.duration) if options.progress else None
+    progress = (
+        _Progress(config.scenario.t0, config.scenario.duration) if options.progress else None
+    )
     loop = ControlLoop(
         settings,
         clock,
@@ -467,15 +472,17 @@ def _loop(
     return result
 
 
-def _finish(result: LoopResult, group: Any, events: _Events, clock: Clock) -> int:
+def _finish(result: LoopResult, group: Any, events: _Events, t0: float) -> int:
     if result.trip is not None:
-        group.safe_stop(clock.now_ns())  # first: with a kernel SYNC the drives still run
+        # First: with a kernel SYNC the drives still run. The time the drivers' event names
+        # is the trip's in experiment time, as on every other line of the run.
+        group.safe_stop(round(t0 * 1e9) + result.trip.t_ns - result.t_start_ns)
     for line in _timing_lines(result.timing):
         events.event(LogLevel.INFO, "timing", line)
     counters = ", ".join(f"{name} {count}" for name, count in group.counters.items())
     events.event(LogLevel.INFO, "cia402.group", f"counters: {counters}")
     if result.trip is not None:
-        line = result.trip.line(result.t_start_ns)
+        line = result.trip.line(result.t_start_ns, t0)
         events.event(LogLevel.FATAL, f"watchdog.{result.trip.name}", line)
         print(f"psmc-hil: {line}", file=sys.stderr)
         return EXIT_SAFE_STOP

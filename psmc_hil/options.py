@@ -21,6 +21,7 @@ class RunOptions:
     :param out: MCAP output file override; ``None``: the configuration's ``log.path``.
     :param seed: random seed override; ``None``: the configuration's ``scenario.seed``.
     :param progress: show progress (stdout is a terminal).
+    :param force: write the log over an existing file (:mod:`psmc_hil.log_target`).
     """
 
     virtual: bool = False
@@ -29,3 +30,4 @@ class RunOptions:
     out: Path | None = None
     seed: int | None = None
     progress: bool = False
+    force: bool = False

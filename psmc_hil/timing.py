@@ -32,13 +32,17 @@ class Summary:
     p999: int
 
     def describe(self, unit: str = "us") -> str:
-        """One line, e.g. ``p50 12 us  p99 40 us  p99.9 81 us  max 130 us  (n=9000)``."""
+        """One line, e.g. ``p50 ≤ 12 us  p99 ≤ 40 us  p99.9 ≤ 81 us  max 130 us  (n=9000)``.
+
+        The percentiles are bin upper edges, so upper bounds (``≤``); ``max`` is exact. The
+        exact percentiles of a run are those of its log (``psmc-hil replay``).
+        """
         scale = {"us": 1e3, "ms": 1e6}[unit]
         if self.count == 0:
             return "no samples"
         return (
-            f"p50 {self.p50 / scale:.0f} {unit}  p99 {self.p99 / scale:.0f} {unit}  "
-            f"p99.9 {self.p999 / scale:.0f} {unit}  max {self.max / scale:.0f} {unit}  "
+            f"p50 ≤ {self.p50 / scale:.0f} {unit}  p99 ≤ {self.p99 / scale:.0f} {unit}  "
+            f"p99.9 ≤ {self.p999 / scale:.0f} {unit}  max {self.max / scale:.0f} {unit}  "
             f"(n={self.count})"
         )
 

@@ -19,9 +19,14 @@ class Trip:
     t_ns: int
     detail: str
 
-    def line(self, t0_ns: int) -> str:
-        """The one line a user reads: ``safe stop: watchdog feedback_missing at t=3.412 s: …``."""
-        t = (self.t_ns - t0_ns) / 1e9
+    def line(self, t_start_ns: int, t0: float) -> str:
+        """The one line a user reads: ``safe stop: watchdog feedback_missing at t=3.412 s: …``.
+
+        :param t_start_ns: loop-clock time of the first cycle, ns.
+        :param t0: experiment time of the first cycle, s: ``t=`` is experiment time, as in
+            the log, the events and ``replay``.
+        """
+        t = t0 + (self.t_ns - t_start_ns) / 1e9
         return f"safe stop: watchdog {self.name} at t={t:.3f} s: {self.detail}"
 
 

@@ -86,7 +86,7 @@ def test_minimal_file_takes_every_default(in_tmp: Path) -> None:
     assert config.scenario.events == ()
     assert config.drives.eds is None and config.drives.on_fault == "safe_stop"
     assert config.watchdogs.max_motor_speed == 650.0
-    assert config.log.path == str(in_tmp / "runs" / "{time}.mcap")
+    assert config.log.path == str(in_tmp / "runs" / "{name}-{time}.mcap")
     assert config.rig is None and not config.is_virtual
     assert config.source_path == Path("x.yaml")
 
@@ -151,7 +151,8 @@ def test_paper_settings_differ_from_the_virtual_rig_only_in_the_controller(setti
     del mapping["controller"], virtual["controller"]
     assert mapping == virtual
     started = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)
-    assert config.output_path(started) == REPO / "runs" / f"{setting}-20260102T030405Z.mcap"
+    # log.path left out: runs/ under the current directory, named after the file given.
+    assert config.output_path(started) == Path.cwd() / "runs" / f"{setting}-20260102T030405Z.mcap"
 
 
 # --------------------------------------------------------------------------- error kinds

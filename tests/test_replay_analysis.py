@@ -238,9 +238,10 @@ def test_bus_load_mean_and_peak() -> None:
 def test_bus_load_of_the_pulse_log(pulse: LogData) -> None:
     load = summarize(pulse).bus
     assert load.frames == E.frames
-    assert load.peak == pytest.approx(E.bus_peak)
     span = (E.cycles - 1) * 1e-3 + 0.5e-3
     assert load.mean == pytest.approx(E.cycles * E.bus_peak * 1e-3 / span)
+    # steady traffic: the peak is the per-cycle load, and never below the mean
+    assert load.peak == pytest.approx(E.bus_peak, rel=1e-3) and load.peak >= load.mean
 
 
 # ----------------------------------------------------------------------------- units

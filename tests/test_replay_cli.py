@@ -95,7 +95,7 @@ def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None
         "stop_reason",
     }  # fmt: skip
     assert doc["cycles"] == E.cycles and doc["tolerance"] == 0.005
-    assert doc["bus"]["peak"] == pytest.approx(E.bus_peak)
+    assert doc["bus"]["peak"] == pytest.approx(E.bus_peak, rel=1e-3)  # ≥ the mean
     assert doc["torques"][1] == {
         "joint": 1,
         "node_id": 2,

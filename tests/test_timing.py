@@ -51,4 +51,4 @@ def test_empty_summary_and_describe() -> None:
     assert timing.summaries()["loop.lateness"].count == 0
     assert timing.lateness.summary().describe() == "no samples"
     timing.lateness.add(12_000)
-    assert "p50 12 us" in timing.lateness.summary().describe()
+    assert "p50 ≤ 12 us" in timing.lateness.summary().describe()

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from psmc_hil.package_data import SIM_DRIVE_EDS
 from virtual_bus.drive_faults import DRIVE_FAULT_KINDS, DriveFault, drive_fault_from_mapping
 from virtual_bus.errors import SpecError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
@@ -51,8 +52,8 @@ from virtual_bus.plant_params import (
     plant_event_from_mapping,
 )
 
-#: The EDS the project ships for the simulated drive.
-DEFAULT_EDS = Path(__file__).resolve().parent.parent / "configs" / "drives" / "psmc-sim-drive.eds"
+#: The EDS the project ships for the simulated drive (package data when installed).
+DEFAULT_EDS = SIM_DRIVE_EDS
 #: Motor rated torque of the simulated drive, N·m (0x6076 default of the shipped EDS).
 DEFAULT_RATED_TORQUE = 0.64
 #: Watchdog defaults, s: 20 cycles of 1 ms.

@@ -39,7 +39,9 @@ time ``t`` in s):
 - *bus load*: each frame occupies the bus for its worst-case bit time, 55 + 10n
   bits for an 11-bit id (80 + 10n for a 29-bit id) with n data bytes (stuffing
   and interframe space included); divided by the bit rate and the time:
-  mean over the run and peak over windows of ``bus_window`` seconds.
+  mean over the logged span, and peak: the busiest of the ⌊span / ``bus_window``⌋
+  equal windows that tile the span (each at least ``bus_window`` long, less than
+  twice), so the peak is never below the mean.
 """
 
 from __future__ import annotations
@@ -89,8 +91,9 @@ class BusLoad:
     :param bitrate: bit rate used [bit/s].
     :param frames: number of frames.
     :param mean: busy fraction over the logged span [-].
-    :param peak: largest busy fraction of any full ``window`` [-].
-    :param window: window length of ``peak`` [s].
+    :param peak: largest busy fraction of the equal windows (≥ ``window``, < 2 ``window``)
+        that tile the logged span; ≥ ``mean`` [-].
+    :param window: shortest window length of ``peak`` [s].
     """
 
     bitrate: int
@@ -326,16 +329,18 @@ def bus_load(frames_rx: Any, frames_tx: Any, bitrate: int, window: float) -> Bus
     span = (last - first) / 1e9
     total_bits = sum(int(b.sum()) for _, b in present)
     mean = total_bits / bitrate / span if span > 0 else math.nan
-    window_ns = int(window * 1e9)
-    full_windows = (last - first) // window_ns
-    if full_windows < 1:
+    # Equal windows tiling the whole span: their mean is the mean, so the peak is not below
+    # it (windows of exactly `window` s would leave a partial one out, or overlap).
+    windows = int(span // window) if span > 0 else 0
+    if windows < 2:
         return BusLoad(bitrate, count, mean, mean, window)
-    per_window = np.zeros(full_windows)
+    per_window = np.zeros(windows)
     for t_ns, bits in present:
-        index = (t_ns - first) // window_ns
-        keep = index < full_windows
-        per_window += np.bincount(index[keep], weights=bits[keep], minlength=full_windows)
-    return BusLoad(bitrate, count, mean, float(per_window.max() / bitrate / window), window)
+        index = ((t_ns - first) / (last - first) * windows).astype(np.int64)
+        index = np.minimum(index, windows - 1)
+        per_window += np.bincount(index, weights=bits, minlength=windows)
+    peak = float(per_window.max() / bitrate / (span / windows))
+    return BusLoad(bitrate, count, mean, peak, window)
 
 
 @dataclass(frozen=True)
