@@ -30,6 +30,7 @@ Every expected failure prints one line to stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,6 +49,8 @@ EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_SAFE_STOP = 3
 EXIT_INTERRUPTED = 130
+
+_log = logging.getLogger("psmc_hil.cli")
 
 DEFAULT_VIRTUAL_CONFIG = Path("configs") / "virtual.yaml"
 """``psmc-hil --virtual`` runs this file: in the current directory if there is one, else the
@@ -125,12 +128,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _exit_code(exc)
     try:
         if args.command == "check-config":
-            return _check_config(find_config(Path(args.file)))
+            return _check_config(_config_path(args.file))
         if args.command == "run":
-            return _run(args, find_config(Path(args.config)), virtual=args.virtual)
+            return _run(args, _config_path(args.config), virtual=args.virtual)
         if args.default_virtual:
             config = getattr(args, "config", None)
-            path = find_default_virtual_config() if config is None else find_config(Path(config))
+            path = find_default_virtual_config() if config is None else _config_path(config)
             return _run(args, path, virtual=True)
     except ConfigError as exc:
         return _fail(str(exc), EXIT_USAGE)
@@ -236,6 +239,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _config_path(given: str) -> Path:
+    """:func:`psmc_hil.package_data.find_config`, saying so when it took a shipped file."""
+    path = find_config(Path(given))
+    if path != Path(given):
+        _log.info("psmc-hil: %s: none in the current directory; the shipped %s", given, path)
+    return path
+
+
 def find_default_virtual_config() -> Path:
     """``configs/virtual.yaml`` in the current directory, else the shipped one.
 
@@ -243,9 +254,11 @@ def find_default_virtual_config() -> Path:
     """
     here = DEFAULT_VIRTUAL_CONFIG
     shipped = configs_dir().joinpath(*DEFAULT_VIRTUAL_CONFIG.parts[1:])
-    for candidate in (here, shipped):
-        if candidate.is_file():
-            return candidate
+    if here.is_file():
+        return here
+    if shipped.is_file():
+        _log.info("psmc-hil: %s: none in the current directory; the shipped %s", here, shipped)
+        return shipped
     raise ConfigError(
         f"{here}: not found here nor at {shipped}; use psmc-hil run --config FILE --virtual"
     )

@@ -130,12 +130,12 @@ def summary_lines(
         lines.append(f"rest error (t ≥ {summary.rest.start:.1f} s): mean {_mm(summary.rest.mean)}")
     bus = summary.bus
     load = (
-        f"bus load (logged frames): mean {_pct(bus.mean)}, "
-        f"peak ({bus.window:g} s window) {_pct(bus.peak)}"
+        f"bus load (logged frames, worst-case bit times): mean {_pct(bus.mean)}, "
+        f"peak (windows of ≥ {bus.window:g} s) {_pct(bus.peak)}"
     )
     if medium is not None:
         report = medium.load_report()
-        load += f"; measured on the virtual bus: peak {report.peak_busy_fraction * 100:.1f} %"
+        load += f"; the virtual bus's own count: peak {report.peak_busy_fraction * 100:.1f} %"
     lines.append(load)
     return lines
 

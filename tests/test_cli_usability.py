@@ -76,6 +76,23 @@ def test_quick_start_config_picks_another_file(
     assert config.controller.limits.force_norm == 40.0 and config.controller.L == 0.0
 
 
+def test_a_configs_path_not_here_names_the_shipped_file(
+    recorded: list[tuple[Config, RunOptions]],
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["--virtual", "--config", "configs/paper/B.yaml"]) == 0
+    ((config, _),) = recorded
+    shipped = REPO / "configs" / "paper" / "B.yaml"
+    assert config.source_path == shipped and config.controller.H == 0.2
+    assert one_line(capsys.readouterr().out) == (
+        f"psmc-hil: configs/paper/B.yaml: none in the current directory; the shipped {shipped}"
+    )
+    assert cli.main(["check-config", "configs/nowhere.yaml"]) == 2
+
+
 def test_run_and_quick_start_share_one_definition_of_the_run_options() -> None:
     def options(parser: argparse.ArgumentParser) -> set[str]:
         return {s for a in parser._actions for s in a.option_strings}
@@ -194,9 +211,12 @@ def test_run_summary_says_what_replay_says(
     assert re.search(r"^  right: max \|τ\| ", printed, re.M), printed
     assert "joint 0" not in printed and "joint 1" not in printed
     match = re.search(
-        r"bus load \(logged frames\): mean ([\d.]+) %, peak \(1 s window\) ([\d.]+) %", printed
+        r"bus load \(logged frames, worst-case bit times\): mean ([\d.]+) %, "
+        r"peak \(windows of ≥ 1 s\) ([\d.]+) %",
+        printed,
     )
     assert match is not None, printed
+    assert float(match.group(2)) >= float(match.group(1))
 
 
 def test_trip_line_is_in_experiment_time() -> None:
