@@ -1,8 +1,8 @@
 """The command line's handler of the ``psmc_hil`` logger (library code installs none).
 
 ``-q``/``-v`` move its level: ``-v`` DEBUG, none INFO, ``-q`` WARNING, ``-qq`` ERROR.
-Records below WARNING go to stdout as their bare message; WARNING and above to stderr as
-``psmc-hil: warning: ...``, one line each.
+Records below WARNING go to stdout as their bare message (the run summary among them);
+WARNING and above to stderr as ``psmc-hil: warning: ...``, folded to one line each.
 """
 
 from __future__ import annotations
@@ -20,11 +20,12 @@ class _CliHandler(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            text = " ".join(self.format(record).split())
+            text = self.format(record)
             if record.levelno < logging.WARNING:
                 print(text, file=sys.stdout)
             else:
-                print(f"psmc-hil: {record.levelname.lower()}: {text}", file=sys.stderr)
+                line = " ".join(text.split())
+                print(f"psmc-hil: {record.levelname.lower()}: {line}", file=sys.stderr)
         except Exception:  # a closed pipe must not stop the run; logging's own convention
             self.handleError(record)
 

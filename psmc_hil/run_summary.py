@@ -10,6 +10,7 @@ constant-memory histograms: percentiles as upper bounds, ``≤``).
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -19,6 +20,8 @@ import numpy as np
 
 from psmc_hil.log.writer import LogStats
 from psmc_hil.loop import LoopResult
+
+_log = logging.getLogger(__name__)
 
 
 def _value(x: float, spec: str, unit: str, why: str) -> str:
@@ -118,13 +121,20 @@ def summary_lines(
         f"tracking (normal operation): RMS {_mm(summary.tracking.rms, 'no normal cycle')}, "
         f"max {_mm(summary.tracking.max, 'no normal cycle')}"
     )
+    t = np.asarray(log.states["t"], dtype=np.float64)
     for ev in summary.events:
-        recovery = "never" if ev.recovery_time is None else f"{ev.recovery_time:.3f} s"
-        speed = _value(ev.peak_speed, ".3f", "m/s", "no cycle after the event")
+        cut_short = bool(t.size) and t[-1] < ev.end
+        why = f"the log ends at {t[-1]:.3f} s" if cut_short else "no cycle"
+        recovery = (
+            f"{ev.recovery_time:.3f} s"
+            if ev.recovery_time is not None
+            else f"n/a ({why})" if cut_short else "never"
+        )
+        speed = _value(ev.peak_speed, ".3f", "m/s", why)
         lines.append(
-            f"{ev.kind} {ev.start:.2f} … {ev.end:.2f} s: error at end {_mm(ev.error_at_end)}, "
-            f"overshoot after recovery {_mm(ev.overshoot)}, recovery {recovery}, "
-            f"peak speed {speed}"
+            f"{ev.kind} {ev.start:.2f} … {ev.end:.2f} s: error at end "
+            f"{_mm(ev.error_at_end, why)}, overshoot after recovery {_mm(ev.overshoot, why)}, "
+            f"recovery {recovery}, peak speed {speed}"
         )
     if summary.rest is not None:
         lines.append(f"rest error (t ≥ {summary.rest.start:.1f} s): mean {_mm(summary.rest.mean)}")
@@ -135,12 +145,17 @@ def summary_lines(
     )
     if medium is not None:
         report = medium.load_report()
-        load += f"; the virtual bus's own count: peak {report.peak_busy_fraction * 100:.1f} %"
+        load += (
+            f"; the virtual bus's own count: busiest whole second "
+            f"{report.peak_busy_fraction * 100:.1f} %"
+        )
     lines.append(load)
     return lines
 
 
 def print_run_summary(out: Path, result: LoopResult | None, stats: LogStats, medium: Any) -> None:
-    """Print :func:`summary_lines` to stdout."""
+    """:func:`summary_lines` at INFO on the ``psmc_hil.run_summary`` logger (the CLI's handler
+    writes them to stdout; ``-q`` leaves them out; a library caller without a handler gets
+    none printed)."""
     for line in summary_lines(out, result, stats, medium):
-        print(f"  {line}")
+        _log.info("  %s", line)

@@ -240,7 +240,12 @@ def test_safe_stop_lines_use_one_clock(
     )
     out = tmp_path / "s.mcap"
     assert cli.main(["run", "--config", str(config), "--duration", "1", "--out", str(out)]) == 3
-    err = capsys.readouterr().err
+    printed = capsys.readouterr()
+    err = printed.err
+    # the event outlived the log: its figures are n/a with the reason, never nan
+    assert "nan" not in printed.out.lower()
+    assert re.search(r"^  silent 0.10 … 0.50 s: error at end n/a \(the log ends at 0\.1\d\d s\)",
+                     printed.out, re.M), printed.out
     said = re.search(r"safe stop: watchdog feedback_missing at t=(-?[\d.]+) s", err)
     assert said is not None, err
     t_trip = float(said.group(1))
@@ -310,6 +315,13 @@ def test_quiet_and_verbose_set_the_psmc_hil_logger(
 def test_verbosity_after_the_command_counts_too() -> None:
     assert cli.main(["check-config", str(VIRTUAL), "-q"]) == 0
     assert logging.getLogger(LOGGER_NAME).level == logging.WARNING
+
+
+def test_quiet_leaves_the_summary_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "q.mcap"
+    assert cli.main(["--virtual", "-q", *SHORT, "--out", str(out)]) == 0
+    assert "tracking (normal operation)" not in capsys.readouterr().out
+    assert read_log(out).states["t"].size == 300
 
 
 def test_bus_load_peak_is_never_below_the_mean() -> None:

@@ -46,7 +46,7 @@ def run_setting(name: str, out: Path) -> None:
     """Run one setting of Table I on the virtual rig into ``out``."""
     config = load_config(ROOT / "configs" / "paper" / f"{name}.yaml", virtual=True)
     with contextlib.redirect_stdout(io.StringIO()):
-        code = run_gateway(config, RunOptions(virtual=True, out=out))
+        code = run_gateway(config, RunOptions(virtual=True, out=out, force=True))  # --keep again
     if code != 0:
         raise SystemExit(f"setting {name}: the run ended with exit code {code}")
 
