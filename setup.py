@@ -90,7 +90,10 @@ def _extensions() -> list[Extension]:
 
 
 setup(
-    packages=[*find_packages(include=["psmc_hil*", "drivers*", "virtual_bus*"]), "psmc_hil.configs"],
+    packages=[
+        *find_packages(include=["psmc_hil*", "drivers*", "virtual_bus*"]),
+        "psmc_hil.configs",
+    ],
     package_dir={"psmc_hil.configs": "configs"},
     ext_modules=_extensions(),
     cmdclass={"build_ext": BuildExtWithManifest},
