@@ -122,7 +122,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.default_virtual and args.command is not None:
             parser.error("--virtual alone runs the default rig; with a command, use run --virtual")
         given = [d for d in _RUN_DESTS if hasattr(args, d)]
-        if args.command != "run" and not args.default_virtual and given:
+        bare = args.command is None and not args.default_virtual
+        stray = args.command == "check-config" or bare
+        if given and stray:  # (a command with options of the same names has its own)
             parser.error(f"--{given[0]} is an option of run and of --virtual")
     except SystemExit as exc:  # argparse: --help, --version (0) and usage errors (2)
         return _exit_code(exc)
