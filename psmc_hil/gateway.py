@@ -348,6 +348,8 @@ def run_gateway(config: Config, options: RunOptions) -> int:
             mode="lockstep" if lockstep else "realtime",
             queue_size=config.log.queue_size,
             flush_interval_s=config.log.flush_interval,
+            # lockstep: log times from the real start (the data keep the simulated stamps)
+            log_time_offset_ns=round(started.timestamp() * 1e6) * 1000 if lockstep else 0,
             metadata={
                 "psmc_hil.config": {"yaml": config.resolved_yaml()},
                 "psmc_hil.run": _run_metadata(config, options, clock, started),

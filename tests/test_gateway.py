@@ -9,6 +9,8 @@ FATAL ``/events`` record naming the watchdog, and leave an MCAP file that an ind
 from __future__ import annotations
 
 import math
+import time
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -136,18 +138,28 @@ def test_two_lockstep_runs_log_identical_message_data(tmp_path: Path) -> None:
         "    - {kind: power_cut, start: 0.2, end: 0.4}\n"
         "    - {kind: jump, t: 0.6, offset: [0.02, 0.0]}\n"
     )
-    logs = []
+    logs, starts = [], []
     for name in ("a", "b"):
         config = write_config(tmp_path, body, f"{name}.yaml")
         out = tmp_path / f"{name}.mcap"
+        before = time.time_ns()
         assert main(["run", "--config", str(config), "--virtual", "--duration", "1.2",
                      "--out", str(out)]) == 0
         with out.open("rb") as f:
-            logs.append(
-                [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
-            )
+            reader = make_reader(f)
+            logs.append([(ch.topic, m.log_time, m.data) for _, ch, m in reader.iter_messages()])
+            run = {m.name: m.metadata for m in reader.iter_metadata()}["psmc_hil.run"]
+        # log_time = the real start (psmc_hil.run start_time) + the simulated time
+        start = round(datetime.fromisoformat(run["start_time"]).timestamp() * 1e6) * 1000
+        assert before - 1000 <= start <= time.time_ns()
+        starts.append(start)
     assert len(logs[0]) > 6000
-    assert logs[0] == logs[1]
+    # the message data are byte-identical; the log times differ by the start offset only
+    assert [(t, d) for t, _, d in logs[0]] == [(t, d) for t, _, d in logs[1]]
+    shift = starts[1] - starts[0]
+    assert shift > 0
+    assert all(b[1] - a[1] == shift for a, b in zip(logs[0], logs[1], strict=True))
+    assert min(t for _, t, _ in logs[0]) >= starts[0]
 
 
 def test_feedback_missing_trips(tmp_path: Path, captured: Captured) -> None:

@@ -112,6 +112,52 @@ def test_lockstep_logs_are_byte_identical(tmp_path: Path) -> None:
     assert a.read_bytes() == b.read_bytes()
 
 
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_log_time_offset_moves_log_times_and_indexes_but_not_the_data(
+    tmp_path: Path, compression: str
+) -> None:
+    """Lockstep logs: log/publish time = offset + simulated stamp, in the records, chunk and
+    message indexes and statistics; the message data (header stamps included) unchanged."""
+    offset = 1_765_000_000_123_456_000  # 2025-12-06, ns
+    plain, shifted = tmp_path / "plain.mcap", tmp_path / "shifted.mcap"
+    _write_run(str(plain), 1200, compression=compression).close()
+    _write_run(str(shifted), 1200, compression=compression, log_time_offset_ns=offset).close()
+
+    def messages(path: Path) -> list[tuple[str, int, int, bytes]]:
+        with path.open("rb") as f:
+            return [
+                (ch.topic, m.log_time, m.publish_time, m.data)
+                for _, ch, m in make_reader(f).iter_messages(log_time_order=False)
+            ]
+
+    a, b = messages(plain), messages(shifted)
+    assert len(a) == len(b) == 3601
+    assert [(t, d) for t, _, _, d in a] == [(t, d) for t, _, _, d in b]
+    assert all(lb == pb == la + offset for (_, la, _, _), (_, lb, pb, _) in zip(a, b))
+    with shifted.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_start_time == offset
+        assert summary.statistics.message_end_time == offset + 1199 * 1_000_000 + 100_000
+        assert all(c.message_start_time >= offset for c in summary.chunk_indexes)
+        decoded = next(
+            (m, msg) for _, ch, m, msg in reader.iter_decoded_messages(topics=["/psmc/state"])
+        )
+    message, state = decoded
+    assert message.log_time == offset
+    assert state.header.stamp.sec == 0 and state.header.stamp.nanosec == 0
+    data = read_log(shifted)
+    assert data.report.complete and data.states["stamp_ns"][0] == offset
+    assert data.states["t"].tolist() == read_log(plain).states["t"].tolist()
+
+
+def test_log_time_offset_out_of_range_is_a_parameter_error(tmp_path: Path) -> None:
+    with pytest.raises(ParameterError, match="offset"):
+        McapLogger(str(tmp_path / "x.mcap"), n=2, m=2, channel_name="c", log_time_offset_ns=-1)
+    assert not (tmp_path / "x.mcap").exists()
+
+
 @pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
 def test_every_compression_reads_back(tmp_path: Path, compression: str) -> None:
     path = tmp_path / "run.mcap"

@@ -129,7 +129,11 @@ def _run_log(tmp: Path, name: str, env_extra: dict[str, str]) -> list[tuple[str,
         capture_output=True, text=True, check=True, env=env, cwd=ROOT,
     )
     with out.open("rb") as f:
-        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+        # the log times start at each run's real start (docs/mcap.md "Time"): compare the data
+        # and the log times relative to the first message
+        messages = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+    first = messages[0][1]
+    return [(topic, t - first, data) for topic, t, data in messages]
 
 
 def test_compiled_and_source_runs_log_identical_message_data(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -63,13 +64,14 @@ def _one_error_line(err: str) -> str:
 def test_table(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
     code, out, err = _run([logs["pulse"]], capsys)
     assert code == 0 and err == ""
-    rows = {line[:28].strip(): line[28:].strip() for line in out.splitlines()[2:]}
+    rows = dict(re.split(r"\s{2,}", line.strip(), maxsplit=1) for line in out.splitlines()[2:])
     assert out.splitlines()[0].strip() == "pulse.mcap"
     assert rows["cycles"] == "3000"
     assert rows["missed deadlines"] == "7"
     assert rows["bus load mean / peak [%]"] == "51.5 / 51.5"
-    assert rows["max |tau2| / limit [N*m]"] == "29.50 / 30.00 (98.3 %)"
-    assert rows["max |tau2| sent [N*m]"] == "29.40"
+    assert rows["max |tau2 (right)| / limit [N*m]"] == "29.50 / 30.00 (98.3 %)"
+    assert rows["max |tau2 (right)| sent [N*m]"] == "29.40"
+    assert "LOST chunks / kB" not in rows
     assert rows["kappa min / mean"] == "0.500 / 0.950"
     assert rows["tracking RMS / max [mm]"] == "0.200 / 0.200"
     assert rows["event 1 [s]"] == "torque_cut 1.000-1.500"
@@ -92,13 +94,15 @@ def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None
     assert set(doc) >= {
         "duration", "cycles", "period", "deadline_missed", "flags", "bus", "torques", "kappa",
         "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error",
-        "stop_reason",
+        "stop_reason", "lost",
     }  # fmt: skip
+    assert doc["lost"]["complete"] is True and doc["lost"]["bytes"] == 0
     assert doc["cycles"] == E.cycles and doc["tolerance"] == 0.005
     assert doc["bus"]["peak"] == pytest.approx(E.bus_peak)
     assert doc["torques"][1] == {
         "joint": 1,
         "node_id": 2,
+        "name": "right",
         "max_abs": 29.5,
         "max_abs_cmd": pytest.approx(29.4),
         "limit": 30.0,
@@ -220,13 +224,13 @@ def test_plot_of_one_log_shows_the_torque_the_drives_report(logs: dict[str, Path
     figure = build_figure([("pulse", log, summarize(log))])
     _, ax_e, ax_tau, _ = figure.axes
     lines = {line.get_label(): line for line in ax_tau.get_lines()}
-    actual = lines["actual tau1 (TPDO1)"]
+    actual = lines["tau1 (left) actual (TPDO1)"]
     t, tau = actual.get_xdata(), actual.get_ydata()
     assert len(t) == E.cycles
     assert t[:2].tolist() == pytest.approx([1e-4, 1.1e-3])  # 100 µs after each cycle's stamp
     assert tau[(t > 1.1) & (t < 1.4)].tolist() == [0.0] * 300  # nothing arrives in the cut
     assert tau[0] == pytest.approx(33 * 0.3)
-    assert "actual tau2 (TPDO1)" in lines and "pulse tau1" in lines
+    assert "tau2 (right) actual (TPDO1)" in lines and "tau1 (left) commanded (law)" in lines
     assert [round(line.get_ydata()[0], 6) for line in ax_tau.get_lines()[-4:]] == [
         30.0, -30.0, 30.0, -30.0,
     ]  # fmt: skip
@@ -364,7 +368,7 @@ def test_corrupt_chunk_prints_the_rest_then_fails(
     code, out, err = _run([bad], capsys)
     assert code == 2
     assert "cycles" in out  # the summary of what was recovered
-    assert "bad chunk" in err
+    assert "LOST 1 chunk" in err
     assert err.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
     assert "Traceback" not in err
 

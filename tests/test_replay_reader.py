@@ -178,9 +178,9 @@ def test_truncated_file_gives_every_complete_chunk(log_file: Path, tmp_path: Pat
             assert np.array_equal(data.states, full.states[:want_states])
         assert data.report.truncated and data.report.chunks_bad == 0
         if want_states:
-            share = round(100 * want_states / CYCLES)
+            share = 100 * want_states // CYCLES  # floored: 99.6 % is not "100 %"
             assert data.report.describe().startswith(
-                f"recovered {want_states / 1000:.1f} s of 1.2 s planned ({share:.0f} %)"
+                f"recovered {want_states / 1000:.1f} s of 1.2 s planned of states ({share} %)"
             )
 
 
@@ -202,7 +202,8 @@ def test_corrupt_chunk_is_skipped_and_reported(log_file: Path, tmp_path: Path) -
     assert report.chunks_bad == 1 and report.chunks_ok == len(chunks) - 1
     assert len(data.states) == CYCLES - counts[CHANNEL_STATE]
     assert len(data.frames_rx) == 2 * CYCLES and not report.truncated
-    assert "1 bad chunk skipped" in report.describe()
+    assert "LOST 1 chunk, " in report.describe()
+    assert f"missing {counts[CHANNEL_STATE]} of {CYCLES} /psmc/state" in report.describe()
     assert report.describe().startswith("recovered")
     assert any("skipped" in p for p in report.problems)
 

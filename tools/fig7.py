@@ -92,7 +92,7 @@ def main() -> None:
             log = read_log(out)
             summary = summarize(log)
             runs.append((name, log, summary))
-            items.append(LabelledSummary(name, summary, log.report, None))
+            items.append(LabelledSummary(name, summary, log.report.describe(), report=log.report))
             lines.append(claims(name, log))
         write_plot(runs, DOCS / "fig7.png")
         (DOCS / "fig7-table.txt").write_text(render_table(items) + "\n", encoding="utf-8")

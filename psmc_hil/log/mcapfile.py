@@ -17,6 +17,11 @@ Layout choices:
 - A chunk closes when it holds ``chunk_size`` bytes, or when a message arrives whose log
   time is ``flush_interval`` or more past the first message of any open chunk (checked on
   every message, so the chunk boundaries depend on the log alone, never on thread timing).
+- ``log_time_offset_ns`` is added to every message's log and publish time (in the records,
+  the chunk and message indexes and the statistics) when its chunk is written, never to the
+  header stamps inside the message data: a lockstep run's log times read as wall-clock time
+  from the run's real start while its message data stay byte-identical from run to run.
+  Chunk boundaries are decided on the times before the offset.
 - Every chunk is written and flushed to the OS at once, so a killed process loses only the
   open chunks. The offset of the end of the last complete record is kept: after a failed
   write the file is cut back to it and stays readable.
@@ -61,6 +66,9 @@ except ImportError:  # optional
 Compression = Literal["auto", "lz4", "zstd", "none"]
 #: A log time after every real one (no open chunk to expire).
 _NEVER = 2**64
+#: Byte columns of a Message record's log time and publish time (after opcode, length,
+#: channel id and sequence).
+_TIME_COLUMNS = np.arange(15, 31, dtype=np.intp)
 
 
 def choose_compression(requested: Compression) -> str:
@@ -125,6 +133,8 @@ class ChunkedMcapFile:
     :param chunk_size: uncompressed bytes after which a chunk closes.
     :param flush_interval_ns: log time after which an open chunk closes, ns.
     :param owns_stream: :meth:`close_stream` closes it.
+    :param log_time_offset_ns: added to every message's log and publish time (module
+        docstring), ns.
     """
 
     def __init__(
@@ -135,7 +145,9 @@ class ChunkedMcapFile:
         flush_interval_ns: int,
         *,
         owns_stream: bool,
+        log_time_offset_ns: int = 0,
     ) -> None:
+        self._offset = log_time_offset_ns
         self._stream = stream
         self._owns_stream = owns_stream
         self._codec = codec
@@ -263,24 +275,28 @@ class ChunkedMcapFile:
 
     def _write_chunk(self, chunk: _OpenChunk) -> None:
         records = b"".join(chunk.parts)
+        offset = self._offset
+        if offset:
+            records = _shifted(records, chunk.offsets, offset)
+        start, end = chunk.start + offset, chunk.end + offset
         data = _compress(self._codec, records)
         rb = RecordBuilder()
         Chunk(
             compression=self._codec,
             data=data,
-            message_start_time=chunk.start,
-            message_end_time=chunk.end,
+            message_start_time=start,
+            message_end_time=end,
             uncompressed_crc=zlib.crc32(records),
             uncompressed_size=len(records),
         ).write(rb)
         chunk_blob = rb.end()
         chunk_offset = self.good_offset
-        index_blob = _message_index(chunk.channel_id, chunk.times, chunk.offsets)
+        index_blob = _message_index(chunk.channel_id, chunk.times, chunk.offsets, offset)
         self._emit(chunk_blob + index_blob)
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=chunk.start,
-                message_end_time=chunk.end,
+                message_start_time=start,
+                message_end_time=end,
                 chunk_start_offset=chunk_offset,
                 chunk_length=len(chunk_blob),
                 message_index_offsets={chunk.channel_id: chunk_offset + len(chunk_blob)},
@@ -293,9 +309,9 @@ class ChunkedMcapFile:
         self.chunks += 1
         count = len(chunk.times)
         self._counts[chunk.channel_id] = self._counts.get(chunk.channel_id, 0) + count
-        if self._first_time is None or chunk.start < self._first_time:
-            self._first_time = chunk.start
-        self._last_time = max(self._last_time, chunk.end)
+        if self._first_time is None or start < self._first_time:
+            self._first_time = start
+        self._last_time = max(self._last_time, end)
         chunk.reset()
 
     def finish(self) -> None:
@@ -361,10 +377,24 @@ class ChunkedMcapFile:
                 self._stream.close()
 
 
-def _message_index(channel_id: int, times: list[int], offsets: list[int]) -> bytes:
+def _shifted(records: bytes, offsets: list[int], offset_ns: int) -> bytes:
+    """``records`` with ``offset_ns`` added to the log and publish time of the Message
+    records that start at ``offsets`` (one vectorised pass per chunk)."""
+    buf = np.frombuffer(records, dtype=np.uint8).copy()
+    columns = np.asarray(offsets, dtype=np.intp)[:, None] + _TIME_COLUMNS
+    times = np.ascontiguousarray(buf[columns]).view("<u8")
+    times += np.uint64(offset_ns)
+    buf[columns] = times.view(np.uint8)
+    return buf.tobytes()
+
+
+def _message_index(
+    channel_id: int, times: list[int], offsets: list[int], offset_ns: int
+) -> bytes:
     """A MessageIndex record (opcode 0x07): channel id, then (log time, offset) pairs."""
     pairs = np.empty((len(times), 2), dtype="<u8")
     pairs[:, 0] = times
+    pairs[:, 0] += np.uint64(offset_ns)
     pairs[:, 1] = offsets
     body = pairs.tobytes()
     head = bytes([Opcode.MESSAGE_INDEX]) + (2 + 4 + len(body)).to_bytes(8, "little")

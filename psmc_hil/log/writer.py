@@ -124,6 +124,9 @@ class McapLogger:
     :param compression: ``"auto"``, ``"lz4"``, ``"zstd"`` or ``"none"``
         (:func:`choose_compression`).
     :param writer_gate: for tests: the writer thread drains only while this event is set.
+    :param log_time_offset_ns: added to every message's MCAP log and publish time, not to
+        the stamps in the message data (lockstep: the run's real start, so viewers show
+        wall-clock time while the data stay byte-identical; ``psmc_hil.log.mcapfile``).
     :raises LogWriteError: the file cannot be created or its start written.
     :raises ParameterError: a bad argument (sizes, mode, compression, metadata types).
     :raises CdrError: channel_name contains NUL.
@@ -143,6 +146,7 @@ class McapLogger:
         metadata: Mapping[str, Mapping[str, str]] | None = None,
         compression: Compression = "auto",
         writer_gate: threading.Event | None = None,
+        log_time_offset_ns: int = 0,
     ) -> None:
         if mode not in ("lockstep", "realtime"):
             raise ParameterError(f"logger mode must be lockstep or realtime, got {mode!r}")
@@ -150,6 +154,8 @@ class McapLogger:
             raise ParameterError(
                 "logger queue_size and chunk_size must be >= 1 and flush_interval_s > 0"
             )
+        if not 0 <= log_time_offset_ns < 2**63:
+            raise ParameterError(f"log time offset {log_time_offset_ns} ns out of range")
         codec = choose_compression(compression)
         self._frames = FrameEncoder(channel_name)
         self._states = CycleStateEncoder(n, m, channel_name)
@@ -182,7 +188,12 @@ class McapLogger:
         except OSError as exc:
             raise LogWriteError(f"cannot create log {self._path}: {exc.strerror or exc}") from None
         self._file = ChunkedMcapFile(
-            stream, codec, chunk_size, int(flush_interval_s * 1e9), owns_stream=owns
+            stream,
+            codec,
+            chunk_size,
+            int(flush_interval_s * 1e9),
+            owns_stream=owns,
+            log_time_offset_ns=log_time_offset_ns,
         )
         self._idle_s = flush_interval_s
         try:

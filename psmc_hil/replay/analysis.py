@@ -109,6 +109,8 @@ class JointTorque:
     :param max_abs: max |τ_i| of the logged law output [N·m].
     :param max_abs_cmd: max |τ_i| decoded from the sent RPDO1 frames [N·m], NaN if unknown.
     :param limit: the joint's torque limit [N·m], NaN if unknown.
+    :param name: the joint's name (``joints[].name`` of the logged configuration), "" if
+        unknown.
     """
 
     joint: int
@@ -116,6 +118,7 @@ class JointTorque:
     max_abs: float
     max_abs_cmd: float
     limit: float
+    name: str = ""
 
     @property
     def ratio(self) -> float:
@@ -596,7 +599,9 @@ def _torques(
     known: list[int] = _node_ids(config) or sorted(by_node)
     node_ids: list[int | None] = [*known[:m]]
     node_ids += [None] * (m - len(node_ids))
-    configured = [j.get("torque_limit") for j in _list(config.get("joints")) if isinstance(j, dict)]
+    joints = [j for j in _list(config.get("joints")) if isinstance(j, dict)]
+    configured = [j.get("torque_limit") for j in joints]
+    names = [str(j.get("name", "")) for j in joints]
     present = [by_node[n] for n in node_ids if n in by_node]
     decoded = {s.node_id: s for s in decode_joints(frames_rx, frames_tx, present)}
     result = []
@@ -609,7 +614,8 @@ def _torques(
             limit = float(fallback)
         cmd = decoded[c.node_id].tau_cmd if c is not None else np.zeros(0)
         max_cmd = float(np.max(np.abs(cmd))) if cmd.size else math.nan
-        result.append(JointTorque(i, node, max_abs, max_cmd, limit))
+        name = names[i] if i < len(names) else ""
+        result.append(JointTorque(i, node, max_abs, max_cmd, limit, name))
     return result
 
 

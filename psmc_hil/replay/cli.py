@@ -2,17 +2,22 @@
 
 ::
 
-    psmc-hil replay FILE.mcap [--json] [--plot PNG] [--verify] [--export FMT OUT]
-    psmc-hil replay [FILE.mcap] --compare A.mcap B.mcap ... [--json] [--plot PNG]
+    psmc-hil replay FILE.mcap [--json] [--plot FIG.png] [--dpi N] [--verify]
+                              [--export FMT OUT|-] [--force]
+    psmc-hil replay [FILE.mcap] --compare A.mcap B.mcap ... [--json] [--plot FIG.png]
+    psmc-hil replay --repair FILE.mcap OUT.mcap [--force]
 
 Exit codes: 0 done; 1 ``--verify`` found a deviation above ``--verify-tolerance``;
-2 a usage error or a log/config/output that cannot be used (one line on stderr,
-``psmc-hil replay: error: ...``, never a traceback).
+2 a usage error or a log/config/output that cannot be used, or a log with lost data
+(one line on stderr, ``psmc-hil replay: error: ...``, never a traceback).
 
 Output: the summary table and the ``--verify`` lines (or one JSON document with
 ``--json``, the verify result included) on stdout; the reader's recovery line of
 a truncated or damaged log, progress and the names of written files on stderr,
-so ``--json`` output stays machine-readable.
+so ``--json`` output stays machine-readable. ``--export`` prints no table (only
+``--json`` or ``--verify`` output, if asked for); ``--export FMT -`` writes the
+frames to stdout. ``--export``, ``--repair`` and ``--plot`` never write over an
+input; ``--export`` and ``--repair`` refuse an existing file unless ``--force``.
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ from typing import Any
 
 from psmc_hil.errors import HilError
 from psmc_hil.replay.analysis import AnalysisOptions, summarize
-from psmc_hil.replay.export import WRITERS, export_frames
+from psmc_hil.replay.export import TEXT_FORMATS, WRITERS, KeepOpen, export_frames
+from psmc_hil.replay.outputs import PLOT_SUFFIXES, output_problem
 from psmc_hil.replay.table import LabelledSummary, render_table, to_json
 from psmc_hil.replay.verify import DEFAULT_TOLERANCE, verify
 
@@ -49,7 +55,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="more logs: the table side by side (one column per log) and one overlay plot",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--plot", type=Path, metavar="PNG", help="write the Fig. 7-style plot")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        metavar="FIG",
+        help=f"write the Fig. 7-style plot; the suffix is the format ({', '.join(PLOT_SUFFIXES)})",
+    )
+    parser.add_argument(
+        "--dpi", type=int, default=150, metavar="N", help="resolution of --plot (default 150)"
+    )
     parser.add_argument(
         "--verify", action="store_true", help="re-run the control law and compare its outputs"
     )
@@ -64,7 +78,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--export",
         nargs=2,
         metavar=("FMT", "OUT"),
-        help=f"write the raw frames with python-can: FMT one of {', '.join(WRITERS)}",
+        help=f"write the raw frames with python-can: FMT one of {', '.join(WRITERS)}; "
+        "OUT '-' is stdout (text formats)",
+    )
+    parser.add_argument(
+        "--repair",
+        nargs=2,
+        type=Path,
+        metavar=("FILE", "OUT"),
+        help="write a complete, indexed copy of a torn or damaged log (a kill -9'd run)",
+    )
+    parser.add_argument(
+        "--force", action="store_true", help="let --export / --repair replace an existing OUT"
     )
     defaults = AnalysisOptions()
     parser.add_argument(
@@ -107,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     paths = ([args.file] if args.file is not None else []) + list(args.compare)
+    if args.repair is not None:
+        return _repair(args, paths)
     problem = _usage_problem(args, paths)
     if problem is not None:
         return _fail(problem)
@@ -115,7 +142,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     logs = [_read(path) for path in paths]
     items = [
-        LabelledSummary(label, summarize(log, options), log.report.describe())
+        LabelledSummary(label, summarize(log, options), log.report.describe(), report=log.report)
         for label, log in zip(_labels(paths), logs, strict=True)
     ]
     if args.verify:
@@ -123,14 +150,17 @@ def _run(args: argparse.Namespace) -> int:
         if verified is None:
             return EXIT_USAGE
         items = verified
+    # with --export FMT -, stdout carries the frames only
+    lines = sys.stderr if args.export is not None and args.export[1] == "-" else sys.stdout
     if args.json:
         sys.stdout.write(to_json(items) + "\n")
     else:
-        sys.stdout.write(render_table(items))
+        if args.export is None:
+            sys.stdout.write(render_table(items))
         for item in items:
             if item.verify is not None:
                 prefix = f"{item.label}: " if len(items) > 1 else ""
-                sys.stdout.write(prefix + item.verify.describe() + "\n")
+                lines.write(prefix + item.verify.describe() + "\n")
     sys.stdout.flush()
     failed = any(item.verify is not None and not item.verify.ok for item in items)
     code = EXIT_DEVIATION if failed else EXIT_OK
@@ -138,18 +168,39 @@ def _run(args: argparse.Namespace) -> int:
         from psmc_hil.replay.plot import write_plot
 
         write_plot(
-            [(i.label, log, i.summary) for i, log in zip(items, logs, strict=True)], args.plot
+            [(i.label, log, i.summary) for i, log in zip(items, logs, strict=True)],
+            args.plot,
+            dpi=args.dpi,
         )
         print(f"plot written to {args.plot}", file=sys.stderr)
     if args.export is not None:
         fmt, out = args.export
-        count = export_frames(logs[0], fmt, out)
-        print(f"{count} frames written to {out} ({fmt.lower().lstrip('.')})", file=sys.stderr)
-    damaged = [log for log in logs if log.report.chunks_bad or log.report.bad_messages]
+        target: Any = KeepOpen(sys.stdout) if out == "-" else out
+        count = export_frames(logs[0], fmt, target)
+        where = "stdout" if out == "-" else out
+        print(f"{count} frames written to {where} ({fmt.lower().lstrip('.')})", file=sys.stderr)
+    damaged = [log for log in logs if log.report.damaged]
     if damaged:
         # The summary of what was recovered is out; the damage still makes the run fail.
         return _fail(f"{damaged[0].path}: damaged log: {damaged[0].report.describe()}")
     return code
+
+
+def _repair(args: argparse.Namespace, paths: list[Path]) -> int:
+    """``--repair FILE OUT``: write the indexed copy, say what it holds and what was lost."""
+    if paths or args.export or args.plot or args.verify or args.json:
+        return _fail("--repair FILE OUT takes no other log, --export, --plot, --verify or --json")
+    source, out = args.repair
+    problem = output_problem(out, [source], force=args.force, option="--repair", suffixes=(".mcap",))
+    if problem is not None:
+        return _fail(problem)
+    from psmc_hil.replay.repair import repair
+
+    result = repair(source, out)
+    print(f"{out}: {result.describe()}", file=sys.stderr)
+    if not sum(result.messages.values()):
+        return _fail(f"{source}: no readable message; {out} holds none")
+    return EXIT_OK
 
 
 def _usage_problem(args: argparse.Namespace, paths: list[Path]) -> str | None:
@@ -159,9 +210,27 @@ def _usage_problem(args: argparse.Namespace, paths: list[Path]) -> str | None:
     if args.export is not None:
         if len(paths) > 1:
             return "--export takes one log, not --compare"
-        fmt = args.export[0]
-        if fmt.lower().lstrip(".") not in WRITERS:
+        fmt, out = args.export
+        name = fmt.lower().lstrip(".")
+        if name not in WRITERS:
             return f"unknown export format {fmt!r}; use one of {', '.join(WRITERS)}"
+        if out == "-":
+            if name not in TEXT_FORMATS:
+                return f"--export {name} - : {name} is binary; give a file name"
+            if args.json:
+                return "--export FMT - writes the frames to stdout; --json cannot go there too"
+        else:
+            problem = output_problem(Path(out), paths, force=args.force, option="--export")
+            if problem is not None:
+                return problem
+    if args.plot is not None:
+        problem = output_problem(
+            args.plot, paths, force=True, option="--plot", suffixes=PLOT_SUFFIXES
+        )
+        if problem is not None:
+            return problem
+    if not 10 <= args.dpi <= 1200:
+        return f"--dpi must be between 10 and 1200, got {args.dpi}"
     for name, value in (
         ("--tolerance", args.tolerance),
         ("--rest-window", args.rest_window),

@@ -7,14 +7,18 @@ directions are merged in time order; ``Message.is_rx`` keeps the direction
 (written by log, asc, blf and trc; csv has no column for it), and
 ``Message.channel`` is the bus channel of the run (log writes the name; asc,
 blf and trc take the number in it, e.g. ``can0`` → 1, ``rig0`` → 1).
-Timestamps are the log times in seconds.
+Timestamps are the log times in seconds: wall-clock time from the run's real start, in
+lockstep too (docs/mcap.md "Time"), so the asc ``Begin Triggerblock`` and the trc
+``$STARTTIME`` headers carry the date of the run. The text formats can go to a stream
+(``--export log -``: stdout, see :class:`KeepOpen`); blf needs a seekable file.
 """
 
 from __future__ import annotations
 
+import io
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import can
 import numpy as np
@@ -30,12 +34,35 @@ WRITERS: dict[str, type[can.io.generic.FileIOMessageWriter[Any]]] = {
     "trc": can.TRCWriter,
     "csv": can.CSVWriter,
 }
+#: Formats written as text (they can go to stdout).
+TEXT_FORMATS = ("log", "asc", "trc", "csv")
 #: Metadata record with the run's facts (may hold ``channel``).
 RUN_RECORD = "psmc_hil.run"
 
 
 class ExportError(HilError, ValueError):
     """The export format is unknown; the message lists the known ones."""
+
+
+class KeepOpen(io.TextIOBase):
+    """A text stream the python-can writers may "close": it only flushes the stream it
+    wraps (stdout stays usable after ``writer.stop()``)."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        super().__init__()
+        self._stream = stream
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:  # type: ignore[override]
+        return self._stream.write(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def close(self) -> None:
+        self._stream.flush()
 
 
 def channel_name(metadata: Mapping[str, Mapping[str, str]]) -> str | None:
@@ -86,12 +113,13 @@ def messages(frames_rx: Any, frames_tx: Any, channel: str | None) -> Iterator[ca
         )
 
 
-def export_frames(log: Any, fmt: str, out: str | Path) -> int:
+def export_frames(log: Any, fmt: str, out: str | Path | IO[str]) -> int:
     """Write every frame of ``log`` to ``out`` in format ``fmt``.
 
     :param log: a ``LogData`` (``frames_rx``, ``frames_tx``, ``metadata``).
     :param fmt: one of :data:`WRITERS` (case-insensitive, a leading dot allowed).
-    :param out: output path.
+    :param out: output path, or a text stream for the :data:`TEXT_FORMATS` (wrap one that
+        must stay open in :class:`KeepOpen`).
     :returns: the number of frames written.
     :raises ExportError: unknown format.
     :raises OSError: the file cannot be written.
@@ -101,7 +129,7 @@ def export_frames(log: Any, fmt: str, out: str | Path) -> int:
     if writer_class is None:
         raise ExportError(f"unknown export format {fmt!r}; use one of {', '.join(WRITERS)}")
     count = 0
-    writer = writer_class(out)
+    writer = writer_class(out)  # type: ignore[arg-type]
     try:
         for msg in messages(log.frames_rx, log.frames_tx, channel_name(log.metadata)):
             writer.on_message_received(msg)

@@ -14,6 +14,7 @@ Arrays (one row per message, in file order):
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final, NamedTuple
@@ -109,6 +110,13 @@ class ReadReport:
     :param summary_present: the summary section is intact.
     :param expected_messages: per topic, from the summary's statistics (when present).
     :param problems: one line per problem (the first few).
+    :param bytes_lost: bytes that held no readable record: damaged chunks, bytes jumped
+        over after a damaged record, the cut record at the end of a truncated file.
+    :param bytes_cut: the part of ``bytes_lost`` that is the record a truncation cut.
+    :param lost_unplaced: the part of ``bytes_lost`` whose time is not known (no index
+        entry and no readable chunk header for it), the cut end excluded.
+    :param lost_spans: experiment-time spans [s] of the lost chunks whose times are known
+        (from the summary's chunk index or their own header), merged.
     """
 
     bytes_total: int = 0
@@ -129,29 +137,94 @@ class ReadReport:
     total_s: float = 0.0
     #: total_s is the planned duration of a truncated run (``psmc_hil.run`` ``duration``).
     total_is_planned: bool = False
+    bytes_lost: int = 0
+    bytes_cut: int = 0
+    lost_unplaced: int = 0
+    lost_spans: list[tuple[float, float]] = field(default_factory=list)
+
+    @property
+    def messages_missing(self) -> dict[str, int]:
+        """Per topic, messages the summary's statistics count but the file did not give."""
+        return {
+            topic: expected - self.messages.get(topic, 0)
+            for topic, expected in self.expected_messages.items()
+            if expected > self.messages.get(topic, 0)
+        }
+
+    @property
+    def damaged(self) -> bool:
+        """Data lost inside the file: bad chunks or messages, bytes jumped over, messages the
+        summary counts but the file lacks (a truncated end alone is a killed run)."""
+        return bool(
+            self.chunks_bad
+            or self.bad_messages
+            or self.bytes_lost > self.bytes_cut
+            or self.messages_missing
+        )
 
     @property
     def complete(self) -> bool:
         """Nothing is missing: not truncated, no bad chunk or message."""
-        return not (self.truncated or self.chunks_bad or self.chunks_skipped or self.bad_messages)
+        return not (
+            self.truncated
+            or self.chunks_bad
+            or self.chunks_skipped
+            or self.bad_messages
+            or self.bytes_lost
+            or self.messages_missing
+        )
 
     def problem(self, text: str) -> None:
         """Record one problem line (kept up to a limit)."""
         if len(self.problems) < _MAX_PROBLEMS:
             self.problems.append(text)
 
+    def describe_lost(self) -> str:
+        """What could not be read, e.g. ``2 chunks, 130.2 kB unreadable, t 1.20-1.48 s;
+        missing 812 of 9001 /can/rx messages`` ("" when nothing was lost)."""
+        parts = []
+        if self.chunks_bad:
+            parts.append(f"{self.chunks_bad} chunk{'s' * (self.chunks_bad != 1)}")
+        if self.bytes_lost:
+            parts.append(f"{self.bytes_lost / 1000:.1f} kB unreadable")
+        if self.lost_spans:
+            spans = ", ".join(f"{_t(a)} to {_t(b)}" for a, b in self.lost_spans[:4])
+            more = f" and {len(self.lost_spans) - 4} more" if len(self.lost_spans) > 4 else ""
+            parts.append(f"t {spans} s{more}")
+        if self.lost_unplaced:
+            parts.append(f"{self.lost_unplaced / 1000:.1f} kB at an unknown time")
+        text = ", ".join(parts)
+        missing = self.messages_missing
+        if missing:
+            counts = ", ".join(
+                f"{n} of {self.expected_messages[topic]} {topic}" for topic, n in missing.items()
+            )
+            text = f"{text}; missing {counts} messages" if text else f"missing {counts} messages"
+        return text
+
     def describe(self) -> str:
-        """One line, e.g. ``recovered 8.6 s of 9.0 s (95 %), 1 bad chunk skipped``."""
+        """One line, e.g. ``recovered 9.0 s of 9.0 s of states (100 %), 97.2 % of all
+        messages, LOST 1 chunk, 18.8 kB unreadable, t 1.50 to 1.75 s; missing 750 of 9000
+        /can/tx messages`` (the share of states is floored: 99.6 % is not "100 %")."""
+        complete = self.complete
         if self.total_s > 0:
             share = 100.0 * min(self.recovered_s / self.total_s, 1.0)
+            shown = f"{share:.0f}" if complete else f"{math.floor(share):.0f}"
             planned = " planned" if self.total_is_planned else ""
-            head = f"of {self.total_s:.1f} s{planned} ({share:.0f} %)"
+            states = "" if complete else " of states"
+            head = f"of {self.total_s:.1f} s{planned}{states} ({shown} %)"
         else:
             head = ""
-        verb = "read" if self.complete else "recovered"
+        verb = "read" if complete else "recovered"
         parts = [f"{verb} {self.recovered_s:.1f} s {head}".rstrip()]
-        if self.chunks_bad:
-            parts.append(f"{self.chunks_bad} bad chunk{'s' * (self.chunks_bad != 1)} skipped")
+        missing = self.messages_missing
+        if missing:
+            expected = sum(self.expected_messages.values())
+            got = expected - sum(missing.values())
+            parts.append(f"{math.floor(1000.0 * got / expected) / 10:.1f} % of all messages")
+        lost = self.describe_lost()
+        if lost:
+            parts.append(f"LOST {lost}")
         if self.chunks_skipped:
             parts.append(f"{self.chunks_skipped} chunks with a codec not installed")
         if self.bad_messages:
@@ -161,6 +234,11 @@ class ReadReport:
         if self.unknown:
             parts.append(f"{len(self.unknown)} unknown channels ignored")
         return ", ".join(parts)
+
+
+def _t(seconds: float) -> str:
+    """A time in s with 2 decimals, never ``-0.00``."""
+    return f"{round(seconds, 2) + 0.0:.2f}"
 
 
 @dataclass

@@ -4,8 +4,11 @@
 magic), without seeking back. Each record's head is checked (:func:`plausible`) before
 its body is read: a known opcode, inside the file, and for a Chunk or MessageIndex,
 lengths that agree with each other, so that a damaged length neither makes the reader
-skip the rest of the file nor allocate it. A record that fails makes the scan search
-forward for the next intact chunk (:func:`resync`). Chunks are decompressed and their
+skip the rest of the file nor allocate it. A record that fails makes the scan resume at
+the next chunk the summary's chunk index knows (when the file has an intact summary,
+:func:`read_summary` and :func:`chunk_index`), else search forward for the next intact
+chunk (:func:`resync`); the bytes jumped over are reported as lost, with the time span
+the index gives for the chunks in them. Chunks are decompressed and their
 CRC checked here (:func:`open_chunk`); parsing their records is ``psmc_hil.replay.walk``'s
 job. A prefetch thread for this part measured slower here: the GIL hand-overs cost more
 than the overlap of decompression with parsing gains.
@@ -15,8 +18,9 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Iterator
-from typing import IO, Any, Final
+import bisect
+from collections.abc import Iterator, Mapping
+from typing import IO, Any, Final, NamedTuple
 
 from psmc_hil.log.cdr import OPCODE_MESSAGE
 
@@ -29,8 +33,9 @@ try:
 except ImportError:  # optional
     _zstd = None  # type: ignore[assignment]
 
+MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_SCHEMA, OP_CHANNEL = 0x02, 0x03, 0x04
-OP_CHUNK, OP_MESSAGE_INDEX, OP_STATISTICS = 0x06, 0x07, 0x0B
+OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS = 0x06, 0x07, 0x08, 0x0B
 OP_METADATA, OP_DATA_END = 0x0C, 0x0F
 #: Bytes read at each record: its opcode and length, and a chunk's header.
 _HEAD_READ: Final = 64
@@ -44,21 +49,41 @@ _U32 = struct.Struct("<I")
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 _READ_BLOCK: Final = 1 << 20
 
-I_CHUNK, I_RECORD, I_BYTES, I_PROBLEM, I_END = range(5)
+I_CHUNK, I_RECORD, I_BYTES, I_PROBLEM, I_END, I_LOST = range(6)
 
 
-def scan(f: IO[bytes], size: int) -> Iterator[tuple[Any, ...]]:
+class IndexedChunk(NamedTuple):
+    """One entry of the summary's chunk index: where a chunk is, and its time span (ns)."""
+
+    offset: int
+    length: int
+    start: int
+    end: int
+
+
+def scan(
+    f: IO[bytes],
+    size: int,
+    index: Mapping[int, IndexedChunk] | None = None,
+    data_end: int | None = None,
+) -> Iterator[tuple[Any, ...]]:
     """The top-level records of the file from offset 8, in order, as items.
 
     Chunks come decompressed and CRC-checked; a record whose head is not
-    :func:`plausible` makes the scan search forward for the next intact chunk. Items:
+    :func:`plausible` makes the scan resume at the next chunk of ``index`` (the summary's
+    chunk index, by offset; ``data_end``: where its summary starts) or, without one, search
+    forward for the next intact chunk. Items:
 
     - ``(I_CHUNK, pos, length, start, end, status, payload)``, status ``"ok"`` (payload:
       the records), ``"bad"`` (the reason) or ``"codec"`` (the missing codec);
     - ``(I_RECORD, opcode, body, pos)`` for the other records the walker reads;
+    - ``(I_LOST, pos, n, chunks, cut)``: n bytes from pos that hold no readable record;
+      chunks: the index's entries inside them (empty without an index); cut: they are the
+      record the end of a truncated file cut (else: jumped over after damage);
     - ``(I_PROBLEM, text)``; ``(I_BYTES, n)``: the skipped indexes, once at the end;
     - last ``(I_END, ended)``, ended false when the file stops before DataEnd or Footer.
     """
+    starts = sorted(index) if index else []
     pos = 8
     skipped = 0
     while pos + 9 <= size:
@@ -68,10 +93,17 @@ def scan(f: IO[bytes], size: int) -> Iterator[tuple[Any, ...]]:
         (length,) = _U64.unpack_from(head, 1)
         end = pos + 9 + length
         if not plausible(head, pos, size):
-            # corrupt, or cut by the end of the file: an intact chunk further on tells
-            found = resync(f, size, pos + 1)
+            # corrupt, or cut by the end of the file: the index, or an intact chunk further on
+            if starts:
+                k = bisect.bisect_right(starts, pos)
+                found = starts[k] if k < len(starts) else None
+            else:
+                found = resync(f, size, pos + 1)
+            stop = found if found is not None else data_end if data_end else size
+            inside = [index[o] for o in starts if pos <= o < stop] if index else []
+            yield I_LOST, pos, stop - pos, inside, found is None and end > size and not inside
             if found is None:
-                if end <= size:
+                if end <= size or inside:
                     yield I_PROBLEM, f"bad record at offset {pos}; nothing readable after"
                 break
             yield I_PROBLEM, f"bad record at offset {pos}; resumed at the next chunk at {found}"
@@ -81,6 +113,7 @@ def scan(f: IO[bytes], size: int) -> Iterator[tuple[Any, ...]]:
             f.seek(pos + 9)
             body = f.read(length)
             if len(body) < length:
+                yield I_LOST, pos, size - pos, [], True
                 break
             if opcode == OP_CHUNK:
                 yield (I_CHUNK, pos, length, *open_chunk(body))
@@ -93,8 +126,50 @@ def scan(f: IO[bytes], size: int) -> Iterator[tuple[Any, ...]]:
             yield I_END, True
             return
         pos = end
+    if 8 <= pos < size and pos + 9 > size:
+        yield I_LOST, pos, size - pos, [], True
     yield I_BYTES, skipped
     yield I_END, False
+
+
+def read_summary(f: IO[bytes], size: int) -> tuple[memoryview | None, int, str]:
+    """The summary section of a file with an intact footer: (its bytes, its offset, ""),
+    or (None, 0, why not: "" when the file has no footer, else the problem)."""
+    if size < 8 + 8 + 9 + 20:
+        return None, 0, ""
+    f.seek(size - 8 - 29)
+    tail = f.read(37)
+    if tail[-8:] != MCAP_MAGIC or tail[0] != OP_FOOTER:
+        return None, 0, ""
+    summary_start, _offsets, crc = struct.unpack_from("<QQI", tail, 9)
+    if not 8 <= summary_start < size - 37:
+        return None, 0, ""
+    f.seek(summary_start)
+    summary = f.read(size - 37 - summary_start)
+    if crc and zlib.crc32(tail[:25], zlib.crc32(summary)) != crc:
+        return None, 0, "summary section fails its CRC; read without it"
+    return memoryview(summary), summary_start, ""
+
+
+def chunk_index(summary: memoryview, limit: int) -> dict[int, IndexedChunk]:
+    """The ChunkIndex records of a summary section, by chunk offset (entries that do not
+    lie between the magic and ``limit``, the summary's offset, are left out).
+
+    :raises struct.error, ValueError: a record of the section does not parse.
+    """
+    found: dict[int, IndexedChunk] = {}
+    pos = 0
+    while pos + 9 <= len(summary):
+        opcode = summary[pos]
+        (length,) = _U64.unpack_from(summary, pos + 1)
+        if pos + 9 + length > len(summary):
+            raise ValueError("summary record runs past the section")
+        if opcode == OP_CHUNK_INDEX:
+            start, end, offset, chunk_length = struct.unpack_from("<QQQQ", summary, pos + 9)
+            if 8 <= offset and offset + chunk_length <= limit and chunk_length >= 9:
+                found[offset] = IndexedChunk(offset, chunk_length, start, end)
+        pos += 9 + length
+    return found
 
 
 def open_chunk(body: bytes) -> tuple[int, int, str, Any]:

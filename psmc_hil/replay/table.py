@@ -11,7 +11,7 @@ JSON layout (``SCHEMA``)::
      "duration": s, "cycles": int, "period": s, "deadline_missed": int,
      "flags": {name: cycles},
      "bus": {"bitrate", "frames", "mean", "peak", "window"},
-     "torques": [{"joint", "node_id", "max_abs", "max_abs_cmd", "limit", "ratio"}],
+     "torques": [{"joint", "node_id", "name", "max_abs", "max_abs_cmd", "limit", "ratio"}],
      "kappa": {"min", "mean", "saturated_fraction"},
      "tracking": {"rms", "max", "cycles"},
      "timing": {"lateness_p99_us", "lateness_max_us", "compute_p50_us",
@@ -21,6 +21,9 @@ JSON layout (``SCHEMA``)::
      "rest": {"start", "end", "mean", "max"} | null,
      "tolerance": m, "log_events": {level: count}, "first_error": str | null,
      "stop_reason": str | null,
+     "lost": {"complete", "truncated", "chunks", "bytes", "bytes_at_unknown_time",
+              "spans": [[start, end], ...] (experiment time, s),
+              "messages_missing": {topic: count}},
      "verify": {"ok", "max_deviation", "tolerance", "checked", "skipped", "resets",
                 "extra_resets", "deviations": {output: {"max_abs", "cycle"}}}}
                                          (with --verify; a NaN/inf deviation is null)
@@ -39,6 +42,7 @@ from functools import partial
 from typing import Any
 
 from psmc_hil.replay.analysis import AbnormalEvent, Summary
+from psmc_hil.replay.logdata import ReadReport
 from psmc_hil.replay.verify import VerifyResult
 
 SCHEMA = "psmc_hil.replay.summary/1"
@@ -52,12 +56,27 @@ class LabelledSummary:
     :param summary: the metrics.
     :param read_report: the reader's one-line account of what it read.
     :param verify: the ``--verify`` result, if asked for.
+    :param report: the reader's report (what was lost: the ``lost`` rows and JSON object).
     """
 
     label: str
     summary: Summary
     read_report: str = ""
     verify: VerifyResult | None = None
+    report: ReadReport | None = None
+
+
+def lost_to_dict(report: ReadReport) -> dict[str, Any]:
+    """What the reader could not read, for JSON (layout ``lost`` in the module doc)."""
+    return {
+        "complete": report.complete,
+        "truncated": report.truncated,
+        "chunks": report.chunks_bad,
+        "bytes": report.bytes_lost,
+        "bytes_at_unknown_time": report.lost_unplaced,
+        "spans": [[a, b] for a, b in report.lost_spans],
+        "messages_missing": report.messages_missing,
+    }
 
 
 def summary_to_dict(item: LabelledSummary) -> dict[str, Any]:
@@ -66,6 +85,8 @@ def summary_to_dict(item: LabelledSummary) -> dict[str, Any]:
     for joint, torque in zip(body["torques"], item.summary.torques, strict=True):
         joint["ratio"] = _finite(torque.ratio)
     doc = {"schema": SCHEMA, "file": item.label, "read_report": item.read_report, **body}
+    if item.report is not None:
+        doc["lost"] = _clean(lost_to_dict(item.report))
     if item.verify is not None:
         v = item.verify
         doc["verify"] = _clean(
@@ -116,7 +137,7 @@ def render_table(items: Sequence[LabelledSummary]) -> str:
     :param items: the logs, in column order.
     :returns: the table text, ending with a newline.
     """
-    rows = _rows([item.summary for item in items])
+    rows = _rows([item.summary for item in items]) + _lost_rows(items)
     header = ["", *(item.label for item in items)]
     widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
     lines = []
@@ -158,8 +179,9 @@ def _rows(summaries: Sequence[Summary]) -> list[Row]:
     ]
     joints = max((len(s.torques) for s in summaries), default=0)
     for j in range(joints):
-        rows.append(row(f"max |tau{j + 1}| / limit [N*m]", partial(_torque, j=j)))
-        rows.append(row(f"max |tau{j + 1}| sent [N*m]", partial(_torque_cmd, j=j)))
+        name = _joint_name(summaries, j)
+        rows.append(row(f"max |{name}| / limit [N*m]", partial(_torque, j=j)))
+        rows.append(row(f"max |{name}| sent [N*m]", partial(_torque_cmd, j=j)))
     rows += [
         row("kappa min / mean", lambda s: f"{_num(s.kappa.min, 3)} / {_num(s.kappa.mean, 3)}"),
         row("kappa < 1 [% cycles]", lambda s: _pct(s.kappa.saturated_fraction)),
@@ -185,6 +207,44 @@ def _rows(summaries: Sequence[Summary]) -> list[Row]:
     if any(s.stop_reason for s in summaries):
         rows.append(row("safe stop", lambda s: s.stop_reason or "-"))
     return rows
+
+
+def _joint_name(summaries: Sequence[Summary], j: int) -> str:
+    """``tau1 (left)``: the torque's index and the joint's name where the logs agree on it."""
+    names = {s.torques[j].name for s in summaries if j < len(s.torques)}
+    name = names.pop() if len(names) == 1 else ""
+    return f"tau{j + 1} ({name})" if name else f"tau{j + 1}"
+
+
+def _lost_rows(items: Sequence[LabelledSummary]) -> list[Row]:
+    """Rows saying what could not be read, when anything could not."""
+    reports = [item.report for item in items]
+    if all(r is None or r.complete for r in reports):
+        return []
+
+    def cells(cell: Callable[[ReadReport], str]) -> list[str]:
+        return [cell(r) if r is not None and not r.complete else "-" for r in reports]
+
+    def chunks(r: ReadReport) -> str:
+        return f"{r.chunks_bad} / {r.bytes_lost / 1000:.1f}"
+
+    def spans(r: ReadReport) -> str:
+        known = ", ".join(f"{round(a, 2) + 0.0:.2f}-{round(b, 2) + 0.0:.2f}" for a, b in r.lost_spans)
+        if r.truncated:
+            known = f"{known}, the end" if known else "the end"
+        elif r.lost_unplaced:
+            known = f"{known}, unknown" if known else "unknown"
+        return known or "-"
+
+    def missing(r: ReadReport) -> str:
+        found = r.messages_missing
+        return ", ".join(f"{n} {topic}" for topic, n in found.items()) if found else "-"
+
+    return [
+        ["LOST chunks / kB", *cells(chunks)],
+        ["LOST at t [s]", *cells(spans)],
+        ["LOST messages", *cells(missing)],
+    ]
 
 
 def _event_rows(summaries: Sequence[Summary], k: int) -> list[Row]:

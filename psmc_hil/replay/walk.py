@@ -46,17 +46,20 @@ from psmc_hil.replay.logdata import (
 from psmc_hil.replay.scan import (
     I_BYTES,
     I_CHUNK,
+    I_LOST,
     I_PROBLEM,
     I_RECORD,
+    MCAP_MAGIC,
     OP_CHANNEL,
-    OP_FOOTER,
     OP_METADATA,
     OP_SCHEMA,
     OP_STATISTICS,
+    IndexedChunk,
+    chunk_index,
+    read_summary,
     scan,
 )
 
-_MAGIC: Final = b"\x89MCAP0\r\n"
 _U64 = struct.Struct("<Q")
 _U32 = struct.Struct("<I")
 _U16 = struct.Struct("<H")
@@ -157,6 +160,9 @@ class LogWalker:
         self._counts: dict[int, int] = {}
         self._times: list[int] = []  # message time bounds seen (chunk headers, statistics)
         self._stat_counts: dict[int, int] | None = None
+        self._index: dict[int, IndexedChunk] = {}
+        self._data_end: int | None = None
+        self._lost_ns: list[tuple[int, int]] = []  # log-time spans of lost chunks
 
     # ------------------------------------------------------------------ top level
 
@@ -166,10 +172,11 @@ class LogWalker:
         :raises LogReadError: not MCAP, an unknown schema (strict), or a read error.
         """
         head = self._f.read(8)
-        if head != _MAGIC:
+        if head != MCAP_MAGIC:
             raise LogReadError(f"{self._name}: not an MCAP file (bad magic)")
         self._read_summary()
-        self.report.truncated = not self._consume(scan(self._f, self._size))
+        items = scan(self._f, self._size, self._index, self._data_end)
+        self.report.truncated = not self._consume(items)
         if self._progress is not None:
             self._progress(self._size, self._size)
         return self._finish()
@@ -189,6 +196,8 @@ class LogWalker:
                 self._top_record(*item[1:])
             elif kind == I_BYTES:
                 self.report.bytes_read += item[1]
+            elif kind == I_LOST:
+                self._lost(*item[1:])
             elif kind == I_PROBLEM:
                 self.report.problem(item[1])
             else:
@@ -196,30 +205,36 @@ class LogWalker:
         return False
 
     def _read_summary(self) -> None:
-        """Statistics and channels from the summary section, when the file has one."""
-        f, size = self._f, self._size
-        if size < 8 + 8 + 9 + 20:
-            return
-        f.seek(size - 8 - 29)
-        tail = f.read(37)
-        if tail[-8:] != _MAGIC or tail[0] != OP_FOOTER:
-            return
-        summary_start, _offsets, crc = struct.unpack_from("<QQI", tail, 9)
-        if not 8 <= summary_start < size - 37:
-            return
-        f.seek(summary_start)
-        summary = f.read(size - 37 - summary_start)
-        if crc and zlib.crc32(tail[:25], zlib.crc32(summary)) != crc:
-            self.report.problem("summary section fails its CRC; read without it")
+        """Statistics, channels and the chunk index from the summary section, when the file
+        has an intact one."""
+        summary, start, problem = read_summary(self._f, self._size)
+        if problem:
+            self.report.problem(problem)
+        if summary is None:
             return
         try:
-            self._parse_summary(memoryview(summary))
+            self._parse_summary(summary)
+            self._index = chunk_index(summary, start)
         except LogReadError:
             raise
         except _PARSE_ERRORS:
             self.report.problem("summary section damaged; read without it")
             return
+        self._data_end = start
         self.report.summary_present = True
+
+    def _lost(self, pos: int, length: int, chunks: list[IndexedChunk], cut: bool) -> None:
+        """Bytes that hold no readable record (scan's ``I_LOST``), with the chunks the index
+        places in them; ``cut``: the end of a truncated file."""
+        self.report.bytes_lost += length
+        if cut:
+            self.report.bytes_cut += length
+            return
+        self.report.chunks_bad += len(chunks)
+        for chunk in chunks:
+            self._lost_ns.append((chunk.start, chunk.end))
+        if not chunks:
+            self.report.lost_unplaced += length
 
     def _parse_summary(self, data: memoryview) -> None:
         pos = 0
@@ -249,8 +264,8 @@ class LogWalker:
             elif opcode == OP_CHANNEL:
                 self._channel(body)
             elif opcode == OP_METADATA:
-                name, used = _string(body, 0)
-                self._metadata[name] = _string_map(body, used)
+                name, used = mcap_string(body, 0)
+                self._metadata[name] = mcap_string_map(body, used)
             elif opcode == OPCODE_MESSAGE:
                 self._records(bytes(body), prefixed=False)
         except LogReadError:
@@ -262,8 +277,8 @@ class LogWalker:
 
     def _schema(self, body: bytes) -> None:
         (schema_id,) = _U16.unpack_from(body, 0)
-        name, pos = _string(body, 2)
-        encoding, pos = _string(body, pos)
+        name, pos = mcap_string(body, 2)
+        encoding, pos = mcap_string(body, pos)
         (length,) = _U32.unpack_from(body, pos)
         data = body[pos + 4 : pos + 4 + length]
         if len(data) != length:
@@ -272,8 +287,8 @@ class LogWalker:
 
     def _channel(self, body: bytes) -> None:
         channel_id, schema_id = struct.unpack_from("<HH", body, 0)
-        topic, pos = _string(body, 4)
-        encoding, pos = _string(body, pos)
+        topic, pos = mcap_string(body, 4)
+        encoding, pos = mcap_string(body, pos)
         if channel_id in self._channels:
             return
         schema = self._schemas.get(schema_id)
@@ -304,25 +319,31 @@ class LogWalker:
             self.report.problem(f"chunk at offset {pos}: {payload} not installed")
             return
         if status == "bad":
-            self._bad_chunk(pos, payload, start, end)
+            self._bad_chunk(pos, length, payload, start, end)
             return
         try:
             self._records(payload, prefixed=True)
         except LogReadError:
             raise
         except (_BadChunk, *_PARSE_ERRORS) as exc:
-            self._bad_chunk(pos, str(exc), start, end)
+            self._bad_chunk(pos, length, str(exc), start, end)
             return
         self.report.chunks_ok += 1
         self.report.bytes_read += 9 + length
         self._times.extend((start, end))
 
-    def _bad_chunk(self, pos: int, why: str, start: int = 0, end: int = 0) -> None:
+    def _bad_chunk(self, pos: int, length: int, why: str, start: int, end: int) -> None:
         self.report.chunks_bad += 1
-        when = f" (t {start / 1e9:.3f}–{end / 1e9:.3f} s)" if end else ""
-        self.report.problem(f"chunk at offset {pos}{when} skipped: {why}")
+        self.report.bytes_lost += 9 + length
+        indexed = self._index.get(pos)
+        if indexed is not None:  # the summary's times, not the damaged header's
+            start, end = indexed.start, indexed.end
+        self.report.problem(f"chunk at offset {pos} ({9 + length} bytes) skipped: {why}")
         if 0 < start <= end and end - start < 3600 * 10**9:
             self._times.extend((start, end))
+            self._lost_ns.append((start, end))
+        else:
+            self.report.lost_unplaced += 9 + length
 
     def _records(self, buf: bytes, *, prefixed: bool) -> None:
         """Walk the records of one chunk; whole runs of fixed-size records at once.
@@ -564,6 +585,7 @@ class LogWalker:
                 if channel is not None:
                     report.expected_messages[channel.topic] = count
         self._durations(states, frames_rx, frames_tx)
+        self._lost_spans(states)
         return LogData(
             states=states,
             frames_rx=frames_rx,
@@ -600,6 +622,25 @@ class LogWalker:
             # the end is unknown; the run's planned duration is the best guess there is
             report.total_s = _planned_duration(self._metadata)
             report.total_is_planned = report.total_s > 0
+
+
+    def _lost_spans(self, states: np.ndarray[Any, Any]) -> None:
+        """The lost chunks' log-time spans in experiment time (or, without states, in s
+        from the first log time), merged where they overlap."""
+        if not self._lost_ns:
+            return
+        if len(states):
+            t0, base = float(states["t"][0]), int(states["stamp_ns"][0])
+        else:
+            t0, base = 0.0, min(self._times) if self._times else 0
+        spans: list[tuple[float, float]] = []
+        for start, end in sorted(self._lost_ns):
+            a, b = t0 + (start - base) / 1e9, t0 + (end - base) / 1e9
+            if spans and a <= spans[-1][1]:
+                spans[-1] = (spans[-1][0], max(spans[-1][1], b))
+            else:
+                spans.append((a, b))
+        self.report.lost_spans = spans
 
 
 class _BadChunk(Exception):
@@ -669,7 +710,7 @@ def _template(layout: FixedLayout, channel_id: int | None) -> tuple[Any, Any]:
     return np.array(columns, dtype=np.intp), np.array(values, dtype=np.uint8)
 
 
-def _string(data: bytes | memoryview, pos: int) -> tuple[str, int]:
+def mcap_string(data: bytes | memoryview, pos: int) -> tuple[str, int]:
     (length,) = _U32.unpack_from(data, pos)
     raw = data[pos + 4 : pos + 4 + length]
     if len(raw) != length:
@@ -677,7 +718,7 @@ def _string(data: bytes | memoryview, pos: int) -> tuple[str, int]:
     return bytes(raw).decode("utf-8"), pos + 4 + length
 
 
-def _string_map(data: bytes | memoryview, pos: int) -> dict[str, str]:
+def mcap_string_map(data: bytes | memoryview, pos: int) -> dict[str, str]:
     (length,) = _U32.unpack_from(data, pos)
     pos += 4
     end = pos + length
@@ -685,7 +726,7 @@ def _string_map(data: bytes | memoryview, pos: int) -> dict[str, str]:
         raise ValueError("map runs past its record")
     out: dict[str, str] = {}
     while pos < end:
-        key, pos = _string(data, pos)
-        value, pos = _string(data, pos)
+        key, pos = mcap_string(data, pos)
+        value, pos = mcap_string(data, pos)
         out[key] = value
     return out
