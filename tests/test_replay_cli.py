@@ -231,9 +231,9 @@ def test_plot_of_one_log_shows_the_torque_the_drives_report(logs: dict[str, Path
     assert tau[(t > 1.1) & (t < 1.4)].tolist() == [0.0] * 300  # nothing arrives in the cut
     assert tau[0] == pytest.approx(33 * 0.3)
     assert "tau2 (right) actual (TPDO1)" in lines and "tau1 (left) commanded (law)" in lines
-    assert [round(line.get_ydata()[0], 6) for line in ax_tau.get_lines()[-4:]] == [
-        30.0, -30.0, 30.0, -30.0,
-    ]  # fmt: skip
+    limits = [line for line in ax_tau.get_lines() if line.get_label().startswith("±limit")]
+    assert [round(line.get_ydata()[0], 6) for line in limits] == [30.0, -30.0]  # shared
+    assert limits[0].get_label() == "±limit 30 N m (every joint)"
     assert len(ax_e.get_lines()) == 2 and ax_e.get_yscale() == "log"
 
 

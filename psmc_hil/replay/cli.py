@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -176,7 +177,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.export is not None:
         fmt, out = args.export
         target: Any = KeepOpen(sys.stdout) if out == "-" else out
-        count = export_frames(logs[0], fmt, target)
+        try:
+            count = export_frames(logs[0], fmt, target)
+        except BrokenPipeError:
+            if out != "-":
+                raise
+            # the reader of the pipe stopped (``| head``): its choice, not an error
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return code
         where = "stdout" if out == "-" else out
         print(f"{count} frames written to {where} ({fmt.lower().lstrip('.')})", file=sys.stderr)
     damaged = [log for log in logs if log.report.damaged]

@@ -31,8 +31,9 @@ from psmc_hil.replay.units import UnitsError, decode_joints, drive_constants
 ERROR_FLOOR = 1e-7
 #: Resolution of a plot when none is given [dots per inch].
 DEFAULT_DPI = 150
-#: The gains named in a column's title, in this order (``controller`` of the config).
-SETTINGS = ("K", "B", "L", "H")
+#: The gains named in a column's title, in this order (``controller`` of the config), with
+#: their units.
+SETTINGS = (("K", "N/m"), ("B", "N s/m"), ("L", "N/(m s)"), ("H", "s"))
 _STYLES = ("-", "--", ":", "-.")
 #: Per row: the legend's title, the y label.
 _ROWS = (
@@ -63,14 +64,15 @@ def write_plot(
 
 
 def settings_label(metadata: Mapping[str, Mapping[str, str]], fallback: str) -> str:
-    """``K=80000 B=300 L=0 H=0.00375`` from the logged ``controller``, else ``fallback``."""
+    """``K 80000 N/m, B 300 N s/m, L 0 N/(m s), H 0.00375 s`` from the logged
+    ``controller``, else ``fallback``."""
     controller = section(logged_config(metadata), "controller")
     parts = [
-        f"{name}={controller[name]:g}"
-        for name in SETTINGS
+        f"{name} {controller[name]:g} {unit}"
+        for name, unit in SETTINGS
         if isinstance(controller.get(name), int | float)
     ]
-    return " ".join(parts) if parts else fallback
+    return ", ".join(parts) if parts else fallback
 
 
 def build_figure(runs: Sequence[tuple[str, Any, Summary]]) -> Any:
@@ -194,15 +196,19 @@ def _actual_torques(ax: Any, log: Any, summary: Summary, names: list[str]) -> No
 
 
 def _limits(ax: Any, summary: Summary, names: list[str]) -> None:
-    """The ±limit of each joint (eq. 30), dashed in the joint's colour."""
-    for j, torque in enumerate(summary.torques):
-        if math.isfinite(torque.limit):
-            name = names[j] if j < len(names) else f"tau{j + 1}"
-            for sign in (1.0, -1.0):
-                ax.axhline(
-                    sign * torque.limit,
-                    color=f"C{j}",
-                    ls="--",
-                    lw=0.8,
-                    label=f"{name} ±limit {torque.limit:g} N m",
-                )
+    """The ±limit of each joint (eq. 30), dashed; one black pair for joints that share it,
+    else a pair in each joint's colour."""
+    limits = [(j, t.limit) for j, t in enumerate(summary.torques) if math.isfinite(t.limit)]
+    if not limits:
+        return
+    shared = len({limit for _, limit in limits}) == 1 and len(limits) > 1
+    for j, limit in limits[:1] if shared else limits:
+        name = "every joint" if shared else names[j] if j < len(names) else f"tau{j + 1}"
+        for sign in (1.0, -1.0):
+            ax.axhline(
+                sign * limit,
+                color="k" if shared else f"C{j}",
+                ls="--",
+                lw=0.8,
+                label=f"±limit {limit:g} N m ({name})",
+            )
