@@ -413,3 +413,102 @@ def test_console_script_bad_file_in_a_subprocess(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
+
+
+# ----------------------------------------------------------------------------- plots, exports
+
+
+@pytest.mark.parametrize(("name", "why"), [("x.foo", "suffix '.foo'"), ("A", "no suffix")])
+def test_plot_with_a_bad_or_missing_suffix_is_a_usage_error(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, why: str
+) -> None:
+    code, out, err = _run([logs["pulse"], "--plot", tmp_path / name], capsys)
+    assert code == 2 and out == ""
+    assert why in _one_error_line(err) and ".png" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_plot_dpi(logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sizes = []
+    for dpi in (40, 80):
+        png = tmp_path / f"{dpi}.png"
+        code, _, err = _run([logs["pulse"], "--plot", png, "--dpi", dpi], capsys)
+        assert code == 0 and f"plot written to {png}" in err
+        sizes.append(_png_size(png))
+    assert sizes[1] == (2 * sizes[0][0], 2 * sizes[0][1])
+    code, _, err = _run([logs["pulse"], "--plot", tmp_path / "x.png", "--dpi", 0], capsys)
+    assert code == 2 and "--dpi" in _one_error_line(err)
+
+
+def test_compare_plot_is_small_multiples_with_legends_outside_the_data(
+    logs: dict[str, Path],
+) -> None:
+    from psmc_hil.replay.analysis import summarize
+    from psmc_hil.replay.plot import build_figure
+    from psmc_hil.replay.reader import read_log
+
+    runs = []
+    for name in ("pulse", "law"):
+        log = read_log(logs[name])
+        runs.append((f"{name}.mcap", log, summarize(log)))
+    figure = build_figure(runs)
+    figure.canvas.draw()
+    grid = [figure.axes[i::2] for i in range(2)]  # columns: one per log
+    assert len(figure.axes) == 8
+    for row in range(4):
+        left, right = grid[0][row], grid[1][row]
+        assert left.get_shared_y_axes().joined(left, right)
+        assert left.get_shared_x_axes().joined(left, right)
+        legend = right.get_legend()
+        assert legend is not None and grid[0][row].get_legend() is None
+        box = legend.get_window_extent()
+        for column in grid:  # the legend is outside every panel of its row
+            assert box.x0 >= column[row].get_window_extent().x1
+    texts = [t.get_text() for t in grid[1][2].get_legend().get_texts()]
+    assert "torque cut (shaded)" in texts
+    assert "±limit 30 N m (every joint)" in texts
+    assert "tau1 (left) commanded (law)" in texts
+    # the law log carries configs/virtual.yaml's controller (setting D); the pulse log none
+    assert grid[1][0].get_title() == "K 80000 N/m, B 300 N s/m, L 100000 N/(m s), H 0.2 s"
+    assert grid[0][0].get_title() == "pulse.mcap"
+
+
+def test_export_prints_no_table_and_refuses_to_overwrite(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "frames.log"
+    code, stdout, err = _run([logs["pulse"], "--export", "log", out], capsys)
+    assert code == 0 and stdout == ""
+    assert err == f"{E.frames} frames written to {out} (log)\n"
+    before = out.read_bytes()
+    code, _, err = _run([logs["pulse"], "--export", "asc", out], capsys)
+    assert code == 2 and "give --force" in _one_error_line(err)
+    assert out.read_bytes() == before
+    code, _, err = _run([logs["pulse"], "--export", "log", logs["pulse"], "--force"], capsys)
+    assert code == 2 and "is the input" in _one_error_line(err)
+    code, _, _ = _run([logs["pulse"], "--export", "asc", out, "--force"], capsys)
+    assert code == 0 and out.read_bytes() != before
+
+
+def test_export_to_stdout(
+    logs: dict[str, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = _run([logs["pulse"], "--export", "log", "-"], capsys)
+    assert code == 0
+    lines = stdout.splitlines()
+    assert len(lines) == E.frames
+    assert all(re.fullmatch(r"\(\d+\.\d{6}\) rig0 [0-9A-F]{3}#[0-9A-F]* [RT]", x) for x in lines)
+    assert err == f"{E.frames} frames written to stdout (log)\n"
+    assert list(tmp_path.iterdir()) == []  # no file named "-"
+    code, _, err = _run([logs["pulse"], "--export", "blf", "-"], capsys)
+    assert code == 2 and "binary" in _one_error_line(err)

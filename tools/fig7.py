@@ -94,7 +94,7 @@ def main() -> None:
             runs.append((name, log, summary))
             items.append(LabelledSummary(name, summary, log.report.describe(), report=log.report))
             lines.append(claims(name, log))
-        write_plot(runs, DOCS / "fig7.png")
+        write_plot(runs, DOCS / "fig7.png", dpi=100, named=True)
         (DOCS / "fig7-table.txt").write_text(render_table(items) + "\n", encoding="utf-8")
         (DOCS / "fig7-claims.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))

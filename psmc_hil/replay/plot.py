@@ -50,17 +50,23 @@ class PlotUnavailableError(HilError, ImportError):
 
 
 def write_plot(
-    runs: Sequence[tuple[str, Any, Summary]], out: str | Path, *, dpi: int = DEFAULT_DPI
+    runs: Sequence[tuple[str, Any, Summary]],
+    out: str | Path,
+    *,
+    dpi: int = DEFAULT_DPI,
+    named: bool = False,
 ) -> None:
     """Draw the Fig. 7-style figure of one or more logs into an image file.
 
     :param runs: (label, ``LogData``, its :class:`Summary`) per log, one column each.
     :param out: output path; its suffix is the format.
     :param dpi: resolution [dots per inch].
+    :param named: the labels are names worth showing (Table I's "A"), not file names:
+        each column title starts with its label.
     :raises PlotUnavailableError: matplotlib is not installed.
     :raises OSError: the file cannot be written.
     """
-    build_figure(runs).savefig(str(out), dpi=dpi)
+    build_figure(runs, named=named).savefig(str(out), dpi=dpi)
 
 
 def settings_label(metadata: Mapping[str, Mapping[str, str]], fallback: str) -> str:
@@ -75,7 +81,7 @@ def settings_label(metadata: Mapping[str, Mapping[str, str]], fallback: str) -> 
     return ", ".join(parts) if parts else fallback
 
 
-def build_figure(runs: Sequence[tuple[str, Any, Summary]]) -> Any:
+def build_figure(runs: Sequence[tuple[str, Any, Summary]], *, named: bool = False) -> Any:
     """The ``matplotlib.figure.Figure`` of :func:`write_plot` (Agg canvas attached).
 
     :raises PlotUnavailableError: matplotlib is not installed.
@@ -97,8 +103,8 @@ def build_figure(runs: Sequence[tuple[str, Any, Summary]]) -> Any:
         column = [axes[row][k] for row in range(4)]
         _draw_run(column, log, summary)
         title = titles[k]
-        if titles.count(title) > 1 and title != label:
-            title = f"{label}: {title}"  # the same settings twice: the file tells them apart
+        if (named or titles.count(title) > 1) and title != label:
+            title = f"{label}: {title}"  # or the same settings twice: the file tells them apart
         column[0].set_title(title, fontsize="medium")
         for row, ax in enumerate(column):
             for handle, text in zip(*ax.get_legend_handles_labels(), strict=True):
