@@ -133,7 +133,7 @@ def test_log_time_offset_moves_log_times_and_indexes_but_not_the_data(
     a, b = messages(plain), messages(shifted)
     assert len(a) == len(b) == 3601
     assert [(t, d) for t, _, _, d in a] == [(t, d) for t, _, _, d in b]
-    assert all(lb == pb == la + offset for (_, la, _, _), (_, lb, pb, _) in zip(a, b))
+    assert all(lb == pb == la + offset for (_, la, _, _), (_, lb, pb, _) in zip(a, b, strict=True))
     with shifted.open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()

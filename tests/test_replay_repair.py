@@ -60,7 +60,8 @@ def _messages(path: Path) -> dict[str, list[tuple[int, int, int, bytes]]]:
         reader = make_reader(f)
         assert isinstance(reader, SeekingReader)
         for _, channel, m in reader.iter_messages(log_time_order=False):
-            out.setdefault(channel.topic, []).append((m.log_time, m.publish_time, m.sequence, m.data))
+            row = (m.log_time, m.publish_time, m.sequence, m.data)
+            out.setdefault(channel.topic, []).append(row)
     return out
 
 
@@ -90,7 +91,10 @@ def test_lockstep_log_times_start_at_the_real_start(real_log: Path) -> None:
 
 @pytest.mark.parametrize(
     ("fmt", "pattern"),
-    [("asc", r"^Begin Triggerblock \w+ (\w+) (\d+) [\d:.]+ (\d{4})$"), ("trc", r"Start time: (.*)$")],
+    [
+        ("asc", r"^Begin Triggerblock \w+ (\w+) (\d+) [\d:.]+ (\d{4})$"),
+        ("trc", r"Start time: (.*)$"),
+    ],
 )
 def test_asc_and_trc_headers_carry_the_real_start_date(
     real_log: Path, tmp_path: Path, fmt: str, pattern: str

@@ -199,7 +199,9 @@ def _repair(args: argparse.Namespace, paths: list[Path]) -> int:
     if paths or args.export or args.plot or args.verify or args.json:
         return _fail("--repair FILE OUT takes no other log, --export, --plot, --verify or --json")
     source, out = args.repair
-    problem = output_problem(out, [source], force=args.force, option="--repair", suffixes=(".mcap",))
+    problem = output_problem(
+        out, [source], force=args.force, option="--repair", suffixes=(".mcap",)
+    )
     if problem is not None:
         return _fail(problem)
     from psmc_hil.replay.repair import repair

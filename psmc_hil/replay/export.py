@@ -55,7 +55,7 @@ class KeepOpen(io.TextIOBase):
     def writable(self) -> bool:
         return True
 
-    def write(self, text: str) -> int:  # type: ignore[override]
+    def write(self, text: str) -> int:
         return self._stream.write(text)
 
     def flush(self) -> None:
@@ -129,7 +129,7 @@ def export_frames(log: Any, fmt: str, out: str | Path | IO[str]) -> int:
     if writer_class is None:
         raise ExportError(f"unknown export format {fmt!r}; use one of {', '.join(WRITERS)}")
     count = 0
-    writer = writer_class(out)  # type: ignore[arg-type]
+    writer = writer_class(out)
     try:
         for msg in messages(log.frames_rx, log.frames_tx, channel_name(log.metadata)):
             writer.on_message_received(msg)

@@ -188,7 +188,7 @@ class ReadReport:
         if self.bytes_lost:
             parts.append(f"{self.bytes_lost / 1000:.1f} kB unreadable")
         if self.lost_spans:
-            spans = ", ".join(f"{_t(a)} to {_t(b)}" for a, b in self.lost_spans[:4])
+            spans = ", ".join(f"{time_text(a)} to {time_text(b)}" for a, b in self.lost_spans[:4])
             more = f" and {len(self.lost_spans) - 4} more" if len(self.lost_spans) > 4 else ""
             parts.append(f"t {spans} s{more}")
         if self.lost_unplaced:
@@ -236,7 +236,7 @@ class ReadReport:
         return ", ".join(parts)
 
 
-def _t(seconds: float) -> str:
+def time_text(seconds: float) -> str:
     """A time in s with 2 decimals, never ``-0.00``."""
     return f"{round(seconds, 2) + 0.0:.2f}"
 

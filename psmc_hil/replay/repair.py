@@ -129,11 +129,11 @@ class _Copier:
                 self._channels[channel_id] = (out_id, topic)
         elif opcode == OP_METADATA:
             name, pos = mcap_string(body, 0)
-            data = mcap_string_map(body, pos)
-            key = (name, tuple(sorted(data.items())))
+            entries = mcap_string_map(body, pos)
+            key = (name, tuple(sorted(entries.items())))
             if key not in self._metadata:  # the summary may repeat what the data section has
                 self._metadata.add(key)
-                self._writer.add_metadata(name, data)
+                self._writer.add_metadata(name, entries)
 
     def chunk(self, records: bytes) -> bool:
         """The records of one decompressed chunk; False (nothing written) when they do not

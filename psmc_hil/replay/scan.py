@@ -16,9 +16,9 @@ than the overlap of decompression with parsing gains.
 
 from __future__ import annotations
 
+import bisect
 import struct
 import zlib
-import bisect
 from collections.abc import Iterator, Mapping
 from typing import IO, Any, Final, NamedTuple
 
@@ -166,7 +166,7 @@ def chunk_index(summary: memoryview, limit: int) -> dict[int, IndexedChunk]:
             raise ValueError("summary record runs past the section")
         if opcode == OP_CHUNK_INDEX:
             start, end, offset, chunk_length = struct.unpack_from("<QQQQ", summary, pos + 9)
-            if 8 <= offset and offset + chunk_length <= limit and chunk_length >= 9:
+            if offset >= 8 and offset + chunk_length <= limit and chunk_length >= 9:
                 found[offset] = IndexedChunk(offset, chunk_length, start, end)
         pos += 9 + length
     return found

@@ -42,7 +42,7 @@ from functools import partial
 from typing import Any
 
 from psmc_hil.replay.analysis import AbnormalEvent, Summary
-from psmc_hil.replay.logdata import ReadReport
+from psmc_hil.replay.logdata import ReadReport, time_text
 from psmc_hil.replay.verify import VerifyResult
 
 SCHEMA = "psmc_hil.replay.summary/1"
@@ -229,7 +229,7 @@ def _lost_rows(items: Sequence[LabelledSummary]) -> list[Row]:
         return f"{r.chunks_bad} / {r.bytes_lost / 1000:.1f}"
 
     def spans(r: ReadReport) -> str:
-        known = ", ".join(f"{round(a, 2) + 0.0:.2f}-{round(b, 2) + 0.0:.2f}" for a, b in r.lost_spans)
+        known = ", ".join(f"{time_text(a)}-{time_text(b)}" for a, b in r.lost_spans)
         if r.truncated:
             known = f"{known}, the end" if known else "the end"
         elif r.lost_unplaced:

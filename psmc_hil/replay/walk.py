@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import functools
 import struct
-import zlib
 from collections.abc import Callable, Iterator
 from typing import IO, Any, Final, NamedTuple
 
