@@ -3,7 +3,8 @@
 Runs ``configs/paper/{A,B,C,D}.yaml`` (the paper's experiment: figure-eight, torque cut
 1.8–4.2 s, F = 40 N with the joints' torque limits) in lockstep, then writes
 
-- ``docs/fig7.png``: the overlay plot (desired and actual y, ‖p − p_d‖, torques, κ);
+- ``docs/fig7.png``: one column per setting, shared axes (desired and actual y, ‖p − p_d‖,
+  torques and their limits, κ);
 - ``docs/fig7-table.txt``: ``psmc-hil replay --compare`` of the four logs;
 - ``docs/fig7-claims.txt``: the figures behind each of the paper's claims (see docs/fig7.md),
   including the force noise in normal operation, which the replay table does not show.
