@@ -379,8 +379,17 @@ class ChunkedMcapFile:
 
 def _shifted(records: bytes, offsets: list[int], offset_ns: int) -> bytes:
     """``records`` with ``offset_ns`` added to the log and publish time of the Message
-    records that start at ``offsets`` (one vectorised pass per chunk)."""
+    records that start at ``offsets`` (one vectorised pass per chunk: a strided view when
+    the records have one size, as the gateway's frame and state chunks do)."""
     buf = np.frombuffer(records, dtype=np.uint8).copy()
+    count = len(offsets)
+    size = len(records) // count
+    if size * count == len(records) and size > 31:
+        matrix = buf.reshape(count, size)
+        # every record of one size: each one's length field says so (then they tile the chunk)
+        if bool((matrix[:, 1:9].view("<u8") == size - 9).all()):
+            matrix[:, 15:31].view("<u8")[...] += np.uint64(offset_ns)
+            return buf.tobytes()
     columns = np.asarray(offsets, dtype=np.intp)[:, None] + _TIME_COLUMNS
     times = np.ascontiguousarray(buf[columns]).view("<u8")
     times += np.uint64(offset_ns)
