@@ -226,6 +226,24 @@ def test_a_bad_record_length_is_lost_data_read_around_through_the_index(
     assert "LOST 1 chunk" in _one_error_line(err)
 
 
+def test_a_damaged_message_index_loses_nothing_when_the_file_has_a_chunk_index(
+    real_log: Path, tmp_path: Path
+) -> None:
+    raw = bytearray(real_log.read_bytes())
+    offset, length, _, _ = _chunk_spans(real_log)[2]
+    index_at = offset + length  # the MessageIndex record after the chunk
+    assert raw[index_at] == 0x07
+    raw[index_at + 1 : index_at + 9] = (2**40).to_bytes(8, "little")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(raw))
+    report = read_log(bad).report
+    assert report.messages == read_log(real_log).report.messages
+    assert report.bytes_lost == 0 and report.complete and not report.damaged
+    assert any("bad record" in p for p in report.problems)
+    code, _, err = _run([bad])
+    assert code == 0 and err == ""
+
+
 def test_a_flipped_byte_in_a_frame_chunk_is_not_read_as_100_percent(
     real_log: Path, tmp_path: Path
 ) -> None:

@@ -234,7 +234,7 @@ def _copy(f: IO[bytes], size: int, stream: IO[bytes]) -> RepairResult:
                     copier.record(opcode, body)
             except _PARSE_ERRORS:
                 result.problems.append(f"damaged record (opcode {opcode:#04x}) left out")
-        elif kind == I_LOST:
+        elif kind == I_LOST and (item[3] or item[4] or not index):  # else: indexes only
             result.bytes_lost += item[2]
             result.chunks_lost += len(item[3])
         elif kind == I_PROBLEM:

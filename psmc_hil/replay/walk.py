@@ -224,7 +224,10 @@ class LogWalker:
 
     def _lost(self, pos: int, length: int, chunks: list[IndexedChunk], cut: bool) -> None:
         """Bytes that hold no readable record (scan's ``I_LOST``), with the chunks the index
-        places in them; ``cut``: the end of a truncated file."""
+        places in them; ``cut``: the end of a truncated file. With a chunk index, bytes that
+        hold none of its chunks held only indexes: nothing of the log is lost there."""
+        if self._index and not chunks and not cut:
+            return
         self.report.bytes_lost += length
         if cut:
             self.report.bytes_cut += length
