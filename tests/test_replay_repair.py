@@ -190,8 +190,7 @@ def test_repair_of_nothing_usable_is_one_error_line(
     code, _, err = _run(["--repair", source, out])
     assert code == 2
     _one_error_line(err)
-    if not content.startswith(b"\x89MCAP"):
-        assert not out.exists()
+    assert list(tmp_path.iterdir()) == [source]  # no OUT, no temporary file left behind
 
 
 # ------------------------------------------------------------------ honest salvage

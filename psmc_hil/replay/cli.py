@@ -208,8 +208,6 @@ def _repair(args: argparse.Namespace, paths: list[Path]) -> int:
 
     result = repair(source, out)
     print(f"{out}: {result.describe()}", file=sys.stderr)
-    if not sum(result.messages.values()):
-        return _fail(f"{source}: no readable message; {out} holds none")
     return EXIT_OK
 
 

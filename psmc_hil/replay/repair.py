@@ -180,7 +180,8 @@ def repair(source: str | os.PathLike[str], out: str | os.PathLike[str]) -> Repai
     ``out`` is replaced only when the copy is complete (module docstring); the caller
     decides whether an existing ``out`` may be replaced.
 
-    :raises LogReadError: ``source`` is missing, unreadable or not MCAP.
+    :raises LogReadError: ``source`` is missing, unreadable, not MCAP, or holds no
+        readable message (``out`` is then left as it was).
     :raises OSError: ``out`` cannot be written.
     """
     name = os.fspath(source)
@@ -197,6 +198,8 @@ def repair(source: str | os.PathLike[str], out: str | os.PathLike[str]) -> Repai
         try:
             with os.fdopen(fd, "wb") as stream:
                 result = _copy(handle, size, stream)
+            if not result.messages:
+                raise LogReadError(f"{name}: no readable message; nothing written")
             os.replace(tmp, target)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
