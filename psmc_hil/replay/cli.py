@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="LOG",
         default=[],
-        help="more logs: the table side by side (one column per log) and one overlay plot",
+        help="more logs: the table side by side and the plot with one column per log",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
