@@ -33,7 +33,6 @@ from psmc_hil.replay.scan import (
     I_CHUNK,
     I_END,
     I_LOST,
-    I_PROBLEM,
     I_RECORD,
     MCAP_MAGIC,
     OP_CHANNEL,
@@ -63,7 +62,7 @@ class RepairResult:
     :param bytes_lost: bytes of the input that held no readable record.
     :param truncated: the input ended before its DataEnd/footer.
     :param orphans: messages left out because their channel record is missing.
-    :param problems: one line per problem (the scan's first few).
+    :param records_lost: damaged records outside chunks (schema, channel, metadata) left out.
     """
 
     messages: dict[str, int] = field(default_factory=dict)
@@ -72,7 +71,7 @@ class RepairResult:
     bytes_lost: int = 0
     truncated: bool = False
     orphans: int = 0
-    problems: list[str] = field(default_factory=list)
+    records_lost: int = 0
 
     def describe(self) -> str:
         """One line: ``12345 messages in 40 chunks; lost: 1 chunk, 0.5 kB; input truncated``."""
@@ -85,6 +84,8 @@ class RepairResult:
             lost.append(f"{self.bytes_lost / 1000:.1f} kB unreadable")
         if self.orphans:
             lost.append(f"{self.orphans} messages of unknown channels")
+        if self.records_lost:
+            lost.append(f"{self.records_lost} damaged schema/channel/metadata records")
         if lost:
             parts.append("lost: " + ", ".join(lost))
         if self.truncated:
@@ -236,12 +237,10 @@ def _copy(f: IO[bytes], size: int, stream: IO[bytes]) -> RepairResult:
                 else:
                     copier.record(opcode, body)
             except _PARSE_ERRORS:
-                result.problems.append(f"damaged record (opcode {opcode:#04x}) left out")
+                result.records_lost += 1
         elif kind == I_LOST and (item[3] or item[4] or not index):  # else: indexes only
             result.bytes_lost += item[2]
             result.chunks_lost += len(item[3])
-        elif kind == I_PROBLEM:
-            result.problems.append(item[1])
         elif kind == I_END:
             result.truncated = not item[1]
     writer.finish()
