@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -63,13 +64,14 @@ def _one_error_line(err: str) -> str:
 def test_table(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
     code, out, err = _run([logs["pulse"]], capsys)
     assert code == 0 and err == ""
-    rows = {line[:28].strip(): line[28:].strip() for line in out.splitlines()[2:]}
+    rows = dict(re.split(r"\s{2,}", line.strip(), maxsplit=1) for line in out.splitlines()[2:])
     assert out.splitlines()[0].strip() == "pulse.mcap"
     assert rows["cycles"] == "3000"
     assert rows["missed deadlines"] == "7"
     assert rows["bus load mean / peak [%]"] == "51.5 / 51.5"
-    assert rows["max |tau2| / limit [N*m]"] == "29.50 / 30.00 (98.3 %)"
-    assert rows["max |tau2| sent [N*m]"] == "29.40"
+    assert rows["max |tau2 (right)| / limit [N*m]"] == "29.50 / 30.00 (98.3 %)"
+    assert rows["max |tau2 (right)| sent [N*m]"] == "29.40"
+    assert "LOST chunks / kB" not in rows
     assert rows["kappa min / mean"] == "0.500 / 0.950"
     assert rows["tracking RMS / max [mm]"] == "0.200 / 0.200"
     assert rows["event 1 [s]"] == "torque_cut 1.000-1.500"
@@ -92,13 +94,15 @@ def test_json(logs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None
     assert set(doc) >= {
         "duration", "cycles", "period", "deadline_missed", "flags", "bus", "torques", "kappa",
         "tracking", "timing", "events", "rest", "tolerance", "log_events", "first_error",
-        "stop_reason",
+        "stop_reason", "lost",
     }  # fmt: skip
+    assert doc["lost"]["complete"] is True and doc["lost"]["bytes"] == 0
     assert doc["cycles"] == E.cycles and doc["tolerance"] == 0.005
     assert doc["bus"]["peak"] == pytest.approx(E.bus_peak, rel=1e-3)  # ≥ the mean
     assert doc["torques"][1] == {
         "joint": 1,
         "node_id": 2,
+        "name": "right",
         "max_abs": 29.5,
         "max_abs_cmd": pytest.approx(29.4),
         "limit": 30.0,
@@ -220,16 +224,16 @@ def test_plot_of_one_log_shows_the_torque_the_drives_report(logs: dict[str, Path
     figure = build_figure([("pulse", log, summarize(log))])
     _, ax_e, ax_tau, _ = figure.axes
     lines = {line.get_label(): line for line in ax_tau.get_lines()}
-    actual = lines["actual tau1 (TPDO1)"]
+    actual = lines["tau1 (left) actual (TPDO1)"]
     t, tau = actual.get_xdata(), actual.get_ydata()
     assert len(t) == E.cycles
     assert t[:2].tolist() == pytest.approx([1e-4, 1.1e-3])  # 100 µs after each cycle's stamp
     assert tau[(t > 1.1) & (t < 1.4)].tolist() == [0.0] * 300  # nothing arrives in the cut
     assert tau[0] == pytest.approx(33 * 0.3)
-    assert "actual tau2 (TPDO1)" in lines and "pulse tau1" in lines
-    assert [round(line.get_ydata()[0], 6) for line in ax_tau.get_lines()[-4:]] == [
-        30.0, -30.0, 30.0, -30.0,
-    ]  # fmt: skip
+    assert "tau2 (right) actual (TPDO1)" in lines and "tau1 (left) commanded (law)" in lines
+    limits = [line for line in ax_tau.get_lines() if line.get_label().startswith("±limit")]
+    assert [round(line.get_ydata()[0], 6) for line in limits] == [30.0, -30.0]  # shared
+    assert limits[0].get_label() == "±limit 30 N m (every joint)"
     assert len(ax_e.get_lines()) == 2 and ax_e.get_yscale() == "log"
 
 
@@ -364,7 +368,7 @@ def test_corrupt_chunk_prints_the_rest_then_fails(
     code, out, err = _run([bad], capsys)
     assert code == 2
     assert "cycles" in out  # the summary of what was recovered
-    assert "bad chunk" in err
+    assert "LOST 1 chunk" in err
     assert err.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
     assert "Traceback" not in err
 
@@ -409,3 +413,104 @@ def test_console_script_bad_file_in_a_subprocess(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines()[-1].startswith("psmc-hil replay: error: ")
+
+
+# ----------------------------------------------------------------------------- plots, exports
+
+
+@pytest.mark.parametrize(("name", "why"), [("x.foo", "suffix '.foo'"), ("A", "no suffix")])
+def test_plot_with_a_bad_or_missing_suffix_is_a_usage_error(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, why: str
+) -> None:
+    code, out, err = _run([logs["pulse"], "--plot", tmp_path / name], capsys)
+    assert code == 2 and out == ""
+    assert why in _one_error_line(err) and ".png" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_plot_dpi(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sizes = []
+    for dpi in (40, 80):
+        png = tmp_path / f"{dpi}.png"
+        code, _, err = _run([logs["pulse"], "--plot", png, "--dpi", dpi], capsys)
+        assert code == 0 and f"plot written to {png}" in err
+        sizes.append(_png_size(png))
+    assert sizes[1] == (2 * sizes[0][0], 2 * sizes[0][1])
+    code, _, err = _run([logs["pulse"], "--plot", tmp_path / "x.png", "--dpi", 0], capsys)
+    assert code == 2 and "--dpi" in _one_error_line(err)
+
+
+def test_compare_plot_is_small_multiples_with_legends_outside_the_data(
+    logs: dict[str, Path],
+) -> None:
+    from psmc_hil.replay.analysis import summarize
+    from psmc_hil.replay.plot import build_figure
+    from psmc_hil.replay.reader import read_log
+
+    runs = []
+    for name in ("pulse", "law"):
+        log = read_log(logs[name])
+        runs.append((f"{name}.mcap", log, summarize(log)))
+    figure = build_figure(runs)
+    figure.canvas.draw()
+    grid = [figure.axes[i::2] for i in range(2)]  # columns: one per log
+    assert len(figure.axes) == 8
+    for row in range(4):
+        left, right = grid[0][row], grid[1][row]
+        assert left.get_shared_y_axes().joined(left, right)
+        assert left.get_shared_x_axes().joined(left, right)
+        legend = right.get_legend()
+        assert legend is not None and grid[0][row].get_legend() is None
+        box = legend.get_window_extent()
+        for column in grid:  # the legend is outside every panel of its row
+            assert box.x0 >= column[row].get_window_extent().x1
+    texts = [t.get_text() for t in grid[1][2].get_legend().get_texts()]
+    assert "torque cut (shaded)" in texts
+    assert "±limit 30 N m (every joint)" in texts
+    assert "tau1 (left) commanded (law)" in texts
+    # the law log carries configs/virtual.yaml's controller (setting D); the pulse log none
+    assert grid[1][0].get_title() == "K 80000 N/m, B 300 N s/m, L 100000 N/(m s), H 0.2 s"
+    assert grid[0][0].get_title() == "pulse.mcap"
+
+
+def test_export_prints_no_table_and_refuses_to_overwrite(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "frames.log"
+    code, stdout, err = _run([logs["pulse"], "--export", "log", out], capsys)
+    assert code == 0 and stdout == ""
+    assert err == f"{E.frames} frames written to {out} (log)\n"
+    before = out.read_bytes()
+    code, _, err = _run([logs["pulse"], "--export", "asc", out], capsys)
+    assert code == 2 and "give --force" in _one_error_line(err)
+    assert out.read_bytes() == before
+    code, _, err = _run([logs["pulse"], "--export", "log", logs["pulse"], "--force"], capsys)
+    assert code == 2 and "is the input" in _one_error_line(err)
+    code, _, _ = _run([logs["pulse"], "--export", "asc", out, "--force"], capsys)
+    assert code == 0 and out.read_bytes() != before
+
+
+def test_export_to_stdout(
+    logs: dict[str, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = _run([logs["pulse"], "--export", "log", "-"], capsys)
+    assert code == 0
+    lines = stdout.splitlines()
+    assert len(lines) == E.frames
+    assert all(re.fullmatch(r"\(\d+\.\d{6}\) rig0 [0-9A-F]{3}#[0-9A-F]* [RT]", x) for x in lines)
+    assert err == f"{E.frames} frames written to stdout (log)\n"
+    assert list(tmp_path.iterdir()) == []  # no file named "-"
+    code, _, err = _run([logs["pulse"], "--export", "blf", "-"], capsys)
+    assert code == 2 and "binary" in _one_error_line(err)

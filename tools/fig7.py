@@ -3,7 +3,8 @@
 Runs ``configs/paper/{A,B,C,D}.yaml`` (the paper's experiment: figure-eight, torque cut
 1.8–4.2 s, F = 40 N with the joints' torque limits) in lockstep, then writes
 
-- ``docs/fig7.png``: the overlay plot (desired and actual y, ‖p − p_d‖, torques, κ);
+- ``docs/fig7.png``: one column per setting, shared axes (desired and actual y, ‖p − p_d‖,
+  torques and their limits, κ);
 - ``docs/fig7-table.txt``: ``psmc-hil replay --compare`` of the four logs;
 - ``docs/fig7-claims.txt``: the figures behind each of the paper's claims (see docs/fig7.md),
   including the force noise in normal operation, which the replay table does not show.
@@ -92,9 +93,9 @@ def main() -> None:
             log = read_log(out)
             summary = summarize(log)
             runs.append((name, log, summary))
-            items.append(LabelledSummary(name, summary, log.report, None))
+            items.append(LabelledSummary(name, summary, log.report.describe(), report=log.report))
             lines.append(claims(name, log))
-        write_plot(runs, DOCS / "fig7.png")
+        write_plot(runs, DOCS / "fig7.png", dpi=100, named=True)
         (DOCS / "fig7-table.txt").write_text(render_table(items) + "\n", encoding="utf-8")
         (DOCS / "fig7-claims.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
