@@ -96,5 +96,35 @@ class MappingMismatchError(BringUpError):
         self.pdo = pdo
 
 
+class SdoAbortError(BringUpError):
+    """A drive answered an SDO transfer of bring-up with an abort.
+
+    :param node: CANopen node id.
+    :param step: the step, e.g. ``"write 0x6072 max torque = 0xFFFF"``.
+    :param detail: the abort as canopen words it.
+    :param index: the object's index.
+    :param subindex: its sub-index.
+    :param code: the SDO abort code (CiA 301), e.g. ``0x06090031``.
+    :param value: the value written, or ``None`` for a read.
+    """
+
+    def __init__(
+        self,
+        node: int,
+        step: str,
+        detail: str,
+        *,
+        index: int,
+        subindex: int,
+        code: int,
+        value: int | None,
+    ) -> None:
+        super().__init__(node, step, detail)
+        self.index = index
+        self.subindex = subindex
+        self.code = code
+        self.value = value
+
+
 class CommandError(DriveError, ValueError):
     """A command to the drives is malformed (e.g. the wrong number of joint torques)."""

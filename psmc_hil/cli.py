@@ -37,6 +37,7 @@ from psmc_hil.config import load_config
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
 from psmc_hil.options import RunOptions
+from psmc_hil.plausibility import print_warnings, warnings_suffix
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -145,7 +146,8 @@ def summary_line(config: Config, shown_as: str) -> str:
 
 def _check_config(path: Path) -> int:
     config = load_config(path)
-    print(summary_line(config, str(path)))
+    print_warnings(config)
+    print(summary_line(config, str(path)) + warnings_suffix(config))
     return EXIT_OK
 
 
@@ -155,6 +157,7 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
     out: Path | None = getattr(args, "out", None)
     config = load_config(path, virtual=virtual)
     config = config.with_overrides(duration=duration, seed=seed, log_path=out)
+    print_warnings(config)
     options = RunOptions(
         virtual=config.is_virtual,
         realtime=bool(getattr(args, "realtime", False)),

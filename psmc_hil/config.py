@@ -52,6 +52,7 @@ from psmc_hil.config_model import (
     absolute_path,
     to_plain,
 )
+from psmc_hil.config_ranges import check_ranges
 from psmc_hil.config_schema import (
     Document,
     Section,
@@ -162,6 +163,7 @@ def build_config(
     :param force_virtual: run it on the virtual rig (``--virtual``).
     :raises ConfigError: any problem, in one line.
     """
+    check_ranges(document)
     top = Section(document, "", document.value, _TOP_KEYS)
     bus = _bus(top)
     if force_virtual:
@@ -190,12 +192,21 @@ def build_config(
     )
     _check_bus(document, config)
     _check_workspace(document, config)
-    if not virtual and rig_section is None:
-        return config
-    rig = _rig_spec(document, config)
-    return dataclasses.replace(
-        config, rig=rig, rig_section=_with_absolute_eds(config.rig_section, rig)
-    )
+    if virtual or rig_section is not None:
+        rig = _rig_spec(document, config)
+        config = dataclasses.replace(
+            config, rig=rig, rig_section=_with_absolute_eds(config.rig_section, rig)
+        )
+    return _with_plausibility(document, config, check_files)
+
+
+def _with_plausibility(document: Document, config: Config, check_files: bool) -> Config:
+    """``config`` with the warnings of :func:`psmc_hil.plausibility.check_plausibility`."""
+    from psmc_hil.plausibility import check_plausibility, eds_facts_reader
+
+    facts_of = eds_facts_reader(()) if check_files else (lambda path: None)
+    warnings = check_plausibility(document, config, facts_of, virtual=config.is_virtual)
+    return dataclasses.replace(config, warnings=warnings)
 
 
 def _check_bus(document: Document, config: Config) -> None:
@@ -465,8 +476,8 @@ def _drives(top: Section, check_files: bool) -> DrivesConfig:
     eds = None
     if eds_text is not None:
         eds = absolute_path(s.document.locate(s.key_path("eds")).directory / eds_text)
-        if check_files and not eds.is_file():
-            raise s.error("eds", f"no such file: {eds_text}")
+        if check_files:
+            _check_eds(s, eds_text, eds)
     heartbeat = s.number("heartbeat_period", d.heartbeat_period, gt=0.0, le=65.535)
     if abs(heartbeat * 1e3 - round(heartbeat * 1e3)) > 1e-6:
         raise s.error(
@@ -485,6 +496,19 @@ def _drives(top: Section, check_files: bool) -> DrivesConfig:
         reset_retries=s.integer("reset_retries", d.reset_retries, ge=0),
         bus_load_ceiling=s.number("bus_load_ceiling", d.bus_load_ceiling, gt=0.0, le=1.0),
     )
+
+
+def _check_eds(s: Section, shown: str, eds: Path) -> None:
+    """``drives.eds`` must be an EDS describing the objects the driver uses."""
+    from drivers.cia402.dictionary import builtin_dictionary
+    from psmc_hil.eds_file import EdsError, read_eds
+
+    if not eds.exists():
+        raise s.error("eds", f"no such file: {shown}")
+    try:
+        read_eds(eds, sorted(builtin_dictionary().indices))
+    except EdsError as exc:
+        raise s.error("eds", f"{shown}: {exc}") from None
 
 
 def _watchdogs(top: Section) -> WatchdogsConfig:

@@ -374,6 +374,8 @@ class Config:
     :param rig_section: the ``rig:`` mapping as written (for :meth:`resolved_yaml`), or ``None``.
     :param source_path: the file it was loaded from (not compared: two files configuring the
         same run compare equal).
+    :param warnings: what the plausibility check found implausible but possible, one located
+        line each (``psmc_hil.plausibility``; not compared, not in the resolved YAML).
     """
 
     bus: BusConfig
@@ -389,6 +391,7 @@ class Config:
     rig_section: Mapping[str, Any] | None = field(default=None, repr=False)
     log: LogConfig
     source_path: Path = field(compare=False)
+    warnings: tuple[str, ...] = field(default=(), compare=False, repr=False)
 
     @property
     def is_virtual(self) -> bool:

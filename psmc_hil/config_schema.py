@@ -27,6 +27,7 @@ from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from psmc_hil.errors import ConfigError
+from psmc_hil.input_file import InputFileError, read_regular_file
 
 T = TypeVar("T")
 
@@ -118,15 +119,13 @@ def read_document(path: Path, shown_as: str) -> Document:
 
     :param path: the file to read.
     :param shown_as: its name in messages.
-    :raises ConfigError: file missing or unreadable, not UTF-8, not YAML, empty, several
-        documents, or a duplicate key.
+    :raises ConfigError: file missing, unreadable or not a regular file, not UTF-8, not YAML,
+        empty, several documents, or a duplicate key.
     """
     origin = Where(shown_as, None, path.parent)
     try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise located_error(origin, "", f"cannot read the file: {exc.strerror or exc}") from None
-    except ValueError as exc:  # e.g. a NUL byte in the name
+        raw = read_regular_file(path)
+    except InputFileError as exc:
         raise located_error(origin, "", f"cannot read the file: {exc}") from None
     try:
         text = raw.decode("utf-8")
@@ -166,6 +165,8 @@ def _at(origin: Where, line: int | None) -> Where:
     return Where(origin.file, line, origin.directory)
 
 
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
 _MAX_VALUES = 20_000
 """Most values (after alias expansion) a configuration may hold."""
 
@@ -195,21 +196,32 @@ class _Builder:
         return self._scalar(node, path)
 
     def _mapping(self, node: MappingNode, path: str) -> dict[str, Any]:
+        explicit = sum(1 for key_node, _ in node.value if key_node.tag != _MERGE_TAG)
         try:
             self._constructor.flatten_mapping(node)  # YAML merge keys (<<: *anchor)
         except yaml.MarkedYAMLError as exc:
             raise self._fail(node, path, exc.problem or "bad merge key") from None
+        # flatten_mapping puts the merged pairs first (in the order that lets the first
+        # merged mapping win), then the keys written here: those override what was merged,
+        # and only a key written twice here is a duplicate.
+        merged = len(node.value) - explicit
         result: dict[str, Any] = {}
-        for key_node, value_node in node.value:
+        written: set[str] = set()
+        for position, (key_node, value_node) in enumerate(node.value):
             key = self._scalar(key_node, path) if isinstance(key_node, ScalarNode) else None
             if not isinstance(key, str):
                 raise self._fail(key_node, path, "keys must be plain strings")
             key_path = child_path(path, key)
-            if key in result:
+            if key in written:
                 first = self._document.where[key_path].line
                 raise self._fail(
                     key_node, key_path, f"duplicate key (first written on line {first})"
                 )
+            if position >= merged:
+                written.add(key)
+            if key in result:  # overriding a merged value: forget its provenance below
+                for stale in [p for p in self._document.where if _is_below(p, key_path)]:
+                    del self._document.where[stale]
             self._record(key_path, key_node)
             result[key] = self.plain(value_node, key_path)
         return result
@@ -277,6 +289,8 @@ def describe(value: Any) -> str:
         return f"a list of {len(value)}"
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, int) and value.bit_length() > 64:
+        return f"an integer of about 10^{int(value.bit_length() * math.log10(2))}"
     return str(value)
 
 
@@ -430,7 +444,8 @@ class Section:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"must be an integer, got {describe(value)}")
         if (ge is not None and value < ge) or (le is not None and value > le):
-            raise self.error(key, f"must be {_bound_text(None, ge, None, le)}, got {value}")
+            bounds = _bound_text(None, ge, None, le)
+            raise self.error(key, f"must be {bounds}, got {describe(value)}")
         return value
 
     def point(self, key: str, default: Any = REQUIRED) -> tuple[float, float]:
@@ -463,14 +478,24 @@ def check_number(
     """``value`` as a float if it is a finite, bounded real number (bool excluded)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise document.error(path, f"must be a number, got {describe(value)}{_number_hint(value)}")
-    number = float(value)
-    if not math.isfinite(number):
+    number = finite_float(value)
+    if number is None:
         raise document.error(path, f"must be finite, got {describe(value)}")
     low_bad = (gt is not None and not number > gt) or (ge is not None and not number >= ge)
     high_bad = (lt is not None and not number < lt) or (le is not None and not number <= le)
     if low_bad or high_bad:
-        raise document.error(path, f"must be {_bound_text(gt, ge, lt, le)}, got {value}")
+        bounds = _bound_text(gt, ge, lt, le)
+        raise document.error(path, f"must be {bounds}, got {describe(value)}")
     return number
+
+
+def finite_float(value: int | float) -> float | None:
+    """``value`` as a float, or ``None`` when that is not finite (an int beyond 1.8e308 too)."""
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _number_hint(value: Any) -> str:

@@ -41,6 +41,7 @@ from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.rtos import apply_realtime, set_timer_slack
 from psmc_hil.scenario import Jump, JumpingTrajectory
+from psmc_hil.sdo_abort_keys import explain_bringup_error
 from psmc_hil.timing import LoopTiming
 from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 
@@ -378,8 +379,9 @@ def run_gateway(config: Config, options: RunOptions) -> int:
             result = _loop(config, options, rig, bus, group, kinematics, trajectory, law, logger)
         code = _finish(result, group, events, clock)
     except DriveError as exc:
-        events.event(LogLevel.FATAL, _EVENT_SOURCE, f"bring-up failed: {exc}")
-        print(f"psmc-hil: safe stop: bring-up failed: {exc}", file=sys.stderr)
+        reason = explain_bringup_error(exc, config)
+        events.event(LogLevel.FATAL, _EVENT_SOURCE, f"bring-up failed: {reason}")
+        print(f"psmc-hil: safe stop: bring-up failed: {reason}", file=sys.stderr)
         code = EXIT_SAFE_STOP
     finally:
         if group is not None:

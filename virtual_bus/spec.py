@@ -41,6 +41,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from psmc_hil.eds_file import EdsError, read_eds
+from virtual_bus.cia402_sim import Obj
 from virtual_bus.drive_faults import DRIVE_FAULT_KINDS, DriveFault, drive_fault_from_mapping
 from virtual_bus.errors import SpecError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
@@ -183,8 +185,12 @@ class DriveSpec:
             if not isinstance(raw, str) or not raw:
                 raise SpecError(f"{opath}.eds", f"must be a file path, got {raw!r}")
             eds = Path(raw) if base_dir is None or Path(raw).is_absolute() else base_dir / raw
-            if not eds.is_file():
+            if not eds.exists():
                 raise SpecError(f"{opath}.eds", f"no such file: {eds}")
+            try:
+                read_eds(eds, [int(index) for index in Obj])
+            except EdsError as exc:
+                raise SpecError(f"{opath}.eds", f"{raw}: {exc}") from None
         return cls(
             node_id=node_id,
             joint=index,
@@ -310,9 +316,12 @@ def _number(
 ) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SpecError(path, f"must be a number, got {value!r}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond 1.8e308
+        number = math.inf
     if not math.isfinite(number):
-        raise SpecError(path, f"must be finite, got {value!r}")
+        raise SpecError(path, f"must be finite, got {_shown(value)}")
     if positive and number <= 0.0:
         raise SpecError(path, f"must be > 0, got {value!r}")
     if low is not None and number < low:
@@ -322,13 +331,20 @@ def _number(
     return number
 
 
+def _shown(value: Any) -> str:
+    """``repr(value)``, but an integer of hundreds of digits as its order of magnitude."""
+    if isinstance(value, int) and value.bit_length() > 64:
+        return f"an integer of about 10^{int(value.bit_length() * math.log10(2))}"
+    return repr(value)
+
+
 def _integer(value: Any, path: str, *, low: int | None = None, high: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise SpecError(path, f"must be an integer, got {value!r}")
     if low is not None and value < low:
-        raise SpecError(path, f"must be >= {low}, got {value}")
+        raise SpecError(path, f"must be >= {low}, got {_shown(value)}")
     if high is not None and value > high:
-        raise SpecError(path, f"must be <= {high}, got {value}")
+        raise SpecError(path, f"must be <= {high}, got {_shown(value)}")
     return value
 
 

@@ -29,7 +29,13 @@ from drivers.cia402 import objects
 from drivers.cia402.objects import Command, Mode, NmtCommand, ODVar, State, StatusBit
 from drivers.cia402.settings import DriveSettings, JointConfig, interpolation_period
 from drivers.cia402.units import JointUnits
-from drivers.errors import BringUpError, BringUpTimeout, MappingMismatchError, UnitError
+from drivers.errors import (
+    BringUpError,
+    BringUpTimeout,
+    MappingMismatchError,
+    SdoAbortError,
+    UnitError,
+)
 from drivers.events import EventSink, Level
 
 #: canopen raises SdoCommunicationError both for a timeout and for a malformed reply.
@@ -149,7 +155,7 @@ class NodeSteps:
         :raises BringUpError: SDO abort, malformed reply, or send failure.
         """
         step = f"read {var.label()}"
-        data = self._transfer(step, lambda: self.node.sdo.upload(var.index, var.subindex))
+        data = self._transfer(step, lambda: self.node.sdo.upload(var.index, var.subindex), var)
         if len(data) < var.size:
             raise BringUpError(
                 self.node_id, step, f"{len(data)} bytes returned, expected {var.size}"
@@ -173,13 +179,23 @@ class NodeSteps:
             self.node.sdo.download(var.index, var.subindex, data)
             return b""
 
-        self._transfer(step, download)
+        self._transfer(step, download, var, value)
 
-    def _transfer(self, step: str, action: Callable[[], bytes]) -> bytes:
+    def _transfer(
+        self, step: str, action: Callable[[], bytes], var: ODVar, value: int | None = None
+    ) -> bytes:
         try:
             result = action()
         except canopen.SdoAbortedError as exc:
-            raise BringUpError(self.node_id, step, f"SDO abort {exc}") from exc
+            raise SdoAbortError(
+                self.node_id,
+                step,
+                f"SDO abort {exc}",
+                index=var.index,
+                subindex=var.subindex,
+                code=int(exc.code),
+                value=value,
+            ) from exc
         except canopen.SdoCommunicationError as exc:
             if str(exc) == _SDO_TIMEOUT_TEXT:
                 raise BringUpTimeout(
