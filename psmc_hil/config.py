@@ -163,7 +163,6 @@ def build_config(
     :param force_virtual: run it on the virtual rig (``--virtual``).
     :raises ConfigError: any problem, in one line.
     """
-    check_ranges(document)
     top = Section(document, "", document.value, _TOP_KEYS)
     bus = _bus(top)
     if force_virtual:
@@ -190,6 +189,7 @@ def build_config(
         log=_log(top),
         source_path=source,
     )
+    check_ranges(document)  # the readers' own bounds first; the ranges before any arithmetic
     _check_bus(document, config)
     _check_workspace(document, config)
     if virtual or rig_section is not None:

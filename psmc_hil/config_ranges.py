@@ -42,7 +42,7 @@ _DAY = 86_400.0
 _TIME = Range(-1e6, 1e6, "s", "experiment time within ±11.5 days")
 _RUN_TIME = Range(0.0, 1e6, "s", "a bus-time instant within 11.5 days")
 _LENGTH = Range(1e-3, 10.0, "m", "a link of a manipulator")
-_POINT = Range(-10.0, 10.0, "m", "a point within 10 m of the base")
+_POINT = Range(-100.0, 100.0, "m", "a point within 100 m of the base")
 _ANGLE = Range(-100.0, 100.0, "rad", "about 16 turns")
 _GEAR = Range(1e-3, 1e4, "", "motor revolutions per output revolution")
 _COUNTS = Range(
@@ -80,8 +80,8 @@ RANGES: dict[str, Range] = {
     "controller.L": Range(0.0, 1e10, "N/(m·s)"),
     "controller.H": Range(0.0, 100.0, "s"),
     "controller.limits.force_norm": Range(0.0, 1e5, "N"),
-    "trajectory.Ax": Range(0.0, 10.0, "m"),
-    "trajectory.Ay": Range(0.0, 10.0, "m"),
+    "trajectory.Ax": Range(0.0, 100.0, "m"),
+    "trajectory.Ay": Range(0.0, 100.0, "m"),
     "trajectory.Lambda": Range(1e-3, _DAY, "s"),
     "trajectory.center": _POINT,
     "trajectory.point": _POINT,

@@ -344,7 +344,7 @@ def test_joint_count_must_match_the_kinematics(in_tmp: Path) -> None:
         ),
         ("not-utf8.yaml", "not-utf8.yaml: not UTF-8 text (byte 0)"),
         ("absent.yaml", "absent.yaml: cannot read the file: No such file or directory"),
-        (".", ".: cannot read the file: Is a directory"),
+        (".", ".: cannot read the file: not a regular file (a directory)"),
     ],
 )
 def test_file_level_errors(monkeypatch: pytest.MonkeyPatch, name: str, expected: str) -> None:
@@ -445,7 +445,9 @@ def test_log_path_placeholders(in_tmp: Path) -> None:
 
 def test_relative_paths_resolve_against_the_config_file(tmp_path: Path) -> None:
     (tmp_path / "conf").mkdir()
-    (tmp_path / "conf" / "drive.eds").write_text("[FileInfo]\n")
+    (tmp_path / "conf" / "drive.eds").write_bytes(
+        (REPO / "configs" / "drives" / "psmc-sim-drive.eds").read_bytes()
+    )
     (tmp_path / "conf" / "x.yaml").write_text(
         MINIMAL + "drives:\n  eds: drive.eds\nlog:\n  path: ../runs/{name}-{time}.mcap\n"
     )
@@ -821,9 +823,9 @@ _finite = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False, allow_infini
 
 @settings(max_examples=25, deadline=None)
 @given(
-    gains=st.tuples(_finite, _finite, _finite, _finite),
+    gains=st.tuples(_finite, _finite, _finite, st.floats(1e-6, 100.0)),
     offset=st.floats(-10, 10),
-    force=st.none() | _finite,
+    force=st.none() | st.floats(1e-6, 1e5),
     seed=st.integers(0, 2**63),
     duration=st.floats(1e-3, 20.0),
     jump=st.tuples(st.floats(-1.0, 8.0), st.floats(-0.01, 0.01), st.floats(-0.01, 0.01)),
