@@ -10,6 +10,8 @@ and returns what the configuration check reads from it (:class:`EdsFacts`).
 from __future__ import annotations
 
 import configparser
+import locale
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +25,9 @@ RATED_TORQUE_INDEX = 0x6076
 """CiA 402 motor rated torque, mN·m."""
 MAX_TORQUE_INDEX = 0x6072
 """CiA 402 max torque, ‰ of rated (UNSIGNED16)."""
+
+
+_DEVICE_INFO = re.compile(rb"^\s*\[DeviceInfo\]", re.MULTILINE | re.IGNORECASE)
 
 
 class EdsError(ValueError):
@@ -54,10 +59,14 @@ def read_eds(path: Path, required: Iterable[int]) -> EdsFacts:
         raise EdsError(f"cannot read the file: {exc}") from None
     if not data.strip():
         raise EdsError("the file is empty, not an EDS")
+    encoding = locale.getpreferredencoding(False)  # what canopen's open() decodes with
     try:
-        data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise EdsError(f"not an EDS: not text (byte {exc.start} is not UTF-8)") from None
+        data.decode(encoding)
+    except (UnicodeDecodeError, LookupError) as exc:
+        where = f" at byte {exc.start}" if isinstance(exc, UnicodeDecodeError) else ""
+        raise EdsError(f"not an EDS: not {encoding} text{where}") from None
+    if not _DEVICE_INFO.search(data):
+        raise EdsError("not an EDS: no [DeviceInfo] section (mandatory, CiA 306)")
     try:
         dictionary = canopen.import_od(str(path), 1)
     except (

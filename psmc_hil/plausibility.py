@@ -143,7 +143,8 @@ def _check_torque_limit(
     key = child_path(path, "torque_limit")
     most = high * per_permille
     if joint.torque_limit > most * (1.0 + 1e-9):
-        hint = " (is it in mN·m?)" if joint.torque_limit / 1000.0 <= most else ""
+        milli = most * 10.0 < joint.torque_limit <= most * 1000.0
+        hint = " (is it in mN·m?)" if milli else ""
         if suspect:
             hint += f"; check {path}.gear_ratio and counts_per_rev too"
         raise document.error(

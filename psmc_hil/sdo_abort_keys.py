@@ -22,19 +22,23 @@ class ConfigObject:
     :param key: the key path; ``{joint}`` stands for the joint's index in ``joints``.
     :param unit: the unit the key is written in.
     :param value: the key's value in ``config`` for joint index ``joint``.
+    :param raw_unit: the unit of the object's value on the bus.
     """
 
     key: str
     unit: str
     value: Callable[[Config, int], float]
+    raw_unit: str = ""
 
 
 CONFIG_OBJECTS: dict[int, ConfigObject] = {
     0x6072: ConfigObject(
-        "joints[{joint}].torque_limit", "N·m", lambda c, j: c.joints[j].torque_limit
+        "joints[{joint}].torque_limit", "N·m", lambda c, j: c.joints[j].torque_limit, " ‰"
     ),
     0x60C2: ConfigObject("loop.period", "s", lambda c, j: c.loop.period),
-    0x1017: ConfigObject("drives.heartbeat_period", "s", lambda c, j: c.drives.heartbeat_period),
+    0x1017: ConfigObject(
+        "drives.heartbeat_period", "s", lambda c, j: c.drives.heartbeat_period, " ms"
+    ),
 }
 """Object index → the key its value comes from (only objects written from the configuration)."""
 
@@ -61,5 +65,6 @@ def explain_bringup_error(error: BaseException, config: Config) -> str:
     words = _ABORT_WORDS.get(error.code, "is not what")
     return (
         f"{key} = {entry.value(config, joint):g} {entry.unit} {words} drive node {error.node} "
-        f"accepts ({error.step}: {error.detail})"
+        f"accepts (0x{error.index:04X}:{error.subindex:02X} = {error.value}{entry.raw_unit}: "
+        f"{error.detail})"
     )
