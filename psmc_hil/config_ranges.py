@@ -205,7 +205,5 @@ def check_ranges(document: Document) -> None:
         if bound is None:
             continue
         number = finite_float(value)
-        if number is None:
-            raise document.error(path, f"must be finite, got {describe(value)}")
-        if not bound.low <= number <= bound.high:
+        if number is None or not bound.low <= number <= bound.high:
             raise document.error(path, f"must be in {bound.text()}, got {describe(value)}")

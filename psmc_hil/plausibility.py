@@ -189,9 +189,12 @@ def _gain_warnings(document: Document, config: Config) -> list[str]:
         q = kinematics.inverse(start)
         _, J = kinematics.forward_and_jacobian(q)
         body = FiveBarPlant(plant, q)
+        light, _ = cartesian_masses(J, body.joint_inertia, body.tip_mass)
+        reach = largest_singular_value(J)
     except (HilError, VirtualBusError, ValueError, ArithmeticError):
         return []  # a start pose the plant cannot take is the rig's own error
-    light, _ = cartesian_masses(J, body.joint_inertia, body.tip_mass)
+    if not (light > 0.0 and reach > 0.0):
+        return []
     c = config.controller
     T = config.loop.period
     gains = {"K": c.K, "B": c.B, "L": c.L, "H": c.H}
@@ -211,7 +214,7 @@ def _gain_warnings(document: Document, config: Config) -> list[str]:
                 )
             )
         )
-    friction = plant.coulomb_friction / largest_singular_value(J)
+    friction = plant.coulomb_friction / reach
     error = friction_error(c.K, friction)
     if error > FRICTION_ERROR_LIMIT:
         slowly = "; the integral term L reduces it only over time" if c.L > 0 else ""

@@ -116,8 +116,11 @@ def test_bad_rig_eds_exits_2_before_any_frame(in_tmp: Path, make: object) -> Non
 def test_a_fifo_as_eds_is_refused(in_tmp: Path) -> None:
     os.mkfifo(in_tmp / "pipe.eds")
     Path("x.yaml").write_text(MINIMAL + "drives:\n  eds: pipe.eds\n")
-    with pytest.raises(ConfigError, match=r"drives.eds: pipe.eds: cannot read the file: "
-                       r"not a regular file \(a FIFO\)$"):
+    with pytest.raises(
+        ConfigError,
+        match=r"drives.eds: pipe.eds: cannot read the file: "
+        r"not a regular file \(a FIFO\)$",
+    ):
         load_config("x.yaml")
 
 
@@ -137,12 +140,18 @@ def test_merge_key_then_an_explicit_override_is_accepted(in_tmp: Path) -> None:
     Path("x.yaml").write_text(text)
     right = load_config("x.yaml").joints[1]
     assert (right.name, right.node_id, right.torque_limit, right.gear_ratio) == (
-        "right", 2, 25.0, 100.0
+        "right",
+        2,
+        25.0,
+        100.0,
     )
 
 
 def test_a_key_written_twice_is_still_a_duplicate_after_a_merge(in_tmp: Path) -> None:
-    text = MINIMAL + "watchdogs:\n  <<: {overrun_streak: 5}\n  overrun_streak: 6\n  overrun_streak: 7\n"
+    text = (
+        MINIMAL
+        + "watchdogs:\n  <<: {overrun_streak: 5}\n  overrun_streak: 6\n  overrun_streak: 7\n"
+    )
     Path("x.yaml").write_text(text)
     with pytest.raises(ConfigError) as info:
         load_config("x.yaml")

@@ -69,9 +69,7 @@ def test_the_limit_follows_the_rigs_rated_torque(in_tmp: Path) -> None:
     write(text)
     load_config("x.yaml")  # 150 N·m < 192 N·m
     smaller = text.replace("rig: {}", "rig:\n  drives:\n    - {rated_torque: 0.32}", 1)
-    assert "accepts: max torque 0x6072 is at most 3000 ‰ of the rated 0.32 N·m" in error_of(
-        smaller
-    )
+    assert "accepts: max torque 0x6072 is at most 3000 ‰ of the rated 0.32 N·m" in error_of(smaller)
 
 
 def test_gear_ratio_of_a_hundredth_cannot_give_the_torque(in_tmp: Path) -> None:
@@ -130,7 +128,10 @@ def test_soft_K_warns_with_the_error_friction_needs(in_tmp: Path) -> None:
 
 @pytest.mark.parametrize(
     ("old", "new", "key"),
-    [("K: 80000.0 ", "K: 8000000.0 ", "controller.K"), ("B: 300.0 ", "B: 16000.0 ", "controller.B")],
+    [
+        ("K: 80000.0 ", "K: 8000000.0 ", "controller.K"),
+        ("B: 300.0 ", "B: 16000.0 ", "controller.B"),
+    ],
 )
 def test_gains_that_make_the_discrete_loop_unstable_warn(
     in_tmp: Path, old: str, new: str, key: str
