@@ -30,13 +30,29 @@ def full_mapping() -> dict[str, Any]:
     mapping["loop"].update(priority=50, cpu=0)
     mapping["controller"]["limits"]["force_norm"] = 40.0
     plant = to_plain(PlantParams())
-    plant["wall"] = {"point": [0.0, 0.1], "normal": [0.0, 1.0], "stiffness": 5e4,
-                     "damping": 100.0, "start": 8.5, "end": 9.0}  # fmt: skip
+    plant["wall"] = {
+        "point": [0.0, 0.1],
+        "normal": [0.0, 1.0],
+        "stiffness": 5e4,
+        "damping": 100.0,
+        "start": 8.5,
+        "end": 9.0,
+    }
     plant["external_force"] = {"start": 8.5, "end": 8.6, "force": [0.0, 1.0]}
-    drive = {"node_id": 1, "counts_per_rev": 131072, "gear_ratio": 100, "sign": 1,
-             "offset": 0.0, "rated_torque": 0.64, "efficiency": 1.0, "max_torque": 469,
-             "sync_timeout": 0.02, "command_timeout": 0.02, "heartbeat_period": 0.1,
-             "eds": EDS}  # fmt: skip
+    drive = {
+        "node_id": 1,
+        "counts_per_rev": 131072,
+        "gear_ratio": 100,
+        "sign": 1,
+        "offset": 0.0,
+        "rated_torque": 0.64,
+        "efficiency": 1.0,
+        "max_torque": 469,
+        "sync_timeout": 0.02,
+        "command_timeout": 0.02,
+        "heartbeat_period": 0.1,
+        "eds": EDS,
+    }
     mapping["rig"] = {
         "drives": [drive],
         "plant": plant,
@@ -56,15 +72,22 @@ def full_mapping() -> dict[str, Any]:
                 "start": 8.0,
                 "end": 8.01,
             },
-        ],  # fmt: skip
+        ],
     }
     mapping["scenario"]["events"] += [
         {"kind": "jump", "t": 7.5, "offset": [0.001, 0.0]},
-        {"kind": "wall", "point": [0.0, 0.1], "normal": [0.0, 1.0], "stiffness": 5e4,
-         "damping": 100.0, "start": 8.5, "end": 9.0},
+        {
+            "kind": "wall",
+            "point": [0.0, 0.1],
+            "normal": [0.0, 1.0],
+            "stiffness": 5e4,
+            "damping": 100.0,
+            "start": 8.5,
+            "end": 9.0,
+        },
         {"kind": "force", "start": 8.5, "end": 8.6, "force": [0.0, 1.0]},
         {"kind": "silent", "start": 8.8, "end": 8.9, "joint": 1},
-    ]  # fmt: skip
+    ]
     return mapping
 
 
@@ -132,8 +155,12 @@ def test_an_integer_of_400_digits_in_any_float_key_is_one_line(path: str) -> Non
 @pytest.mark.parametrize(
     ("path", "value", "expected"),
     [
-        ("rig.bus_faults[2].rate", 1e9, "must be in [0, 21276.6] frames/s (a CAN frame takes at "
-         "least 47 bit times at 1 Mbit/s), got 1000000000.0"),
+        (
+            "rig.bus_faults[2].rate",
+            1e9,
+            "must be in [0, 21276.6] frames/s (a CAN frame takes at "
+            "least 47 bit times at 1 Mbit/s), got 1000000000.0",
+        ),
         ("rig.bus_faults[2].rate", 1e308, "got 1e+308"),
         ("joints[0].torque_limit", 1e308, "must be in [0, 100000] N·m (at the output axis)"),
         ("joints[1].gear_ratio", 1e308, "must be in [0.001, 10000]"),
@@ -142,7 +169,7 @@ def test_an_integer_of_400_digits_in_any_float_key_is_one_line(path: str) -> Non
         ("rig.plant.rotor_inertia", 1e308, "must be in [0, 1] kg·m² (at the motor shaft)"),
         ("log.queue_size", 10**12, "must be in [1, 1.67772e+07] entries"),
     ],
-)  # fmt: skip
+)
 def test_named_hostile_values(path: str, value: Any, expected: str) -> None:
     with pytest.raises(ConfigError) as info:
         load(with_value(FULL, path, value))
