@@ -175,3 +175,18 @@ def test_named_hostile_values(path: str, value: Any, expected: str) -> None:
         load(with_value(FULL, path, value))
     assert f": {path}: " in str(info.value)
     assert expected in str(info.value)
+
+
+def test_a_babbling_node_at_the_highest_rate_runs(tmp_path: Path) -> None:
+    """The bound is one a run survives (10⁹ frames/s crashed the compiled medium): a bus
+    this full ends in the safe stop of a missed-SYNC streak, or the run completes."""
+    from psmc_hil.cli import main
+
+    top = RANGES["rig.bus_faults[].rate"].high
+    (tmp_path / "x.yaml").write_text(
+        f"base: {VIRTUAL}\nscenario: {{duration: 0.3, t0: -1.0, events: []}}\n"
+        f"rig:\n  bus_faults:\n    - {{kind: babble, id: 0x7F0, rate: {top!r}, start: 0.0}}\n"
+        f"log: {{path: {tmp_path / 'x.mcap'}}}\n"
+    )
+    assert main(["run", "--config", str(tmp_path / "x.yaml")]) in (0, 3)
+    assert (tmp_path / "x.mcap").stat().st_size > 0
