@@ -195,15 +195,24 @@ def numeric_leaves(value: Any, path: str = "") -> Iterator[tuple[str, int | floa
         yield path, value
 
 
+def first_out_of_range(value: Any) -> tuple[str, str] | None:
+    """(key path, problem) of the first number below ``value`` (a whole configuration
+    mapping) outside its range, or ``None``."""
+    for path, number in numeric_leaves(value):
+        bound = RANGES.get(range_key(path))
+        if bound is None:
+            continue
+        as_float = finite_float(number)
+        if as_float is None or not bound.low <= as_float <= bound.high:
+            return path, f"must be in {bound.text()}, got {describe(number)}"
+    return None
+
+
 def check_ranges(document: Document) -> None:
     """Every number of ``document`` whose key is in :data:`RANGES` lies in its range.
 
     :raises ConfigError: the first one that does not, located at its key.
     """
-    for path, value in numeric_leaves(document.value):
-        bound = RANGES.get(range_key(path))
-        if bound is None:
-            continue
-        number = finite_float(value)
-        if number is None or not bound.low <= number <= bound.high:
-            raise document.error(path, f"must be in {bound.text()}, got {describe(value)}")
+    found = first_out_of_range(document.value)
+    if found is not None:
+        raise document.error(*found)

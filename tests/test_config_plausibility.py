@@ -179,3 +179,13 @@ def test_sdo_abort_of_bring_up_names_the_key_and_value(
         "bring-up failed: joints[0].torque_limit = 300 N·m is above what drive node 1 accepts "
         "(0x6072:00 = 4687 ‰: SDO abort Code 0x06090031, Value of parameter written too high)"
     ) in err
+
+
+def test_run_prints_the_warnings_before_it_starts(
+    in_tmp: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = virtual_with("counts_per_rev: 131072 ", "counts_per_rev: 17 ")
+    write(text.replace("../runs/{name}-{time}.mcap", "x.mcap"))
+    assert main(["run", "--config", "x.yaml", "--duration", "0.05"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("psmc-hil: warning: x.yaml:32: joints[0].counts_per_rev: 17 ")

@@ -190,3 +190,17 @@ def test_a_babbling_node_at_the_highest_rate_runs(tmp_path: Path) -> None:
     )
     assert main(["run", "--config", str(tmp_path / "x.yaml")]) in (0, 3)
     assert (tmp_path / "x.mcap").stat().st_size > 0
+
+
+def test_the_rig_alone_applies_the_ranges_too() -> None:
+    """``virtual_bus serve --drives FILE`` reads the rig without the gateway's loader."""
+    from virtual_bus.errors import SpecError
+    from virtual_bus.spec import RigSpec
+
+    hostile = with_value(FULL, "rig.plant.rotor_inertia", 10**400)
+    with pytest.raises(SpecError) as info:
+        RigSpec.from_config_mapping(hostile)
+    assert str(info.value) == (
+        "rig.plant.rotor_inertia: must be in [0, 1] kg·m² (at the motor shaft), "
+        "got an integer of about 10^400"
+    )

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from psmc_hil.config_ranges import first_out_of_range
 from psmc_hil.eds_file import EdsError, read_eds
 from virtual_bus.cia402_sim import Obj
 from virtual_bus.drive_faults import DRIVE_FAULT_KINDS, DriveFault, drive_fault_from_mapping
@@ -84,6 +85,8 @@ _DRIVE_KEYS = frozenset(
     }
 )
 _RIG_KEYS = frozenset({"drives", "plant", "start", "faults", "bus_faults"})
+#: The sections the rig reads, whose numbers ``psmc_hil.config_ranges`` bounds.
+_RANGED = ("joints", "rig", "scenario")
 
 
 @dataclass(frozen=True)
@@ -236,8 +239,12 @@ class RigSpec:
 
         :param config: the YAML mapping (``joints``, ``rig``, ``scenario`` are read).
         :param base_dir: directory relative file paths are resolved against (default: cwd).
-        :raises SpecError: a bad value or an unknown key in ``rig:`` or in a hardware event.
+        :raises SpecError: a bad value or an unknown key in ``rig:`` or in a hardware event, or a
+            number outside its range (:data:`psmc_hil.config_ranges.RANGES`).
         """
+        found = first_out_of_range({k: config[k] for k in _RANGED if k in config})
+        if found is not None:
+            raise SpecError(*found)
         joints = config.get("joints")
         if not isinstance(joints, Sequence) or isinstance(joints, str) or not joints:
             raise SpecError("joints", "must be a non-empty list of joints")
