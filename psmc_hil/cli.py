@@ -156,8 +156,8 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
     seed: int | None = getattr(args, "seed", None)
     out: Path | None = getattr(args, "out", None)
     config = load_config(path, virtual=virtual)
+    print_warnings(config)  # with the file's lines (the overrides do not change them)
     config = config.with_overrides(duration=duration, seed=seed, log_path=out)
-    print_warnings(config)
     options = RunOptions(
         virtual=config.is_virtual,
         realtime=bool(getattr(args, "realtime", False)),
