@@ -6,7 +6,9 @@ is possible but most likely a unit slip.
 work: a ``torque_limit`` that max torque 0x6072 cannot be set to, given the motor rated
 torque 0x6076 and the gear (read from the EDS the drives use). A *warning* (returned, one
 located line each) is a value that is possible but implausible: a ``gear_ratio`` below 1 or
-above 1000, a ``counts_per_rev`` that looks like a resolution in bits. Every message names
+above 1000, a ``counts_per_rev`` that looks like a resolution in bits, and, on the virtual
+rig where the plant is known, gains that make the discrete loop unstable at ``loop.period``
+or a K too soft for the plant's friction (:mod:`psmc_hil.gain_check`). Every message names
 the key path and the value with its unit.
 """
 
