@@ -24,18 +24,25 @@ from psmc_hil.config_schema import Document, child_path, describe, finite_float
 
 @dataclass(frozen=True)
 class Range:
-    """Closed range ``[low, high]`` of one key, in ``unit``; ``why`` explains a bound."""
+    """Range ``[low, high]`` (``(low, high]`` when ``open_low``) of one key, in ``unit``;
+    ``why`` explains a bound."""
 
     low: float
     high: float
     unit: str = ""
     why: str = ""
+    open_low: bool = False
+
+    def holds(self, number: float) -> bool:
+        """Whether ``number`` lies in the range."""
+        above = number > self.low if self.open_low else number >= self.low
+        return above and number <= self.high
 
     def text(self) -> str:
-        """``[0, 10000] N·m`` as an error message shows it."""
+        """``(0, 10000] N·m`` as an error message shows it."""
         unit = f" {self.unit}" if self.unit else ""
         why = f" ({self.why})" if self.why else ""
-        return f"[{self.low:g}, {self.high:g}]{unit}{why}"
+        return f"{'(' if self.open_low else '['}{self.low:g}, {self.high:g}]{unit}{why}"
 
 
 _DAY = 86_400.0
@@ -49,7 +56,7 @@ _COUNTS = Range(
     1, 2**31, "increments", "the int32 encoder position must wrap at most once a revolution"
 )
 _NODE = Range(1, 127, "", "CANopen node ids")
-_EFFICIENCY = Range(0.0, 1.0)
+_EFFICIENCY = Range(0.0, 1.0, open_low=True)
 _WATCHDOG = Range(0.0, 60.0, "s")
 _CAN_ID = Range(0, 0x1FFFFFFF, "", "29-bit CAN ids")
 _FORCE = Range(-1e5, 1e5, "N")
@@ -73,13 +80,13 @@ RANGES: dict[str, Range] = {
     "joints[].gear_ratio": _GEAR,
     "joints[].sign": Range(-1, 1),
     "joints[].offset": _ANGLE,
-    "joints[].torque_limit": Range(0.0, 1e5, "N·m", "at the output axis"),
+    "joints[].torque_limit": Range(0.0, 1e5, "N·m", "at the output axis", open_low=True),
     "joints[].efficiency": _EFFICIENCY,
-    "controller.K": Range(0.0, 1e8, "N/m"),
+    "controller.K": Range(0.0, 1e8, "N/m", open_low=True),
     "controller.B": Range(0.0, 1e6, "N·s/m"),
     "controller.L": Range(0.0, 1e10, "N/(m·s)"),
     "controller.H": Range(0.0, 100.0, "s"),
-    "controller.limits.force_norm": Range(0.0, 1e5, "N"),
+    "controller.limits.force_norm": Range(0.0, 1e5, "N", open_low=True),
     "trajectory.Ax": Range(0.0, 100.0, "m"),
     "trajectory.Ay": Range(0.0, 100.0, "m"),
     "trajectory.Lambda": Range(1e-3, _DAY, "s"),
@@ -88,7 +95,7 @@ RANGES: dict[str, Range] = {
     "trajectory.before": _POINT,
     "trajectory.after": _POINT,
     "trajectory.t_step": _TIME,
-    "scenario.duration": Range(0.0, 1e6, "s", "11.5 days"),
+    "scenario.duration": Range(0.0, 1e6, "s", "11.5 days", open_low=True),
     "scenario.t0": _TIME,
     "scenario.seed": Range(0, 2**64 - 1, "", "a 64-bit seed"),
     "scenario.events[].t": _TIME,
@@ -102,25 +109,25 @@ RANGES: dict[str, Range] = {
     "scenario.events[].stiffness": Range(0.0, 1e9, "N/m"),
     "scenario.events[].damping": Range(0.0, 1e7, "N·s/m"),
     "scenario.events[].force": _FORCE,
-    "drives.heartbeat_period": Range(0.0, 65.535, "s", "0x1017 is 16-bit ms"),
-    "drives.heartbeat_timeout": Range(0.0, 600.0, "s"),
-    "drives.sdo_timeout": Range(0.0, 60.0, "s"),
-    "drives.bootup_timeout": Range(0.0, 600.0, "s"),
-    "drives.step_timeout": Range(0.0, 600.0, "s"),
+    "drives.heartbeat_period": Range(0.0, 65.535, "s", "0x1017 is 16-bit ms", open_low=True),
+    "drives.heartbeat_timeout": Range(0.0, 600.0, "s", open_low=True),
+    "drives.sdo_timeout": Range(0.0, 60.0, "s", open_low=True),
+    "drives.bootup_timeout": Range(0.0, 600.0, "s", open_low=True),
+    "drives.step_timeout": Range(0.0, 600.0, "s", open_low=True),
     "drives.reset_retries": Range(0, 1000),
-    "drives.bus_load_ceiling": Range(0.0, 1.0),
+    "drives.bus_load_ceiling": Range(0.0, 1.0, open_low=True),
     "watchdogs.feedback_missing_cycles": Range(1, 100_000, "cycles"),
-    "watchdogs.max_motor_speed": Range(0.0, 1e4, "rad/s", "95000 rpm"),
+    "watchdogs.max_motor_speed": Range(0.0, 1e4, "rad/s", "95000 rpm", open_low=True),
     "watchdogs.overrun_streak": Range(1, 100_000_000, "cycles"),
     "watchdogs.singularity_min": Range(0.0, 1.0),
     "log.queue_size": Range(1, 1 << 24, "entries", "the queue is held in memory"),
-    "log.flush_interval": Range(0.0, 0.5, "s"),
+    "log.flush_interval": Range(0.0, 0.5, "s", open_low=True),
     "rig.drives[].node_id": _NODE,
     "rig.drives[].counts_per_rev": _COUNTS,
     "rig.drives[].gear_ratio": _GEAR,
     "rig.drives[].sign": Range(-1, 1),
     "rig.drives[].offset": _ANGLE,
-    "rig.drives[].rated_torque": Range(0.0, 1e3, "N·m", "at the motor"),
+    "rig.drives[].rated_torque": Range(0.0, 1e3, "N·m", "at the motor", open_low=True),
     "rig.drives[].efficiency": _EFFICIENCY,
     "rig.drives[].max_torque": Range(0, 0xFFFF, "‰", "0x6072 is UNSIGNED16"),
     "rig.drives[].sync_timeout": _WATCHDOG,
@@ -203,7 +210,7 @@ def first_out_of_range(value: Any) -> tuple[str, str] | None:
         if bound is None:
             continue
         as_float = finite_float(number)
-        if as_float is None or not bound.low <= as_float <= bound.high:
+        if as_float is None or not bound.holds(as_float):
             return path, f"must be in {bound.text()}, got {describe(number)}"
     return None
 
