@@ -10,6 +10,7 @@ and returns what the configuration check reads from it (:class:`EdsFacts`).
 from __future__ import annotations
 
 import configparser
+import hashlib
 import locale
 import re
 from collections.abc import Iterable
@@ -67,6 +68,25 @@ def read_eds(path: Path, required: Iterable[int]) -> EdsFacts:
         raise EdsError(f"not an EDS: not {encoding} text{where}") from None
     if not _DEVICE_INFO.search(data):
         raise EdsError("not an EDS: no [DeviceInfo] section (mandatory, CiA 306)")
+    digest = hashlib.sha256(data).digest()
+    if digest not in _PARSED:
+        _PARSED[digest] = _parse(path)
+    indices, facts = _PARSED[digest]
+    missing = [index for index in required if index not in indices]
+    if missing:
+        shown = ", ".join(f"0x{index:04X}" for index in missing[:6])
+        more = f" and {len(missing) - 6} more" if len(missing) > 6 else ""
+        raise EdsError(f"not the EDS of a CiA 402 drive: no object {shown}{more}")
+    return facts
+
+
+_PARSED: dict[bytes, tuple[frozenset[int], EdsFacts]] = {}
+"""SHA-256 of an EDS's bytes → what canopen read from it (parsing takes tens of ms, and a
+configuration is loaded several times: file, overrides, the rig)."""
+
+
+def _parse(path: Path) -> tuple[frozenset[int], EdsFacts]:
+    """The object indices and :class:`EdsFacts` of an EDS canopen reads."""
     try:
         dictionary = canopen.import_od(str(path), 1)
     except (
@@ -80,15 +100,11 @@ def read_eds(path: Path, required: Iterable[int]) -> EdsFacts:
     ) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise EdsError(f"not an EDS canopen can read: {reason}") from None
-    missing = [index for index in required if index not in dictionary]
-    if missing:
-        shown = ", ".join(f"0x{index:04X}" for index in missing[:6])
-        more = f" and {len(missing) - 6} more" if len(missing) > 6 else ""
-        raise EdsError(f"not the EDS of a CiA 402 drive: no object {shown}{more}")
-    return EdsFacts(
+    facts = EdsFacts(
         rated_torque_mNm=_positive_default(dictionary, RATED_TORQUE_INDEX),
         max_torque_high=_high_limit(dictionary, MAX_TORQUE_INDEX),
     )
+    return frozenset(dictionary.indices), facts
 
 
 def _variable(dictionary: od.ObjectDictionary, index: int) -> od.ODVariable | None:
