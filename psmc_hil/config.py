@@ -121,7 +121,7 @@ def _with_bases(document: Document, directory: Path, seen: tuple[Path, ...]) -> 
     if resolved in seen:
         raise document.error("base", f"circular base: {base!r} is already being loaded")
     shown = display_name(Path(document.origin.file).parent / base)
-    if not base_path.is_file():
+    if not base_path.exists():  # anything else but a regular file: read_document says why
         raise document.error("base", f"no such file: {shown}")
     base_document = _with_bases(
         read_document(base_path, shown), base_path.parent, (*seen, resolved)

@@ -164,3 +164,11 @@ def test_the_first_of_several_merged_mappings_wins(in_tmp: Path) -> None:
     text = MINIMAL + "watchdogs:\n  <<: [{overrun_streak: 5}, {overrun_streak: 9}]\n"
     Path("x.yaml").write_text(text)
     assert load_config("x.yaml").watchdogs.overrun_streak == 5
+
+
+def test_a_fifo_as_base_is_named_for_what_it_is(in_tmp: Path) -> None:
+    os.mkfifo(in_tmp / "pipe.yaml")
+    Path("x.yaml").write_text("base: pipe.yaml\n")
+    with pytest.raises(ConfigError) as info:
+        load_config("x.yaml")
+    assert str(info.value) == "pipe.yaml: cannot read the file: not a regular file (a FIFO)"
