@@ -204,3 +204,14 @@ def test_the_rig_alone_applies_the_ranges_too() -> None:
         "rig.plant.rotor_inertia: must be in [0, 1] kg·m² (at the motor shaft), "
         "got an integer of about 10^400"
     )
+
+
+def test_command_line_overrides_are_bounded_too(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from psmc_hil.cli import main
+
+    assert main(["run", "--config", str(VIRTUAL), "--duration", "1e308"]) == 2
+    assert capsys.readouterr().err.endswith(
+        "(with overrides): scenario.duration: must be in (0, 1e+06] s (11.5 days), got 1e+308\n"
+    )
