@@ -18,10 +18,13 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from psmc_hil.config_model import Config, JointConfig
 from psmc_hil.config_schema import Document, child_path
-from psmc_hil.eds_file import EdsError, EdsFacts, read_eds
+
+if TYPE_CHECKING:  # canopen is imported only when an EDS is read
+    from psmc_hil.eds_file import EdsFacts
 
 UINT16_MAX = 0xFFFF
 """0x6072 is UNSIGNED16: the largest max torque any drive can hold, ‰."""
@@ -249,6 +252,8 @@ def _unstable_gain(gains: dict[str, float], T: float, mass: float) -> str | None
 def eds_facts_reader(required: tuple[int, ...]) -> Callable[[Path], EdsFacts | None]:
     """A cached reader of EDS facts that answers ``None`` for a file it cannot read (the
     file's own check reports that)."""
+    from psmc_hil.eds_file import EdsError, read_eds
+
     cache: dict[Path, EdsFacts | None] = {}
 
     def facts_of(path: Path) -> EdsFacts | None:
