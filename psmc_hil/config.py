@@ -218,6 +218,11 @@ def _check_bus(document: Document, config: Config) -> None:
         tpdo2=config.drives.tpdo2,
         heartbeat_period_s=config.drives.heartbeat_period,
     )
+    host = config.drives.host_node_id
+    if host in {joint.node_id for joint in config.joints}:
+        raise document.error(
+            "drives.host_node_id", f"{host} is also a joint's node_id: the host needs its own"
+        )
     ceiling = config.drives.bus_load_ceiling
     if load.load > ceiling:
         raise document.error(
@@ -484,7 +489,36 @@ def _drives(top: Section, check_files: bool) -> DrivesConfig:
         on_fault=s.choice("on_fault", ("safe_stop", "reset"), d.on_fault),
         reset_retries=s.integer("reset_retries", d.reset_retries, ge=0),
         bus_load_ceiling=s.number("bus_load_ceiling", d.bus_load_ceiling, gt=0.0, le=1.0),
+        **_drive_protection(s, d),
     )
+
+
+def _whole_ms(s: Section, key: str, value: float) -> float:
+    if abs(value * 1e3 - round(value * 1e3)) > 1e-6:
+        raise s.error(key, f"must be a whole number of milliseconds, got {value}")
+    return value
+
+
+def _drive_protection(s: Section, d: DrivesConfig) -> dict[str, Any]:
+    """The drive-side protection keys of ``drives:`` (DESIGN.md "Drive-side protection")."""
+    period = _whole_ms(
+        s,
+        "host_heartbeat_period",
+        s.number("host_heartbeat_period", d.host_heartbeat_period, ge=0.001, le=65.535),
+    )
+    consumer = s.number("consumer_heartbeat_time", None, nullable=True, gt=period, le=65.535)
+    return {
+        "host_node_id": s.integer("host_node_id", d.host_node_id, ge=1, le=127),
+        "host_heartbeat_period": period,
+        "consumer_heartbeat_time": (
+            None if consumer is None else _whole_ms(s, "consumer_heartbeat_time", consumer)
+        ),
+        "abort_connection_option": s.integer(
+            "abort_connection_option", d.abort_connection_option, ge=-32768, le=32767
+        ),
+        "allow_unprotected": s.boolean("allow_unprotected", d.allow_unprotected),
+        "safe_stop_timeout": s.number("safe_stop_timeout", d.safe_stop_timeout, gt=0.0, le=60.0),
+    }
 
 
 def _watchdogs(top: Section) -> WatchdogsConfig:

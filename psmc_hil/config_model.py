@@ -317,6 +317,14 @@ class DrivesConfig:
     :param on_fault: ``safe_stop`` or ``reset`` (try a fault reset, then safe stop).
     :param reset_retries: fault resets tried before the safe stop.
     :param bus_load_ceiling: largest accepted bus load of the configuration, fraction.
+    :param host_node_id: the gateway's own node id; its heartbeat is 0x700 + this id.
+    :param host_heartbeat_period: period of the gateway's heartbeat, s (whole ms).
+    :param consumer_heartbeat_time: 0x1016 on every drive: the host heartbeat may be missing
+        this long before the drive reacts, s (whole ms); ``None``: 3 × the host period.
+    :param abort_connection_option: 0x6007 on every drive (the reaction to a lost host:
+        1 fault, 2 disable voltage, 3 quick stop; see the drive's manual).
+    :param allow_unprotected: run with a drive that refuses 0x1016 or 0x6007.
+    :param safe_stop_timeout: bound of the whole safe stop, bus-off waits included, s.
     """
 
     eds: Path | None = None
@@ -329,6 +337,19 @@ class DrivesConfig:
     on_fault: str = "safe_stop"
     reset_retries: int = 3
     bus_load_ceiling: float = 0.8
+    host_node_id: int = 127
+    host_heartbeat_period: float = 0.1
+    consumer_heartbeat_time: float | None = None
+    abort_connection_option: int = 3
+    allow_unprotected: bool = False
+    safe_stop_timeout: float = 2.0
+
+    @property
+    def consumer_heartbeat(self) -> float:
+        """0x1016's consumer time, s: the configured one, else 3 × the host period."""
+        if self.consumer_heartbeat_time is not None:
+            return self.consumer_heartbeat_time
+        return 3 * self.host_heartbeat_period
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -79,6 +79,12 @@ def drive_settings(config: Config) -> Any:
         reset_retries=d.reset_retries,
         bus_load_ceiling=d.bus_load_ceiling,
         bitrate=config.bus.bitrate,
+        safe_stop_timeout_s=d.safe_stop_timeout,
+        host_node_id=d.host_node_id,
+        host_heartbeat_period_s=d.host_heartbeat_period,
+        consumer_heartbeat_s=d.consumer_heartbeat,
+        abort_connection_option=d.abort_connection_option,
+        allow_unprotected=d.allow_unprotected,
     )
 
 
@@ -363,11 +369,12 @@ def run_gateway(config: Config, options: RunOptions) -> int:
     result: LoopResult | None = None
     group: Any = None
     try:
-        group = DriveGroup(bus, joint_configs(config), drive_settings(config), events)
+        group = DriveGroup(bus, joint_configs(config), drive_settings(config), events, clock)
         events.event(
             LogLevel.INFO, _EVENT_SOURCE, f"bus load of the configuration: {group.bus_load}"
         )
         group.bring_up()
+        print(f"psmc-hil: drive-side protection: {group.protection_line()}")
         logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
         if not lockstep:
             for ok, message in apply_realtime(
@@ -387,7 +394,17 @@ def run_gateway(config: Config, options: RunOptions) -> int:
         stats = logger.close()
         bus.shutdown()
         rig.close()
+    if logger.failed and code == EXIT_OK:  # never exit 0 with a log that lost data
+        code = EXIT_SAFE_STOP
+        print(
+            f"psmc-hil: log_failed: the log lost data it was given: {'; '.join(stats.errors)}",
+            file=sys.stderr,
+        )
     _report(out, result, stats, rig)
+    if group is not None:  # the run's last lines: what the stop confirmed, per node
+        what = "safe stop" if code else "shutdown"
+        for outcome in group.stop_outcomes:
+            print(f"psmc-hil: {what}: {outcome.text}", file=sys.stderr)
     return code
 
 

@@ -28,6 +28,7 @@ from drivers.errors import (
     MappingMismatchError,
 )
 from drivers.events import Level
+from psmc_hil.clock import SimulatedClock
 from virtual_bus.bus import VirtualBus
 from virtual_bus.cia402_sim import State
 from virtual_bus.drive import Nmt, SimDrive
@@ -195,7 +196,9 @@ class SimRig:
         self.bus = VirtualBus(channel=self.medium.name, medium=self.medium)
         self.events = Events()
         self.settings = DriveSettings(**{**FAST, **settings})  # type: ignore[arg-type]
-        self.group = DriveGroup(self.bus, joints(n), self.settings, self.events)
+        self.group = DriveGroup(
+            self.bus, joints(n), self.settings, self.events, SimulatedClock(self.medium)
+        )
 
     def start_scenario(self) -> None:
         """Scenario time 0 is now (fault windows count from here)."""
@@ -524,7 +527,7 @@ def test_heartbeat_loss_stops_and_shutdown_survives_the_silent_node() -> None:
         rig.group.safe_stop(rig.medium.now_ns())  # node 2 does not answer: logged, not raised
         rig.group.safe_stop(rig.medium.now_ns())  # idempotent
         assert rig.drives[0].state in DISABLED
-        assert any("node 2 not confirmed disabled" in t for t in rig.events.texts(Level.ERROR))
+        assert any(t.startswith("node 2: silent") for t in rig.events.texts(Level.ERROR))
     finally:
         rig.close()
 

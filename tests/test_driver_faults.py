@@ -76,7 +76,7 @@ def test_first_cycle_without_feedback_sends_zero_torque() -> None:
 def test_statusword_fault_with_safe_stop_zeroes_torque_and_stops() -> None:
     h = Harness(on_fault="safe_stop")
     h.cycle(ENABLED)
-    assert h.cycle(FAULT) == (0x0007, 0)
+    assert h.cycle(FAULT) == (0x0002, 0)  # quick stop, zero torque
     health = h.drive.health(h.t)
     assert health.status is HealthStatus.STOP
     assert health.node == 3
@@ -140,7 +140,7 @@ def test_fault_that_does_not_clear_exhausts_the_retries_then_stops() -> None:
     assert health.status is HealthStatus.STOP
     assert health.reason == "drive_fault_reset_failed"
     assert "not cleared after 2 fault reset(s)" in health.detail
-    assert words[-1] == 0x0007
+    assert words[-1] == 0x0002
 
 
 def test_fault_again_during_enabling_starts_the_next_attempt() -> None:
@@ -163,7 +163,7 @@ def test_zero_retries_means_a_fault_stops() -> None:
 def test_leaving_operation_enabled_without_fault_stops() -> None:
     h = Harness(on_fault="reset")
     h.cycle(ENABLED)
-    assert h.cycle(SWITCHED_ON) == (0x0007, 0)
+    assert h.cycle(SWITCHED_ON) == (0x0002, 0)
     health = h.drive.health(h.t)
     assert health.status is HealthStatus.STOP
     assert health.reason == "drive_disabled"

@@ -24,7 +24,9 @@ output axis, joint frame. Per SYNC, with ``k = gear · counts_per_rev / 2π``:
 Safety as a drive does it: once *operation enabled* has seen a SYNC (an RPDO), a gap of
 ``sync_timeout`` (``command_timeout``) faults the drive (EMCY 0x8130 / 0x8250, torque off).
 NMT *stopped* and resets while enabled act as 0x6007 says (1 = fault 0x8100, 2 = disable
-voltage, 3 = quick stop). RPDOs are only taken in NMT *operational*, SDO in *pre-operational*
+voltage, 3 = quick stop). The heartbeat consumer 0x1016 (one entry: the host) watches the
+host's heartbeat once it has seen one; a gap of the consumer time sends EMCY 0x8130 and,
+while enabled, applies 0x6007 (1 = fault 0x8130, 2 = disable voltage, 3 = quick stop). RPDOs are only taken in NMT *operational*, SDO in *pre-operational*
 and *operational*.
 """
 
@@ -55,6 +57,7 @@ from virtual_bus.cia402_sim import (
     ERROR_REGISTER_BITS,
     Cia402StateMachine,
     EmcyCode,
+    ErrorRegister,
     Mode,
     Obj,
     State,
@@ -69,7 +72,7 @@ from virtual_bus.drive_pdo import (
     compile_layout,
     is_pdo_parameter,
 )
-from virtual_bus.drive_timers import HeartbeatProducer, LinkWatchdog
+from virtual_bus.drive_timers import HeartbeatConsumer, HeartbeatProducer, LinkWatchdog
 from virtual_bus.errors import VirtualBusOperationError
 from virtual_bus.spec import DriveSpec
 
@@ -211,6 +214,8 @@ class SimDrive:
             self._fault,
         )
         self._heartbeat = HeartbeatProducer(self._send_heartbeat)
+        self._consumer = HeartbeatConsumer(self._host_heartbeat_lost)
+        self._consumer_cob = -1
         self._sync_cob = 0x80
         self._layout = PdoLayout(())
         self._layout_dirty = True
@@ -249,6 +254,7 @@ class SimDrive:
         }
         self._writers: dict[int, Callable[[int, int], None]] = {
             Obj.PREDEFINED_ERROR_FIELD: self._write_error_history,
+            Obj.CONSUMER_HEARTBEAT: self._set_consumer,
             **{index: _ignoring_subindex(setter) for index, setter in self._setters.items()},
         }
         self._dc_link_mv = self._default(Obj.DC_LINK_VOLTAGE)
@@ -323,6 +329,9 @@ class SimDrive:
         can_id = msg.arbitration_id
         if can_id == 0:
             self._on_nmt(msg.data)
+            return
+        if can_id == self._consumer_cob:
+            self._consumer.beat()
             return
         nmt = self._nmt
         if nmt == Nmt.STOPPED:
@@ -512,6 +521,20 @@ class SimDrive:
 
     def _fault_cause_present(self) -> bool:
         return self._overheated or self._blocked or self._power_cut is PowerCutMode.UNDERVOLTAGE
+
+    def _host_heartbeat_lost(self) -> None:
+        """0x1016 consumer timeout: EMCY 0x8130, then the 0x6007 reaction while enabled."""
+        if self._machine.state is State.OPERATION_ENABLED and self._abort_option == 1:
+            self._fault(EmcyCode.SYNC_LOSS)
+            return
+        self._send_emcy(EmcyCode.SYNC_LOSS, self._error_register | ErrorRegister.COMMUNICATION)
+        self._connection_lost()
+
+    def _set_consumer(self, subindex: int, entry: int) -> None:
+        if subindex != 1:
+            raise SdoAbortedError(ABORT_INVALID_VALUE)  # sub 0 is read-only (one entry)
+        self._consumer.configure(self._port, entry)
+        self._consumer_cob = self._consumer.cob_id
 
     def _connection_lost(self) -> None:
         """0x6007 on NMT stopped / reset while the drive is enabled (CiA 402)."""
@@ -724,6 +747,8 @@ class SimDrive:
             period_ms = round(self.spec.heartbeat_period * 1000.0)
             self._node.data_store[Obj.PRODUCER_HEARTBEAT] = {0: struct.pack("<H", period_ms)}
         self._sync_cob = self._default(Obj.COB_ID_SYNC) & 0x7FF
+        self._consumer.configure(self._port, 0)
+        self._consumer_cob = -1
         self._layout_dirty = True
         self._recompile()
 

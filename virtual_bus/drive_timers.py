@@ -134,3 +134,61 @@ class LinkWatchdog:
                 self._on_trip(code)
                 return
         self._schedule()
+
+
+class HeartbeatConsumer:
+    """CiA 301 heartbeat consumer (0x1016, one entry): watches one producer's heartbeat.
+
+    Configured by an entry ``node << 16 | time_ms`` (node 0 or time 0: off). Monitoring starts
+    with the first heartbeat received after configuration; a gap of ``time_ms`` since the last
+    one is a heartbeat event (``on_timeout()``, once), after which monitoring waits for the
+    next heartbeat again.
+
+    :param on_timeout: the drive's reaction (EMCY 0x8130, then 0x6007).
+    """
+
+    def __init__(self, on_timeout: Callable[[], None]) -> None:
+        self._on_timeout = on_timeout
+        self._clock: Clock | None = None
+        self._timer: Any = None
+        self.node = 0
+        self._timeout_ns = 0
+        self._last_ns = 0
+        self._watching = False
+
+    @property
+    def cob_id(self) -> int:
+        """COB-ID of the watched heartbeat, or -1 when off."""
+        return 0x700 + self.node if self.node and self._timeout_ns else -1
+
+    def configure(self, clock: Clock | None, entry: int) -> None:
+        """(Re)configure from a 0x1016 entry; monitoring restarts with the next heartbeat."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._clock = clock
+        self.node = entry >> 16 & 0x7F
+        self._timeout_ns = (entry & 0xFFFF) * 1_000_000
+        self._watching = False
+
+    def beat(self) -> None:
+        """A heartbeat of the watched node arrived (port callback)."""
+        clock = self._clock
+        if clock is None or not self._timeout_ns:
+            return
+        self._last_ns = clock.now_ns()
+        self._watching = True
+        if self._timer is None:
+            self._timer = clock.schedule(self._last_ns + self._timeout_ns, self._check)
+
+    def _check(self) -> None:
+        self._timer = None
+        clock = self._clock
+        if clock is None or not self._watching:
+            return
+        due = self._last_ns + self._timeout_ns
+        if clock.now_ns() >= due:
+            self._watching = False
+            self._on_timeout()
+        else:
+            self._timer = clock.schedule(due, self._check)

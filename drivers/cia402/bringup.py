@@ -451,33 +451,3 @@ def start(steps: NodeSteps) -> None:
     steps.command(Command.SWITCH_ON, State.SWITCHED_ON)
     steps.command(Command.ENABLE_OPERATION, State.OPERATION_ENABLED)
     steps.info("operation enabled")
-
-
-def disable(steps: NodeSteps) -> State:
-    """Zero torque, disable operation, disable voltage, NMT pre-operational.
-
-    Used by shutdown and after a failed bring-up.
-
-    :returns: the state the statusword shows at the end.
-    :raises BringUpTimeout: when the drive stops answering.
-    :raises BringUpError: when the drive refuses a write.
-    """
-    try:
-        steps.info("target torque = 0, disable operation")
-        steps.write(objects.TARGET_TORQUE, 0)
-        steps.write(objects.CONTROLWORD, Command.DISABLE_OPERATION)
-        steps.info("disable voltage")
-        steps.write(objects.CONTROLWORD, Command.DISABLE_VOLTAGE)
-        statusword = steps.await_value(
-            objects.STATUSWORD,
-            "power stage off",
-            lambda sw: objects.decode_state(sw) in DISABLED_STATES,
-        )
-        state = objects.decode_state(statusword)
-        steps.info(f"statusword 0x{statusword:04X}: {state.label}")
-    finally:
-        # Unconfirmed, so it goes out even when an SDO step above failed: in pre-operational
-        # a drive ignores PDOs, so no later RPDO can command torque.
-        steps.info("NMT enter pre-operational")
-        steps.nmt(NmtCommand.ENTER_PRE_OPERATIONAL)
-    return state

@@ -164,7 +164,7 @@ class Phase(IntEnum):
     RESET_EDGE = 2  #: send 0x0080: the rising edge of bit 7
     AWAIT_RESET = 3  #: hold 0x0080 until the fault bit clears
     ENABLING = 4  #: 0x06 → 0x07 → 0x0F as the statusword confirms
-    STOPPED = 5  #: safe stop: zero torque, disable operation
+    STOPPED = 5  #: safe stop: zero torque, quick stop
 
 
 #: Enable-sequence command for each state the drive may be in after a fault reset.
@@ -382,7 +382,7 @@ class Cia402Drive:
         if phase is Phase.OPERATING:
             return Command.ENABLE_OPERATION
         if phase is Phase.STOPPED:
-            return Command.DISABLE_OPERATION
+            return Command.QUICK_STOP
         if phase is Phase.RESET_LOW:
             self.phase = Phase.RESET_EDGE
             return Command.DISABLE_VOLTAGE

@@ -17,7 +17,7 @@ import can
 import canopen
 from can.broadcastmanager import CyclicSendTaskABC
 
-from drivers.cia402 import bringup, codec, objects
+from drivers.cia402 import bringup, objects, protection
 from drivers.cia402.busload import BusLoad, bus_load, check_bus_load
 from drivers.cia402.drive import (
     HEALTH_OK,
@@ -28,8 +28,15 @@ from drivers.cia402.drive import (
     HealthStatus,
     Reason,
 )
+from drivers.cia402.host_heartbeat import HostHeartbeat
 from drivers.cia402.listener import NOTIFIER_POLL_S, ReceiveErrors
-from drivers.cia402.objects import Command
+from drivers.cia402.safe_stop import (
+    NodeOutcome,
+    StopClock,
+    StopSettings,
+    WallClock,
+    run_safe_stop,
+)
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
 from drivers.errors import BringUpError, CommandError, DriveConfigError, DriveStateError
@@ -67,6 +74,8 @@ class DriveGroup:
     :param joints: one entry per joint, in Jacobian column order.
     :param settings: settings shared by all drives.
     :param events: where bring-up steps, state changes and faults are reported.
+    :param clock: what the safe stop waits on (the loop's clock: simulated in lockstep);
+        the wall clock when omitted.
     :raises DriveConfigError: no joints, duplicate node ids or names.
     :raises BusLoadError: the configuration's worst-case bus load is above the ceiling.
     :raises BringUpError: the vendor EDS cannot be read (step ``load EDS``).
@@ -78,6 +87,7 @@ class DriveGroup:
         joints: Sequence[JointConfig],
         settings: DriveSettings,
         events: EventSink,
+        clock: StopClock | None = None,
     ) -> None:
         if not joints:
             raise DriveConfigError("no joints configured")
@@ -91,6 +101,14 @@ class DriveGroup:
         self.joints: tuple[JointConfig, ...] = tuple(joints)
         self.settings = settings
         self.events = events
+        self._clock: StopClock = clock if clock is not None else WallClock()
+        #: per node, what the last safe stop / shutdown achieved (empty before one ran)
+        self.stop_outcomes: list[NodeOutcome] = []
+        #: per node id, what protects the drive when the host goes silent (set by bring-up)
+        self.protection: dict[int, str] = {}
+        self.host_heartbeat = HostHeartbeat(
+            bus, settings.host_node_id, settings.host_heartbeat_period_s
+        )
         #: worst-case load of this configuration (checked against the ceiling here)
         self.bus_load: BusLoad = bus_load(
             len(joints),
@@ -201,6 +219,7 @@ class DriveGroup:
             f"bring-up of {len(self.joints)} drive(s); worst-case bus load "
             f"{self.bus_load.load * 100:.1f} % ({self.bus_load.detail})",
         )
+        self._start_host_heartbeat()
         network, notifier, steps = self._open_network()
         try:
             facts = [
@@ -208,14 +227,17 @@ class DriveGroup:
                 for step, joint in zip(steps, self.joints, strict=True)
             ]
             for step in steps:
+                self.protection[step.node_id] = protection.arm(step)
+            for step in steps:
                 self._enabled_nodes.append(step.node_id)
                 bringup.start(step)
         except BaseException:
-            self._disable(steps, only=set(self._enabled_nodes))
-            self._enabled_nodes.clear()  # disabled now: shutdown() need not do it again
-            raise
-        finally:
             self._close_network(network, notifier)
+            self._stop_nodes(self._enabled_nodes)
+            self._enabled_nodes.clear()  # disabled now: shutdown() need not do it again
+            self.host_heartbeat.stop()
+            raise
+        self._close_network(network, notifier)
         for index, (joint, fact) in enumerate(zip(self.joints, facts, strict=True)):
             units = JointUnits(
                 joint.counts_per_rev,
@@ -239,6 +261,25 @@ class DriveGroup:
         self._build_dispatch()
         self._brought_up = True
         self._event(Level.INFO, "all drives in 'operation enabled'")
+        self._event(Level.INFO, f"drive-side protection: {self.protection_line()}")
+
+    def protection_line(self) -> str:
+        """One line: per node, what stops the drive when the host goes silent."""
+        return "; ".join(f"node {node}: {text}" for node, text in self.protection.items())
+
+    def _start_host_heartbeat(self) -> None:
+        settings = self.settings
+        try:
+            self.host_heartbeat.start()
+        except can.CanError as exc:
+            raise BringUpError(
+                settings.host_node_id, "host heartbeat", f"send_periodic failed: {exc}"
+            ) from exc
+        self._event(
+            Level.INFO,
+            f"host heartbeat 0x{self.host_heartbeat.message.arbitration_id:03X} every "
+            f"{settings.host_heartbeat_period_s * 1e3:g} ms (python-can send_periodic)",
+        )
 
     def _open_network(
         self,
@@ -407,58 +448,42 @@ class DriveGroup:
         self.shutdown()
 
     def shutdown(self) -> None:
-        """Zero-torque frames, disable operation and voltage, NMT pre-operational; every drive
-        ends disabled. Idempotent; never raises for a dead bus (logs instead). Not RT-safe.
-
-        Order: RPDO1 (disable operation, zero torque) to every drive; the kernel SYNC task
-        stopped; one SYNC so the RPDOs apply; then by SDO, which acts at once: target torque
-        0, disable operation, disable voltage, statusword confirmed; NMT pre-operational.
+        """Disable every drive (:mod:`drivers.cia402.safe_stop`): the kernel SYNC task stopped,
+        RPDO quick stop with zero torque for a few periods, then per node by SDO: target torque
+        0, disable voltage, statusword confirmed; NMT pre-operational. Idempotent; never raises
+        for a dead bus (reports per node in :attr:`stop_outcomes` and events). Not RT-safe.
         """
         if self._shut_down:
             return
         self._shut_down = True
         for drive in self._drives:
             drive.halt()
-        self._send_zero_torque()
-        try:
-            network, notifier, steps = self._open_network()
-        except (ValueError, can.CanError) as exc:
-            self._event(Level.ERROR, f"shutdown: cannot run SDO on the bus: {exc}")
-            return
-        try:
-            only = set(self._enabled_nodes) if not self._brought_up else None
-            self._disable(steps, only=only)
-        finally:
-            self._close_network(network, notifier)
+        self._stop_sync()
+        if self._brought_up:
+            self._stop_nodes([drive.node_id for drive in self._drives])
+        elif self._enabled_nodes:
+            self._stop_nodes(self._enabled_nodes)
+        # Last: the drives' consumers time out on a host that is gone, after the stop.
+        self.host_heartbeat.stop()
         self._event(Level.INFO, "shutdown complete")
 
-    def _send_zero_torque(self) -> None:
-        for drive in self._drives:
-            codec.encode_rpdo1(Command.DISABLE_OPERATION, 0, drive.rpdo1_data)
-            self._send_logged(
-                can.Message(
-                    arbitration_id=drive.rpdo1_cob,
-                    data=bytearray(drive.rpdo1_data),
-                    is_extended_id=False,
-                )
-            )
-        self._stop_sync()
-        self._send_logged(self.sync_message)
-
-    def _send_logged(self, msg: can.Message) -> None:
-        try:
-            self.bus.send(msg)
-        except can.CanError as exc:
-            self._event(Level.ERROR, f"shutdown: frame 0x{msg.arbitration_id:03X} not sent: {exc}")
-
-    def _disable(self, steps: list[bringup.NodeSteps], only: set[int] | None) -> None:
-        for step in steps:
-            if only is not None and step.node_id not in only:
-                continue
-            try:
-                bringup.disable(step)
-            except (BringUpError, can.CanError) as exc:
-                self._event(Level.ERROR, f"node {step.node_id} not confirmed disabled: {exc}")
+    def _stop_nodes(self, node_ids: Sequence[int]) -> None:
+        if not node_ids:
+            return
+        settings = self.settings
+        self.stop_outcomes = run_safe_stop(
+            self.bus,
+            [(node, objects.COB_RPDO1 + node) for node in node_ids],
+            self.sync_message,
+            self._clock,
+            StopSettings(
+                period_ns=round(settings.period_s * 1e9),
+                sdo_timeout_ns=round(settings.sdo_timeout_s * 1e9),
+                attempts=settings.stop_sdo_attempts,
+                timeout_ns=round(settings.safe_stop_timeout_s * 1e9),
+            ),
+            self.events,
+        )
 
     def _stop_sync(self) -> None:
         if self._sync_task is not None:

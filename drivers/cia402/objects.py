@@ -53,6 +53,7 @@ class ODVar:
 # --- CiA 301 communication objects -------------------------------------------------
 DEVICE_TYPE: Final = ODVar(0x1000, 0, "<I", "device type")
 ERROR_REGISTER: Final = ODVar(0x1001, 0, "<B", "error register")
+CONSUMER_HEARTBEAT: Final = ODVar(0x1016, 1, "<I", "consumer heartbeat time 1")
 HEARTBEAT_PRODUCER: Final = ODVar(0x1017, 0, "<H", "producer heartbeat time")
 
 RPDO_COMM_BASE: Final = 0x1400  #: RPDO communication parameter of RPDO1; RPDOn at +n-1
@@ -69,6 +70,7 @@ PDO_COB_ID_MASK: Final = 0x1FFFFFFF  #: COB-ID value bits (11-bit ids use the lo
 TRANSMISSION_TYPE_SYNC: Final = 1  #: synchronous, every SYNC
 
 # --- CiA 402 device profile objects ------------------------------------------------
+ABORT_CONNECTION_OPTION: Final = ODVar(0x6007, 0, "<h", "abort connection option code")
 CONTROLWORD: Final = ODVar(0x6040, 0, "<H", "controlword")
 STATUSWORD: Final = ODVar(0x6041, 0, "<H", "statusword")
 MODES_OF_OPERATION: Final = ODVar(0x6060, 0, "<b", "modes of operation")
@@ -223,3 +225,12 @@ class Mode(IntEnum):
     def supported_bit(self) -> int:
         """The bit of 0x6502 (supported drive modes) that announces this mode."""
         return 1 << (self.value - 1)
+
+
+def is_disabling(controlword: int) -> bool:
+    """Whether a controlword commands the power stage off or a stop (CiA 402 command coding):
+    disable voltage (xxxx xx0x), quick stop (xxxx x01x) or shutdown (xxxx x110); a fault
+    reset (bit 7) enables nothing either. 'Switch on' / 'disable operation' (0x0007) and
+    'enable operation' (0x000F) are not."""
+    low = controlword & 0x0F
+    return bool(controlword & 0x80) or not low & 0x02 or not low & 0x04 or low & 0x07 == 0x06

@@ -84,6 +84,15 @@ class DriveSettings:
     :param reset_retries: fault-reset attempts per fault episode before a safe stop, ≥ 0.
     :param bus_load_ceiling: refuse a configuration above this worst-case load, (0, 1].
     :param bitrate: CAN bit rate, bit/s.
+    :param safe_stop_timeout_s: bound of the whole safe stop, bus-off waits included, s.
+    :param stop_sdo_attempts: SDO requests per safe-stop step before a node counts as not
+        confirmed, ≥ 1 (a lost reply is retried).
+    :param host_node_id: the host's node id; its heartbeat is 0x700 + this id.
+    :param host_heartbeat_period_s: the host's heartbeat period, s (whole ms).
+    :param consumer_heartbeat_s: 0x1016 consumer time written to every drive, s (whole ms,
+        > the host period).
+    :param abort_connection_option: 0x6007 written to every drive.
+    :param allow_unprotected: accept a drive that refuses 0x1016 or 0x6007 (reported).
     :raises DriveConfigError: when a field is out of its domain.
     """
 
@@ -99,10 +108,20 @@ class DriveSettings:
     reset_retries: int = 3
     bus_load_ceiling: float = 0.8
     bitrate: int = 1_000_000
+    safe_stop_timeout_s: float = 2.0
+    stop_sdo_attempts: int = 3
+    host_node_id: int = 127
+    host_heartbeat_period_s: float = 0.1
+    consumer_heartbeat_s: float = 0.3
+    abort_connection_option: int = 3
+    allow_unprotected: bool = False
 
     def __post_init__(self) -> None:
         for name in (
             "period_s",
+            "safe_stop_timeout_s",
+            "host_heartbeat_period_s",
+            "consumer_heartbeat_s",
             "heartbeat_period_s",
             "heartbeat_timeout_s",
             "sdo_timeout_s",
@@ -131,9 +150,29 @@ class DriveSettings:
             raise DriveConfigError(
                 f"bus_load_ceiling must be in (0, 1], got {self.bus_load_ceiling!r}"
             )
+        if not objects.NODE_ID_MIN <= self.host_node_id <= objects.NODE_ID_MAX:
+            raise DriveConfigError(f"host_node_id must be 1–127, got {self.host_node_id!r}")
+        if not 1 <= self.consumer_heartbeat_ms <= 0xFFFF:
+            raise DriveConfigError(
+                f"consumer_heartbeat_s must be 1–65535 ms, got {self.consumer_heartbeat_s!r}"
+            )
+        if self.consumer_heartbeat_s <= self.host_heartbeat_period_s:
+            raise DriveConfigError(
+                f"consumer_heartbeat_s ({self.consumer_heartbeat_s}) must exceed "
+                f"host_heartbeat_period_s ({self.host_heartbeat_period_s})"
+            )
+        if self.stop_sdo_attempts < 1:
+            raise DriveConfigError(
+                f"stop_sdo_attempts must be >= 1, got {self.stop_sdo_attempts}"
+            )
         if self.bitrate <= 0:
             raise DriveConfigError(f"bitrate must be > 0, got {self.bitrate!r}")
         interpolation_period(self.period_s)
+
+    @property
+    def consumer_heartbeat_ms(self) -> int:
+        """0x1016 consumer heartbeat time, ms."""
+        return round(self.consumer_heartbeat_s * 1e3)
 
     @property
     def heartbeat_ms(self) -> int:

@@ -22,7 +22,12 @@ time without any message. A ``kill -9`` loses the open chunks and the queue: at 
 A write error (full disk, I/O error) stops the writing: the file is cut back to the end of
 its last complete record (readable by the salvaging reader), :attr:`McapLogger.failed`
 becomes true and the error is kept for :meth:`McapLogger.close`; the loop turns ``failed``
-into a safe stop. Nothing here raises into the loop thread after construction except a
+into a safe stop (``log_failed``). Bound: data is written when its chunk closes, at most
+``flush_interval_s`` of log time after the chunk's first message, so the loop sees a failure
+within 2 × ``flush_interval_s`` of log time of the first message that could not be written:
+in ``lockstep`` exactly so (at each ``flush_interval_s`` of state log time the loop waits
+until the writer has handled everything queued: the failure point is deterministic), in
+``realtime`` plus the writer's lag behind the loop (milliseconds; the loop never waits). Nothing here raises into the loop thread after construction except a
 programming error (a record that does not fit the layout).
 """
 
@@ -185,6 +190,9 @@ class McapLogger:
             stream, codec, chunk_size, int(flush_interval_s * 1e9), owns_stream=owns
         )
         self._idle_s = flush_interval_s
+        self._barrier_interval_ns = int(flush_interval_s * 1e9)
+        self._next_barrier_ns: int | None = None
+        self._in_batch = False
         try:
             self._file.start("ros2", f"psmc-hil/{__version__}")
             ids = {
@@ -288,6 +296,22 @@ class McapLogger:
             self._drops_flagged = drops
         if self._realtime:
             self._wake.set()  # the cycle is done: the writer has its slack until the next SYNC
+            return
+        barrier = self._next_barrier_ns
+        if barrier is None:
+            self._next_barrier_ns = t_ns + self._barrier_interval_ns
+        elif t_ns >= barrier:
+            self._next_barrier_ns = t_ns + self._barrier_interval_ns
+            self._wait_written()
+
+    def _wait_written(self) -> None:
+        """Lockstep: wait until the writer has handled everything queued (or failed)."""
+        while (self._queue or self._in_batch) and not self._failed:
+            if not self._writer_thread.is_alive():
+                return
+            self._space.clear()
+            self._wake.set()
+            self._space.wait(0.05)
 
     def event(self, level: int, name: str, text: str, t_ns: int) -> None:
         """Log one event on ``/events`` (``rcl_interfaces/msg/Log``). RT-safe, but encodes
@@ -344,6 +368,7 @@ class McapLogger:
                 if not self._gate.is_set():
                     continue
             handled = 0
+            self._in_batch = True
             while queue and handled < _BATCH:
                 kind, channel_id, t_ns, payload = queue.popleft()
                 handled += 1
@@ -361,6 +386,7 @@ class McapLogger:
                     self._fail(exc)
                     if kind == _ITEM_MESSAGE:
                         self._lost(channel_id)
+            self._in_batch = False
             if handled:
                 self._space.set()
                 idle_since = time.monotonic()
