@@ -104,7 +104,8 @@ def test_drives_stop_by_themselves_within_the_consumer_time(tmp_path: Path) -> N
                 if msg.arbitration_id == 0x77F:
                     last_beat = msg.timestamp
                 elif msg.arbitration_id in (0x81, 0x82) and msg.arbitration_id not in emcy:
-                    emcy[msg.arbitration_id] = (msg.timestamp, struct.unpack_from("<H", msg.data)[0])
+                    code = struct.unpack_from("<H", msg.data)[0]
+                    emcy[msg.arbitration_id] = (msg.timestamp, code)
             assert sorted(emcy) == [0x81, 0x82], emcy
             assert last_beat > 0.0
             for stamp, code in emcy.values():

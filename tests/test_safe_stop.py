@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from test_gateway import Captured, captured, run, scenario_event, write_config
 
 from psmc_hil.cli import main
 from psmc_hil.replay.reader import read_log
 from psmc_hil.stop_check import last_controlwords
-from test_gateway import Captured, captured, run, scenario_event, write_config
 from virtual_bus.cia402_sim import State
 
 __all__ = ["captured"]  # the fixture, imported for this module's tests

@@ -26,8 +26,8 @@ Safety as a drive does it: once *operation enabled* has seen a SYNC (an RPDO), a
 NMT *stopped* and resets while enabled act as 0x6007 says (1 = fault 0x8100, 2 = disable
 voltage, 3 = quick stop). The heartbeat consumer 0x1016 (one entry: the host) watches the
 host's heartbeat once it has seen one; a gap of the consumer time sends EMCY 0x8130 and,
-while enabled, applies 0x6007 (1 = fault 0x8130, 2 = disable voltage, 3 = quick stop). RPDOs are only taken in NMT *operational*, SDO in *pre-operational*
-and *operational*.
+while enabled, applies 0x6007 (1 = fault 0x8130, 2 = disable voltage, 3 = quick stop).
+RPDOs are only taken in NMT *operational*, SDO in *pre-operational* and *operational*.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ thread, which also dies with the process. The drives' consumer (0x1016, armed by
 
 from __future__ import annotations
 
+import contextlib
 from typing import Final
 
 import can
@@ -54,7 +55,5 @@ class HostHeartbeat:
         """Stop beating: the drives' consumers will then time out. Idempotent, never raises."""
         task, self._task = self._task, None
         if task is not None:
-            try:
+            with contextlib.suppress(can.CanError):
                 task.stop()
-            except can.CanError:
-                pass

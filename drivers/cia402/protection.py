@@ -66,8 +66,9 @@ def arm(steps: NodeSteps) -> str:
     option_gap = _write_verified(
         steps, objects.ABORT_CONNECTION_OPTION, option, abort_option_label
     )
+    consumer = f"heartbeat consumer {ms} ms on host node {host}"
     parts = [
-        "no heartbeat consumer" if consumer_gap else f"heartbeat consumer {ms} ms on host node {host}",
+        "no heartbeat consumer" if consumer_gap else consumer,
         "0x6007 not set" if option_gap else f"0x6007 = {abort_option_label(option)}",
     ]
     summary = ", ".join(parts)

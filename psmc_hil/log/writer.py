@@ -27,8 +27,9 @@ into a safe stop (``log_failed``). Bound: data is written when its chunk closes,
 within 2 × ``flush_interval_s`` of log time of the first message that could not be written:
 in ``lockstep`` exactly so (at each ``flush_interval_s`` of state log time the loop waits
 until the writer has handled everything queued: the failure point is deterministic), in
-``realtime`` plus the writer's lag behind the loop (milliseconds; the loop never waits). Nothing here raises into the loop thread after construction except a
-programming error (a record that does not fit the layout).
+``realtime`` plus the writer's lag behind the loop (milliseconds; the loop never waits).
+Nothing here raises into the loop thread after construction except a programming error (a
+record that does not fit the layout).
 """
 
 from __future__ import annotations

@@ -1,0 +1,57 @@
+"""A log writer that fails (disk full, emulated with RLIMIT_FSIZE) trips log_failed in bounded,
+deterministic time, and the run never exits 0 with a log that lost data.
+
+Bound (psmc_hil.log.writer): the loop sees a failed write within 2 × log.flush_interval
+(0.25 s by default) of log time of the first message that could not be written; in lockstep
+at a deterministic point.
+"""
+
+from __future__ import annotations
+
+import re
+import resource
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from psmc_hil.replay.reader import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+FLUSH_INTERVAL = 0.25
+LIMIT_BYTES = 300_000  # the 4 s run writes about 1.5 MB
+
+
+def _run_with_file_limit(out: Path) -> subprocess.CompletedProcess[str]:
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT_BYTES, LIMIT_BYTES))
+
+    exe = shutil.which("psmc-hil", path=str(Path(sys.executable).parent))
+    assert exe is not None
+    return subprocess.run(
+        [exe, "run", "--config", str(ROOT / "configs" / "virtual.yaml"), "--virtual",
+         "--duration", "4", "--out", str(out)],
+        preexec_fn=limit, capture_output=True, text=True, timeout=300, check=False,
+    )
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_FSIZE semantics")
+def test_disk_full_trips_log_failed_within_the_bound_and_deterministically(
+    tmp_path: Path,
+) -> None:
+    trips = []
+    for name in ("a", "b"):
+        out = tmp_path / f"{name}.mcap"
+        done = _run_with_file_limit(out)
+        assert done.returncode == 3, done.stderr
+        found = re.search(r"watchdog log_failed at t=(-?[0-9.]+) s", done.stderr)
+        assert found, done.stderr
+        t_trip = float(found.group(1))
+        assert out.stat().st_size <= LIMIT_BYTES
+        states = read_log(out).states  # salvaged: the file was cut back to its last record
+        t_last = float(states["t"][-1] - states["t"][0])  # the trip's t= counts from cycle 0
+        assert 0.0 <= t_trip - t_last <= 2 * FLUSH_INTERVAL + 0.001, (t_trip, t_last)
+        trips.append((t_trip, len(states)))
+    assert trips[0] == trips[1]
