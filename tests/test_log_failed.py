@@ -24,15 +24,18 @@ FLUSH_INTERVAL = 0.25
 LIMIT_BYTES = 300_000  # the 4 s run writes about 1.5 MB
 
 
-def _run_with_file_limit(out: Path) -> subprocess.CompletedProcess[str]:
+def _run_with_file_limit(
+    out: Path, limit_bytes: int | None = LIMIT_BYTES, duration: float = 4.0
+) -> subprocess.CompletedProcess[str]:
     def limit() -> None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT_BYTES, LIMIT_BYTES))
+        if limit_bytes is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
 
     exe = shutil.which("psmc-hil", path=str(Path(sys.executable).parent))
     assert exe is not None
     return subprocess.run(
         [exe, "run", "--config", str(ROOT / "configs" / "virtual.yaml"), "--virtual",
-         "--duration", "4", "--out", str(out)],
+         "--duration", str(duration), "--out", str(out)],
         preexec_fn=limit, capture_output=True, text=True, timeout=300, check=False,
     )
 
@@ -55,3 +58,15 @@ def test_disk_full_trips_log_failed_within_the_bound_and_deterministically(
         assert 0.0 <= t_trip - t_last <= 2 * FLUSH_INTERVAL + 0.001, (t_trip, t_last)
         trips.append((t_trip, len(states)))
     assert trips[0] == trips[1]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_FSIZE semantics")
+def test_a_write_failing_only_at_close_does_not_exit_0(tmp_path: Path) -> None:
+    """The last chunks and the summary are written when the log closes, after the loop: a full
+    disk there used to end the run with exit 0 and a log without its end."""
+    full = tmp_path / "full.mcap"
+    assert _run_with_file_limit(full, None, 1.0).returncode == 0
+    out = tmp_path / "cut.mcap"
+    done = _run_with_file_limit(out, full.stat().st_size - 200, 1.0)
+    assert done.returncode == 3, done.stderr
+    assert "psmc-hil: log_failed: the log lost data it was given: writing" in done.stderr
