@@ -120,3 +120,14 @@ def test_two_runs_timing_out_sdo_log_identical_frames(tmp_path: Path) -> None:
             )
     assert len(frames[0]) > 1000
     assert frames[0] == frames[1]
+
+
+def test_a_short_bus_off_during_bring_up_is_waited_out(tmp_path: Path) -> None:
+    """Measured: a 0.6 ms bus-off during bring-up failed it with no retry (exit 3). A send the
+    bus refuses is now retried each period on the loop's clock, bounded by
+    drives.safe_stop_timeout, and bring-up goes on."""
+    body = "rig:\n  bus_faults:\n    - {kind: bus_off, start: 0.005, end: 0.0056}\n"
+    code, out = run(tmp_path, body, duration=0.3)
+    assert code == 0
+    warnings = [t for _, level, _, t in read_log(out).events if level == 30]
+    assert any("CAN send failed" in t and "retrying for up to 2 s" in t for t in warnings)

@@ -27,6 +27,7 @@ from canopen.objectdictionary import ObjectDictionary
 
 from drivers.cia402 import objects
 from drivers.cia402.objects import Command, Mode, NmtCommand, ODVar, State, StatusBit
+from drivers.cia402.safe_stop import StopClock, WallClock
 from drivers.cia402.settings import DriveSettings, JointConfig, interpolation_period
 from drivers.cia402.units import JointUnits
 from drivers.errors import BringUpError, BringUpTimeout, MappingMismatchError, UnitError
@@ -36,10 +37,6 @@ from drivers.events import EventSink, Level
 _SDO_TIMEOUT_TEXT: Final = "No SDO response received"
 #: Abort codes meaning "this object or sub-index does not exist".
 _ABSENT: Final = (0x06020000, 0x06090011)
-#: States in which the drive's power stage is off.
-DISABLED_STATES: Final = frozenset(
-    {State.SWITCH_ON_DISABLED, State.NOT_READY_TO_SWITCH_ON, State.READY_TO_SWITCH_ON, State.FAULT}
-)
 
 
 @dataclass(frozen=True)
@@ -129,6 +126,8 @@ class NodeSteps:
         self.settings = settings
         self.events = events
         self.name = f"cia402.node{self.node_id}"
+        #: what a send refused by the bus (bus-off) waits on; the group sets the loop's clock
+        self.clock: StopClock = WallClock()
         self._bootup = threading.Event()
         node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
@@ -176,19 +175,45 @@ class NodeSteps:
         self._transfer(step, download)
 
     def _transfer(self, step: str, action: Callable[[], bytes]) -> bytes:
-        try:
-            result = action()
-        except canopen.SdoAbortedError as exc:
-            raise BringUpError(self.node_id, step, f"SDO abort {exc}") from exc
-        except canopen.SdoCommunicationError as exc:
-            if str(exc) == _SDO_TIMEOUT_TEXT:
-                raise BringUpTimeout(
-                    self.node_id, step, self.settings.sdo_timeout_s, "SDO response"
-                ) from exc
-            raise BringUpError(self.node_id, step, f"bad SDO response: {exc}") from exc
-        except can.CanError as exc:
-            raise BringUpError(self.node_id, step, f"CAN send failed: {exc}") from exc
-        return result
+        deadline: int | None = None
+        while True:
+            try:
+                return action()
+            except canopen.SdoAbortedError as exc:
+                raise BringUpError(self.node_id, step, f"SDO abort {exc}") from exc
+            except canopen.SdoCommunicationError as exc:
+                if str(exc) == _SDO_TIMEOUT_TEXT:
+                    raise BringUpTimeout(
+                        self.node_id, step, self.settings.sdo_timeout_s, "SDO response"
+                    ) from exc
+                raise BringUpError(self.node_id, step, f"bad SDO response: {exc}") from exc
+            except can.CanError as exc:
+                deadline = self._wait_for_bus(step, exc, deadline)
+
+    def _wait_for_bus(self, step: str, exc: can.CanError, deadline: int | None) -> int:
+        """A send was refused (bus-off): wait one period on the clock and retry, for at most
+        ``safe_stop_timeout_s`` from the first refusal (the safe stop's bound).
+
+        :raises BringUpError: the bus still refuses frames at the bound.
+        """
+        settings = self.settings
+        now = self.clock.now_ns()
+        if deadline is None:
+            deadline = now + round(settings.safe_stop_timeout_s * 1e9)
+            self.events.event(
+                Level.WARN,
+                self.name,
+                f"{step}: CAN send failed ({exc}): retrying for up to "
+                f"{settings.safe_stop_timeout_s:g} s",
+            )
+        if now >= deadline:
+            raise BringUpError(
+                self.node_id,
+                step,
+                f"CAN send failed for {settings.safe_stop_timeout_s:g} s: {exc}",
+            ) from exc
+        self.clock.sleep_until(min(deadline, now + round(settings.period_s * 1e9)))
+        return deadline
 
     def await_value(self, var: ODVar, wanted: str, accept: Callable[[int], bool]) -> int:
         """Read ``var`` until ``accept(value)`` holds, for at most ``step_timeout_s``.
@@ -215,14 +240,13 @@ class NodeSteps:
     def nmt(self, command: NmtCommand) -> None:
         """Send one NMT command to this node.
 
-        :raises BringUpError: when the frame cannot be sent.
+        :raises BringUpError: when the frame cannot be sent (a bus-off is waited out first).
         """
-        try:
+        def send() -> bytes:
             self.node.nmt.send_command(int(command))
-        except can.CanError as exc:
-            raise BringUpError(
-                self.node_id, f"NMT {command.name.lower()}", f"CAN send failed: {exc}"
-            ) from exc
+            return b""
+
+        self._transfer(f"NMT {command.name.lower()}", send)
 
     def reset_communication(self) -> None:
         """NMT reset communication, then wait for the boot-up message.

@@ -296,7 +296,9 @@ class DriveGroup:
             # per-instance, so canopen's class-wide default stays untouched
             node.sdo.RESPONSE_TIMEOUT = self.settings.sdo_timeout_s
             network.add_node(node)
-            steps.append(bringup.NodeSteps(node, self.settings, self.events))
+            step = bringup.NodeSteps(node, self.settings, self.events)
+            step.clock = self._clock
+            steps.append(step)
         return network, notifier, steps
 
     def _close_network(self, network: canopen.Network, notifier: can.Notifier) -> None:
