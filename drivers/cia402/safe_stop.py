@@ -124,6 +124,7 @@ class _Node:
     step: int = 0
     attempt: int = 0
     sent_at_ns: int | None = None
+    not_before_ns: int = 0
     sent_epoch: int = 0
     answered: bool = False
     done: bool = False
@@ -174,10 +175,10 @@ class _Bus:
                     clock.sleep_until(until_ns)
                     continue
             else:
-                if now >= until_ns:
-                    return self._recv(0.0)
-                msg = self._recv((until_ns - now) / 1e9)
+                msg = self._recv(max(0, until_ns - now) / 1e9)
                 if msg is None:
+                    if clock.now_ns() >= until_ns:
+                        return None
                     continue
             if msg.is_error_frame:
                 if msg.arbitration_id & CAN_ERR_BUSOFF:
@@ -276,8 +277,9 @@ class SafeStop:
 
     # --- phase 2 ----------------------------------------------------------------------
     def _send_requests(self) -> None:
+        now = self._clock.now_ns()
         for node in self._nodes:
-            if node.done or node.sent_at_ns is not None:
+            if node.done or node.sent_at_ns is not None or now < node.not_before_ns:
                 continue
             step = _STEPS[node.step]
             if step.value is None:
@@ -298,6 +300,8 @@ class SafeStop:
         for node in self._nodes:
             if node.sent_at_ns is not None:
                 wake = min(wake, node.sent_at_ns + self._settings.sdo_timeout_ns)
+            elif not node.done and not self._io.down:  # its next request is due then
+                wake = min(wake, max(node.not_before_ns, self._clock.now_ns()))
         return wake
 
     def _expire_requests(self) -> None:
@@ -353,7 +357,9 @@ class SafeStop:
                     ),
                 )
                 return
-            node.attempt = 0  # a fresh read: the drive answers, its state has not changed yet
+            # The drive answers but is not off yet: read again one period later.
+            node.attempt = 0
+            node.not_before_ns = self._clock.now_ns() + self._settings.period_ns
             return
         if step.var == objects.CONTROLWORD:
             node.last_controlword = step.value
