@@ -138,3 +138,21 @@ def test_virtual_run_logs_the_protection_writes_and_the_host_heartbeat(tmp_path:
         assert (0x600 + node, b"\x2b\x07\x60\x00") in writes  # 0x6007, 2 bytes
     texts = [t for _, _, _, t in log.events]
     assert any("host heartbeat 0x77F every 100 ms" in t for t in texts)
+
+
+def test_the_host_node_id_must_be_its_own() -> None:
+    from drivers.errors import DriveConfigError
+
+    with pytest.raises(DriveConfigError, match="host node id 2 is also a drive's node id"):
+        make_rig(host_node_id=2)
+
+
+def test_config_refuses_a_host_node_id_of_a_joint(tmp_path: Path) -> None:
+    from test_gateway import write_config
+
+    from psmc_hil.config import load_config
+    from psmc_hil.errors import HilError
+
+    path = write_config(tmp_path, "drives: {host_node_id: 1}\n")
+    with pytest.raises(HilError, match=r"drives\.host_node_id.*also a joint's node_id"):
+        load_config(path, virtual=True)

@@ -76,7 +76,8 @@ class DriveGroup:
     :param events: where bring-up steps, state changes and faults are reported.
     :param clock: what the safe stop waits on (the loop's clock: simulated in lockstep);
         the wall clock when omitted.
-    :raises DriveConfigError: no joints, duplicate node ids or names.
+    :raises DriveConfigError: no joints, duplicate node ids or names, the host's node id
+        used by a drive.
     :raises BusLoadError: the configuration's worst-case bus load is above the ceiling.
     :raises BringUpError: the vendor EDS cannot be read (step ``load EDS``).
     """
@@ -94,6 +95,10 @@ class DriveGroup:
         node_ids = [joint.node_id for joint in joints]
         if len(set(node_ids)) != len(node_ids):
             raise DriveConfigError(f"duplicate node ids in {node_ids}")
+        if settings.host_node_id in node_ids:
+            raise DriveConfigError(
+                f"host node id {settings.host_node_id} is also a drive's node id"
+            )
         names = [joint.name for joint in joints]
         if len(set(names)) != len(names):
             raise DriveConfigError(f"duplicate joint names in {names}")
