@@ -4,13 +4,16 @@ simulated drive's heartbeat consumer acting on them (CiA 301 / CiA 402)."""
 from __future__ import annotations
 
 import struct
+import time
 from pathlib import Path
 
+import can
 import pytest
 from test_driver_bringup import SimRig, make_rig
 from test_gateway import run
 from test_sim_drive import EMCY, Bench, emcy_codes
 
+from drivers.cia402.host_heartbeat import HostHeartbeat
 from drivers.errors import BringUpError
 from drivers.events import Level
 from psmc_hil.replay.reader import read_log
@@ -156,3 +159,39 @@ def test_config_refuses_a_host_node_id_of_a_joint(tmp_path: Path) -> None:
     path = write_config(tmp_path, "drives: {host_node_id: 1}\n")
     with pytest.raises(HilError, match=r"drives\.host_node_id.*also a joint's node_id"):
         load_config(path, virtual=True)
+
+
+class RefusingBus(can.BusABC):
+    """A bus that refuses its first sends (as in a bus-off), then takes them; no native
+    periodic sending, so python-can's thread runs the task."""
+
+    def __init__(self, refusals: int) -> None:
+        super().__init__(channel="refusing")
+        self.refusals = refusals
+        self.sent: list[int] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.refusals:
+            self.refusals -= 1
+            raise can.CanOperationError("bus-off")
+        self.sent.append(msg.arbitration_id)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        return None, False
+
+
+def test_the_host_heartbeat_outlives_a_bus_off() -> None:
+    """python-can's periodic thread stops at the first failed send: a short bus-off would have
+    silenced the host for good and stopped healthy drives by their consumer."""
+    bus = RefusingBus(refusals=3)
+    beat = HostHeartbeat(bus, HOST, 0.005)
+    beat.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while len(bus.sent) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        beat.stop()
+        bus.shutdown()
+    assert bus.refusals == 0
+    assert bus.sent[:3] == [HOST_HEARTBEAT] * 3

@@ -6,6 +6,11 @@ kill -9 included, because the socket closes); on the in-process virtual bus a me
 on the simulated clock (lockstep stays deterministic); on other interfaces python-can's
 thread, which also dies with the process. The drives' consumer (0x1016, armed by
 :mod:`drivers.cia402.protection`) stops them when it goes silent.
+
+python-can's thread stops for good at the first send that fails (a bus-off), with a traceback
+on stderr; a short bus-off during the run would then silence the host for good and stop
+healthy drives. So the thread's task sends through :class:`_LossySender`: a beat the bus
+refuses is lost, as the kernel's would be, and the next one goes out once the bus is back.
 """
 
 from __future__ import annotations
@@ -14,7 +19,11 @@ import contextlib
 from typing import Final
 
 import can
-from can.broadcastmanager import CyclicSendTaskABC
+from can.broadcastmanager import (
+    CyclicSendTaskABC,
+    RestartableCyclicTaskABC,
+    ThreadBasedCyclicSendTask,
+)
 
 from drivers.cia402 import objects
 from drivers.cia402.objects import NmtState
@@ -49,7 +58,14 @@ class HostHeartbeat:
         :raises can.CanError: the bus refused the task.
         """
         if self._task is None:
-            self._task = self._bus.send_periodic(self.message, self._period_s)
+            task = self._bus.send_periodic(self.message, self._period_s, autostart=False)
+            if isinstance(task, ThreadBasedCyclicSendTask):
+                task.bus = _LossySender(task.bus)  # type: ignore[assignment]  # duck-typed send
+            if isinstance(task, RestartableCyclicTaskABC):
+                task.start()
+            else:  # an interface's own task that only starts when made
+                task = self._bus.send_periodic(self.message, self._period_s)
+            self._task = task
 
     def stop(self) -> None:
         """Stop beating: the drives' consumers will then time out. Idempotent, never raises."""
@@ -57,3 +73,14 @@ class HostHeartbeat:
         if task is not None:
             with contextlib.suppress(can.CanError):
                 task.stop()
+
+
+class _LossySender:
+    """``send`` of a bus, dropping a frame the bus refuses (python-can's periodic thread)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self._bus = bus
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        with contextlib.suppress(can.CanError):
+            self._bus.send(msg, timeout)
