@@ -27,6 +27,7 @@ from canopen.objectdictionary import ObjectDictionary
 
 from drivers.cia402 import objects
 from drivers.cia402.objects import Command, Mode, NmtCommand, ODVar, State, StatusBit
+from drivers.cia402.safe_stop import StopClock, WallClock
 from drivers.cia402.settings import DriveSettings, JointConfig, interpolation_period
 from drivers.cia402.units import JointUnits
 from drivers.errors import (
@@ -42,10 +43,6 @@ from drivers.events import EventSink, Level
 _SDO_TIMEOUT_TEXT: Final = "No SDO response received"
 #: Abort codes meaning "this object or sub-index does not exist".
 _ABSENT: Final = (0x06020000, 0x06090011)
-#: States in which the drive's power stage is off.
-DISABLED_STATES: Final = frozenset(
-    {State.SWITCH_ON_DISABLED, State.NOT_READY_TO_SWITCH_ON, State.READY_TO_SWITCH_ON, State.FAULT}
-)
 
 
 @dataclass(frozen=True)
@@ -135,6 +132,8 @@ class NodeSteps:
         self.settings = settings
         self.events = events
         self.name = f"cia402.node{self.node_id}"
+        #: what a send refused by the bus (bus-off) waits on; the group sets the loop's clock
+        self.clock: StopClock = WallClock()
         self._bootup = threading.Event()
         node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
@@ -182,29 +181,67 @@ class NodeSteps:
         self._transfer(step, download, var, value)
 
     def _transfer(
-        self, step: str, action: Callable[[], bytes], var: ODVar, value: int | None = None
+        self,
+        step: str,
+        action: Callable[[], bytes],
+        var: ODVar | None = None,
+        value: int | None = None,
     ) -> bytes:
-        try:
-            result = action()
-        except canopen.SdoAbortedError as exc:
-            raise SdoAbortError(
+        """Run one SDO or NMT ``action``; a send the bus refuses is retried (bus-off).
+
+        :raises SdoAbortError: the drive aborted the transfer of ``var``.
+        :raises BringUpTimeout: no SDO response within ``sdo_timeout_s``.
+        :raises BringUpError: a bad SDO response, or the bus refused frames for too long.
+        """
+        deadline: int | None = None
+        while True:
+            try:
+                return action()
+            except canopen.SdoAbortedError as exc:
+                if var is None:
+                    raise BringUpError(self.node_id, step, f"SDO abort {exc}") from exc
+                raise SdoAbortError(
+                    self.node_id,
+                    step,
+                    f"SDO abort {exc}",
+                    index=var.index,
+                    subindex=var.subindex,
+                    code=int(exc.code),
+                    value=value,
+                ) from exc
+            except canopen.SdoCommunicationError as exc:
+                if str(exc) == _SDO_TIMEOUT_TEXT:
+                    raise BringUpTimeout(
+                        self.node_id, step, self.settings.sdo_timeout_s, "SDO response"
+                    ) from exc
+                raise BringUpError(self.node_id, step, f"bad SDO response: {exc}") from exc
+            except can.CanError as exc:
+                deadline = self._wait_for_bus(step, exc, deadline)
+
+    def _wait_for_bus(self, step: str, exc: can.CanError, deadline: int | None) -> int:
+        """A send was refused (bus-off): wait one period on the clock and retry, for at most
+        ``safe_stop_timeout_s`` from the first refusal (the safe stop's bound).
+
+        :raises BringUpError: the bus still refuses frames at the bound.
+        """
+        settings = self.settings
+        now = self.clock.now_ns()
+        if deadline is None:
+            deadline = now + round(settings.safe_stop_timeout_s * 1e9)
+            self.events.event(
+                Level.WARN,
+                self.name,
+                f"{step}: CAN send failed ({exc}): retrying for up to "
+                f"{settings.safe_stop_timeout_s:g} s",
+            )
+        if now >= deadline:
+            raise BringUpError(
                 self.node_id,
                 step,
-                f"SDO abort {exc}",
-                index=var.index,
-                subindex=var.subindex,
-                code=int(exc.code),
-                value=value,
+                f"CAN send failed for {settings.safe_stop_timeout_s:g} s: {exc}",
             ) from exc
-        except canopen.SdoCommunicationError as exc:
-            if str(exc) == _SDO_TIMEOUT_TEXT:
-                raise BringUpTimeout(
-                    self.node_id, step, self.settings.sdo_timeout_s, "SDO response"
-                ) from exc
-            raise BringUpError(self.node_id, step, f"bad SDO response: {exc}") from exc
-        except can.CanError as exc:
-            raise BringUpError(self.node_id, step, f"CAN send failed: {exc}") from exc
-        return result
+        self.clock.sleep_until(min(deadline, now + round(settings.period_s * 1e9)))
+        return deadline
 
     def await_value(self, var: ODVar, wanted: str, accept: Callable[[int], bool]) -> int:
         """Read ``var`` until ``accept(value)`` holds, for at most ``step_timeout_s``.
@@ -231,14 +268,13 @@ class NodeSteps:
     def nmt(self, command: NmtCommand) -> None:
         """Send one NMT command to this node.
 
-        :raises BringUpError: when the frame cannot be sent.
+        :raises BringUpError: when the frame cannot be sent (a bus-off is waited out first).
         """
-        try:
+        def send() -> bytes:
             self.node.nmt.send_command(int(command))
-        except can.CanError as exc:
-            raise BringUpError(
-                self.node_id, f"NMT {command.name.lower()}", f"CAN send failed: {exc}"
-            ) from exc
+            return b""
+
+        self._transfer(f"NMT {command.name.lower()}", send)
 
     def reset_communication(self) -> None:
         """NMT reset communication, then wait for the boot-up message.
@@ -467,33 +503,3 @@ def start(steps: NodeSteps) -> None:
     steps.command(Command.SWITCH_ON, State.SWITCHED_ON)
     steps.command(Command.ENABLE_OPERATION, State.OPERATION_ENABLED)
     steps.info("operation enabled")
-
-
-def disable(steps: NodeSteps) -> State:
-    """Zero torque, disable operation, disable voltage, NMT pre-operational.
-
-    Used by shutdown and after a failed bring-up.
-
-    :returns: the state the statusword shows at the end.
-    :raises BringUpTimeout: when the drive stops answering.
-    :raises BringUpError: when the drive refuses a write.
-    """
-    try:
-        steps.info("target torque = 0, disable operation")
-        steps.write(objects.TARGET_TORQUE, 0)
-        steps.write(objects.CONTROLWORD, Command.DISABLE_OPERATION)
-        steps.info("disable voltage")
-        steps.write(objects.CONTROLWORD, Command.DISABLE_VOLTAGE)
-        statusword = steps.await_value(
-            objects.STATUSWORD,
-            "power stage off",
-            lambda sw: objects.decode_state(sw) in DISABLED_STATES,
-        )
-        state = objects.decode_state(statusword)
-        steps.info(f"statusword 0x{statusword:04X}: {state.label}")
-    finally:
-        # Unconfirmed, so it goes out even when an SDO step above failed: in pre-operational
-        # a drive ignores PDOs, so no later RPDO can command torque.
-        steps.info("NMT enter pre-operational")
-        steps.nmt(NmtCommand.ENTER_PRE_OPERATIONAL)
-    return state
