@@ -36,7 +36,7 @@ def run(
 ) -> tuple[list[Record], Medium]:
     """Every 100 µs each of IDS is sent by its own device; returns what a receiver saw."""
     medium = Medium(
-        timing=timing,
+        frame_timing=timing,
         faults=faults_from_sequence(faults, "rig.bus_faults"),
         seed=seed,
     )

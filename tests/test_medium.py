@@ -112,7 +112,7 @@ def test_arbitration_key_order() -> None:
 
 
 def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     got: list[can.Message] = []
     Port(medium, got.append, name="rx")
     a, b, c = (Port(medium, name=n) for n in "abc")
@@ -148,7 +148,7 @@ def test_arbitration_lowest_id_first_and_busy_bus_waits() -> None:
 
 
 def test_sends_of_one_thread_go_out_in_order() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     got: list[can.Message] = []
     Port(medium, got.append)
     host = Port(medium)
@@ -159,7 +159,7 @@ def test_sends_of_one_thread_go_out_in_order() -> None:
 
 
 def test_fifo_for_equal_ids_and_end_of_frame_timestamps() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     got: list[can.Message] = []
     Port(medium, got.append)
     tx = Port(medium)
@@ -204,7 +204,7 @@ def test_receivers_share_one_copy_and_own_frames_only_if_asked() -> None:
 
 
 def test_send_runs_the_reply_chain_and_recv_never_jumps_to_a_timer() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     host = Port(medium, name="host")
     fired: list[int] = []
     seen_by_device: list[int] = []
@@ -236,7 +236,7 @@ def test_send_runs_the_reply_chain_and_recv_never_jumps_to_a_timer() -> None:
 
 
 def test_advance_after_a_send_does_not_drift() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     echo = Port(medium)
     echo.on_frame = lambda msg: echo.send(std(0x181))
     host = Port(medium)
@@ -250,7 +250,7 @@ def test_advance_after_a_send_does_not_drift() -> None:
 
 
 def test_frames_left_on_the_bus_by_advance_to_complete_in_order() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     got: list[can.Message] = []
     rx = Port(medium, name="rx")
     Port(medium, got.append)
@@ -298,7 +298,7 @@ def test_device_callback_error_is_counted_not_fatal() -> None:
 
 
 def test_load_statistics_per_second() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     tx = Port(medium)
     frame_ns = (55 + 80) * 1000
     t = 0
@@ -323,7 +323,7 @@ def test_load_statistics_per_second() -> None:
 
 
 def test_load_history_is_bounded() -> None:
-    medium = Medium(timing="worst", history_seconds=5)
+    medium = Medium(frame_timing="worst", history_seconds=5)
     tx = Port(medium)
     for second in range(20):
         tx.send(std(0x1))
@@ -343,14 +343,14 @@ def test_bad_frames_and_bad_options() -> None:
     with pytest.raises(VirtualBusInitializationError):
         Medium(bitrate=0)
     with pytest.raises(VirtualBusInitializationError):
-        Medium(timing="fast")  # type: ignore[arg-type]
+        Medium(frame_timing="fast")  # type: ignore[arg-type]
     port.close()
     with pytest.raises(VirtualBusOperationError):
         port.send(std(1))
 
 
 def test_frame_time_depends_on_bitrate() -> None:
-    assert Medium(bitrate=500_000, timing="worst").frame_time_ns(std(1, bytes(8))) == 270_000
+    assert Medium(bitrate=500_000, frame_timing="worst").frame_time_ns(std(1, bytes(8))) == 270_000
 
 
 def test_wall_medium_delivers_with_epoch_timestamps() -> None:
@@ -370,7 +370,7 @@ def test_wall_medium_delivers_with_epoch_timestamps() -> None:
 
 
 def test_other_threads_leave_frames_of_advance_to_for_the_clock_thread() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     rx = Port(medium)
     ticker = Port(medium)
     ticker.schedule(990_000, lambda: ticker.send(std(0x700)))
@@ -385,7 +385,7 @@ def test_other_threads_leave_frames_of_advance_to_for_the_clock_thread() -> None
 
 
 def test_clock_moves_only_in_its_own_thread() -> None:
-    medium = Medium(timing="worst")
+    medium = Medium(frame_timing="worst")
     rx = Port(medium)
     tx = Port(medium)
     tx.send(std(0x1))                       # simulated at once: the bus is at 55 µs

@@ -1,6 +1,6 @@
 """``python -m virtual_bus``: run the cross-process broker, or simulated drives against one.
 
-- ``serve --socket PATH [--bitrate N] [--timing exact|worst] [--faults FILE] [--seed N]
+- ``serve --socket PATH [--bitrate N] [--frame-timing exact|worst] [--faults FILE] [--seed N]
   [--drives FILE [--start X Y]] [--priority N] [--cpu N] [--spin S]``
 - ``drives ...`` (arguments defined by :mod:`virtual_bus.rig_cli`, imported only when used)
 
@@ -84,8 +84,8 @@ def _serve(args: argparse.Namespace) -> int:
     else:
         faults = tuple(spec.bus_faults) if spec is not None else ()
     seed = args.seed if args.seed is not None else file_seed
-    medium = Medium(bitrate=args.bitrate, timing=args.timing, clock="wall", faults=faults,
-                    seed=seed, name=args.socket)
+    medium = Medium(bitrate=args.bitrate, frame_timing=args.frame_timing, clock="wall",
+                    faults=faults, seed=seed, name=args.socket)
     rig = None
     broker = None
     try:
@@ -115,7 +115,7 @@ def _serve(args: argparse.Namespace) -> int:
     _realtime_settings(args.priority, args.cpu)
     broker.start()
     LOG.info("virtual_bus broker on %s (%d bit/s, %s timing, %d faults)", args.socket,
-             args.bitrate, args.timing, len(faults))
+             args.bitrate, args.frame_timing, len(faults))
     if rig is not None:
         LOG.info("simulated drives (nodes %s) of %s on the broker's bus",
                  ", ".join(str(d.node_id) for d in rig.drives), args.drives)
@@ -170,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve = sub.add_parser("serve", help="run a virtual CAN bus broker on a Unix socket")
     serve.add_argument("--socket", required=True, help="socket path to create (mode 0600)")
     serve.add_argument("--bitrate", type=_positive_int, default=1_000_000, help="bit/s")
-    serve.add_argument("--timing", choices=("exact", "worst"), default="exact",
+    serve.add_argument("--frame-timing", choices=("exact", "worst"), default="exact",
                        help="frame length: stuffing from the bits, or worst case 55+10n")
     serve.add_argument("--faults", help="YAML file with bus faults (the rig.bus_faults spec)")
     serve.add_argument("--seed", type=int, default=None,

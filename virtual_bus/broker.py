@@ -373,7 +373,9 @@ class Broker:
         sock.setblocking(False)
         client = _Client(sock, name)
         try:
-            client.port = Port(self.medium, lambda msg: self._deliver(client, msg), name=name)
+            # fifo: a client is one socket, its frames go out in the order it sent them.
+            client.port = Port(self.medium, lambda msg: self._deliver(client, msg), name=name,
+                               fifo=True)
         except VirtualBusOperationError:
             sock.close()
             return
@@ -532,13 +534,18 @@ class BrokerClient:
     def recv(self, timeout: float | None) -> can.Message | None:
         """Next frame from the broker, waiting up to ``timeout`` s (``None`` = forever).
 
-        :raises VirtualBusOperationError: closed, broker gone, malformed record.
+        A receive waiting when another thread closes the client returns ``None`` at the end of
+        its timeout (at once without one), as in-process (:meth:`Medium.run_frames`).
+
+        :raises VirtualBusOperationError: closed when called, broker gone, malformed record.
         """
         deadline = None if timeout is None else time.monotonic() + timeout
         buf = self._buf
+        if self._closed:
+            raise VirtualBusOperationError("bus is shut down")
         while True:
             if self._closed:
-                raise VirtualBusOperationError("bus is shut down")
+                return self._closed_meanwhile(deadline)
             if len(buf) >= RECORD_SIZE:
                 msg = decode_record(bytes(buf[:RECORD_SIZE]), allow_error=True)
                 del buf[:RECORD_SIZE]
@@ -550,17 +557,35 @@ class BrokerClient:
                 msg.channel = self.path
                 return msg
             wait = None if deadline is None else max(0.0, deadline - time.monotonic())
-            if not self._wait_readable(wait):
+            try:
+                readable = self._wait_readable(wait)
+            except (OSError, ValueError):
+                if self._closed:
+                    return self._closed_meanwhile(deadline)
+                raise
+            if not readable:
                 if deadline is not None and time.monotonic() >= deadline:
                     return None
                 continue
             try:
                 data = self._sock.recv(65536)
             except OSError as exc:
+                if self._closed:
+                    return self._closed_meanwhile(deadline)
                 raise VirtualBusOperationError(f"broker {self.path} gone: {exc}") from exc
             if not data:
+                if self._closed:  # our own close() (SHUT_RDWR) ended the wait, not the broker
+                    return self._closed_meanwhile(deadline)
                 raise VirtualBusOperationError(f"broker {self.path} closed the connection")
             buf += data
+
+    @staticmethod
+    def _closed_meanwhile(deadline: float | None) -> None:
+        """A receive that was waiting when the client closed: ``None`` when its timeout ends."""
+        if deadline is not None:
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
 
     def _wait_readable(self, timeout: float | None) -> bool:
         """Wait up to ``timeout`` s (``None``: forever) for data; True if there is some.

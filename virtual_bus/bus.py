@@ -4,10 +4,18 @@
 
 - ``channel`` containing ``/`` or ending in ``.sock``: the Unix socket of a broker
   (``python -m virtual_bus serve --socket PATH``), wall clock, across processes;
-- any other channel names an in-process :class:`~virtual_bus.medium.Medium`. Buses opened with
-  the same name in one process share it (a weak registry: the medium goes away with its last
-  user). ``medium=`` attaches to an explicit medium instead. Lockstep by default;
-  ``clock="wall"`` for a wall-clock medium.
+- any other channel (a name, or a number: python-can's config loader turns ``"1"`` into ``1``)
+  names an in-process :class:`~virtual_bus.medium.Medium`. Buses opened with the same name in
+  one process share it (a registry: the medium goes away with its last user); received frames
+  carry the channel as given. ``medium=`` attaches to an explicit medium instead. Lockstep by
+  default; ``clock="wall"`` for a wall-clock medium.
+
+Every receiver gets its own copy of a frame; a bus's frames go out in the order it sent them
+(one socket's FIFO), arbitration orders frames of different senders. ``recv`` after
+``shutdown`` raises ``CanOperationError``; a ``recv`` waiting in another thread when the bus
+shuts down returns ``None`` at the end of its timeout (python-can's ``virtual`` does the same,
+so a ``can.Notifier`` stopped after the bus sees no error). ``shutdown`` also stops the
+``send_periodic`` tasks started with ``store_task=False``.
 
 In lockstep, ``send`` simulates the frame chain it starts (the frame and what devices send in
 reaction) before it returns, and ``recv(timeout)`` returns a queued frame at once, or runs
@@ -37,6 +45,7 @@ from can.broadcastmanager import (
 )
 
 from virtual_bus.broker import BrokerClient
+from virtual_bus.channel import is_broker_channel
 from virtual_bus.errors import SpecError, VirtualBusInitializationError, VirtualBusOperationError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
 from virtual_bus.medium import NS_PER_S, ClockKind, Medium, Timer, Timing
@@ -49,11 +58,6 @@ _CAN_BUS_LOG = logging.getLogger("can.bus")
 #: its medium; a plain dict, as the compiled Medium takes no weak references).
 _MEDIA: dict[str, Medium] = {}
 _MEDIA_LOCK = threading.Lock()
-
-
-def is_broker_channel(channel: object) -> bool:
-    """True if ``channel`` names a broker's Unix socket (contains ``/`` or ends in ``.sock``)."""
-    return isinstance(channel, str) and ("/" in channel or channel.endswith(".sock"))
 
 
 def named_medium(name: str) -> Medium | None:
@@ -81,12 +85,54 @@ def _parse_faults(faults: object) -> tuple[FaultSpec, ...]:
         raise VirtualBusInitializationError(str(exc)) from exc
 
 
-def _registry_medium(name: str, bitrate: int | None, timing: Timing | None,
+def _medium_name(channel: object) -> str:
+    """The registry name of an in-process channel: a non-empty str, or an int (as text)."""
+    if isinstance(channel, int) and not isinstance(channel, bool):
+        return str(channel)
+    if isinstance(channel, str) and channel:
+        return channel
+    raise VirtualBusInitializationError(
+        f"channel must be a non-empty name, a number or a socket path, not {channel!r}")
+
+
+def _check_options(bitrate: object, timing: object, frame_timing: object, clock: object,
+                   seed: object) -> int | None:
+    """Validate the medium options before they reach the (compiled) medium.
+
+    :return: the bitrate, from ``bitrate`` or python-can's ``timing`` (a ``can.BitTiming``).
+    :raises VirtualBusInitializationError: a bad or conflicting option.
+    """
+    if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
+                                or bitrate <= 0):
+        raise VirtualBusInitializationError(f"bitrate must be a positive int, not {bitrate!r}")
+    if timing is not None:
+        if isinstance(timing, can.BitTimingFd):
+            raise VirtualBusInitializationError(
+                "timing: a CAN FD bit timing (BitTimingFd); the virtual bus carries CAN 2.0 only")
+        if not isinstance(timing, can.BitTiming):
+            raise VirtualBusInitializationError(
+                f"timing must be a can.BitTiming, not {timing!r} (the frame length model is "
+                f"frame_timing='exact' or 'worst')")
+        if bitrate is not None and bitrate != timing.bitrate:
+            raise VirtualBusInitializationError(
+                f"bitrate={bitrate} contradicts timing ({timing.bitrate} bit/s)")
+        bitrate = timing.bitrate
+    if frame_timing is not None and frame_timing not in ("exact", "worst"):
+        raise VirtualBusInitializationError(
+            f"frame_timing must be 'exact' or 'worst', not {frame_timing!r}")
+    if clock is not None and clock not in ("lockstep", "wall"):
+        raise VirtualBusInitializationError(f"clock must be 'lockstep' or 'wall', not {clock!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise VirtualBusInitializationError(f"seed must be an int, not {seed!r}")
+    return bitrate
+
+
+def _registry_medium(name: str, bitrate: int | None, frame_timing: Timing | None,
                      clock: ClockKind | None, faults: object, seed: int | None) -> Medium:
     with _MEDIA_LOCK:
         medium = _MEDIA.get(name)
         if medium is not None and not medium.closed:
-            wanted = {"bitrate": bitrate, "timing": timing, "clock": clock}
+            wanted = {"bitrate": bitrate, "frame_timing": frame_timing, "clock": clock}
             for key, value in wanted.items():
                 if value is not None and getattr(medium, key) != value:
                     raise VirtualBusInitializationError(
@@ -96,7 +142,7 @@ def _registry_medium(name: str, bitrate: int | None, timing: Timing | None,
                 raise VirtualBusInitializationError(
                     f"channel {name!r} exists: faults and seed apply only when it is created")
             return medium
-        medium = Medium(bitrate=bitrate or 1_000_000, timing=timing or "exact",
+        medium = Medium(bitrate=bitrate or 1_000_000, frame_timing=frame_timing or "exact",
                         clock=clock or "lockstep", faults=_parse_faults(faults),
                         seed=seed or 0, name=name)
         _MEDIA[name] = medium
@@ -141,6 +187,9 @@ class MediumCyclicSendTask(LimitedDurationCyclicSendTaskABC, ModifiableCyclicTas
 
     def _fire(self) -> None:
         medium = self._port.medium
+        if self._port.closed:  # the bus was shut down (a task kept with store_task=False)
+            self._timer = None
+            return
         if self._end_ns is not None and self._next_ns >= self._end_ns:
             self._timer = None
             return
@@ -163,12 +212,14 @@ class MediumCyclicSendTask(LimitedDurationCyclicSendTaskABC, ModifiableCyclicTas
 class VirtualBus(can.BusABC):
     """A python-can bus on the virtual CAN medium (in-process) or a broker (Unix socket).
 
-    :param channel: medium name, or a broker's socket path.
+    :param channel: medium name (a str or an int), or a broker's socket path.
     :param can_filters: python-can filters (applied by ``BusABC``).
     :param receive_own_messages: also receive own frames (in-process media only).
     :param medium: attach to this medium instead of the named one.
     :param bitrate: bit/s of a new named medium (must match an existing one).
-    :param timing: ``"exact"`` or ``"worst"`` (new named medium).
+    :param timing: python-can's bit timing (``can.BitTiming``): gives the bitrate;
+        ``can.BitTimingFd`` is refused (no CAN FD).
+    :param frame_timing: frame length model of a new named medium, ``"exact"`` or ``"worst"``.
     :param clock: ``"lockstep"`` or ``"wall"`` (new named medium).
     :param faults: fault specs (objects or mappings, see :mod:`virtual_bus.faults`) of a new
         named medium.
@@ -179,12 +230,15 @@ class VirtualBus(can.BusABC):
 
     def __init__(self, channel: Any = "virtual_bus0", can_filters: Any = None,
                  receive_own_messages: bool = False, medium: Medium | None = None,
-                 bitrate: int | None = None, timing: Timing | None = None,
-                 clock: ClockKind | None = None, faults: object = None, seed: int | None = None,
-                 **kwargs: Any) -> None:
+                 bitrate: int | None = None, timing: object = None,
+                 frame_timing: Timing | None = None, clock: ClockKind | None = None,
+                 faults: object = None, seed: int | None = None, **kwargs: Any) -> None:
         self._port: Port | None = None
         self._client: BrokerClient | None = None
         self._owns_medium = False
+        #: every cyclic task of this bus, also those started with ``store_task=False``.
+        self._cyclic: list[CyclicSendTaskABC] = []
+        bitrate = _check_options(bitrate, timing, frame_timing, clock, seed)
         if is_broker_channel(channel):
             if medium is not None or faults is not None or receive_own_messages:
                 raise VirtualBusInitializationError(
@@ -194,17 +248,15 @@ class VirtualBus(can.BusABC):
             self.channel_info = f"virtual_bus broker {channel}"
         else:
             if medium is None:
-                if not isinstance(channel, str) or not channel:
-                    raise VirtualBusInitializationError(
-                        f"channel must be a non-empty name or a socket path, not {channel!r}")
-                medium = _registry_medium(channel, bitrate, timing, clock, faults, seed)
+                medium = _registry_medium(_medium_name(channel), bitrate, frame_timing, clock,
+                                          faults, seed)
                 self._owns_medium = True
             elif faults is not None or seed is not None:
                 raise VirtualBusInitializationError(
                     "faults and seed belong to the Medium when medium= is given")
             try:
                 self._port = Port(medium, name=str(channel), receive_own=receive_own_messages,
-                                  strict=True)
+                                  strict=True, fifo=True, channel=channel)
             except VirtualBusOperationError as exc:
                 raise VirtualBusInitializationError(str(exc)) from exc
             self.channel_info = (f"virtual_bus medium {medium.name or channel!r} "
@@ -253,6 +305,8 @@ class VirtualBus(can.BusABC):
 
         :raises VirtualBusOperationError: bus shut down, broker gone.
         """
+        if self._is_shutdown:
+            raise VirtualBusOperationError("bus is shut down")
         port = self._port
         if port is None or self._filters is not None:
             return super().recv(timeout)
@@ -273,17 +327,24 @@ class VirtualBus(can.BusABC):
             duration: float | None = None, autostart: bool = True,
             modifier_callback: Callable[[can.Message], None] | None = None,
     ) -> CyclicSendTaskABC:
+        task: CyclicSendTaskABC
         if self._port is None:
-            return super()._send_periodic_internal(msgs, period, duration, autostart,
+            task = super()._send_periodic_internal(msgs, period, duration, autostart,
                                                    modifier_callback)
-        return MediumCyclicSendTask(self._port, msgs, period, duration, autostart,
-                                    modifier_callback)
+        else:
+            task = MediumCyclicSendTask(self._port, msgs, period, duration, autostart,
+                                        modifier_callback)
+        self._cyclic.append(task)
+        return task
 
     def shutdown(self) -> None:
         """Detach from the medium / close the broker connection; idempotent."""
         if self._is_shutdown:
             return
         super().shutdown()
+        for task in self._cyclic:  # a SocketCAN bus's BCM tasks end with its socket, too
+            task.stop()
+        self._cyclic.clear()
         port = self._port
         if port is not None:
             port.close()

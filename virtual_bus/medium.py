@@ -16,7 +16,9 @@ bus quiescent runs only in :meth:`Medium.advance_to`. So every send happens in a
 does not depend on which thread processed what, and a lockstep run is deterministic even with
 canopen's notifier thread receiving. One consequence: successive sends of one thread go out in
 order (like SocketCAN's FIFO transmit queue); frames that devices send at the same instant, or
-that wait for a busy bus, are arbitrated (lowest id first).
+that wait for a busy bus, are arbitrated (lowest id first). A ``fifo`` port (a python-can bus,
+a broker client) has one frame at a time in arbitration, the others wait behind it in send
+order on either clock: arbitration orders only frames of different senders.
 
 Devices attach as :class:`virtual_bus.port.Port` objects. Everything is guarded by one
 re-entrant lock: port callbacks run synchronously (under the lock) at a frame's end time and
@@ -103,7 +105,7 @@ _new_message: Final = functools.partial(can.Message.__new__, can.Message)
 
 
 def _copy_message(msg: can.Message, channel: Any) -> can.Message:
-    """One copy per frame, shared read-only by every receiver (no per-receiver deepcopy)."""
+    """A receiver's own copy of a frame (the timestamp is set by the caller)."""
     out = can.Message.__new__(can.Message)
     out.timestamp = 0.0
     out.arbitration_id = msg.arbitration_id
@@ -124,7 +126,7 @@ class Medium:
     """One CAN segment on a simulated (lockstep) or wall clock.
 
     :param bitrate: bit/s, > 0.
-    :param timing: ``"exact"`` (stuff bits counted from the frame's bits) or ``"worst"``
+    :param frame_timing: ``"exact"`` (stuff bits counted from the frame's bits) or ``"worst"``
         (55 + 10n / 80 + 10n).
     :param clock: ``"lockstep"`` (time moves only in :meth:`advance_to` / :meth:`run_frames`)
         or ``"wall"`` (a thread on ``time.monotonic_ns()``).
@@ -135,19 +137,20 @@ class Medium:
     :raises VirtualBusInitializationError: on a bad parameter.
     """
 
-    def __init__(self, *, bitrate: int = DEFAULT_BITRATE, timing: Timing = "exact",
+    def __init__(self, *, bitrate: int = DEFAULT_BITRATE, frame_timing: Timing = "exact",
                  clock: ClockKind = "lockstep", faults: Sequence[FaultSpec] = (), seed: int = 0,
                  name: str = "", history_seconds: int = 3600) -> None:
         if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
             raise VirtualBusInitializationError(f"bitrate must be a positive int, not {bitrate!r}")
-        if timing not in ("exact", "worst"):
-            raise VirtualBusInitializationError(f"timing must be exact or worst, not {timing!r}")
+        if frame_timing not in ("exact", "worst"):
+            raise VirtualBusInitializationError(
+                f"frame_timing must be exact or worst, not {frame_timing!r}")
         if clock not in ("lockstep", "wall"):
             raise VirtualBusInitializationError(f"clock must be lockstep or wall, not {clock!r}")
         if history_seconds < 1:
             raise VirtualBusInitializationError("history_seconds must be >= 1")
         self.bitrate = bitrate
-        self.timing: Timing = timing
+        self.frame_timing: Timing = frame_timing
         self.clock: ClockKind = clock
         self.name = name
         self._lock = threading.RLock()
@@ -339,13 +342,27 @@ class Medium:
 
         :param port: a queueing port of this medium.
         :param timeout: wall-clock seconds to wait; ``None`` waits forever, 0 does not wait.
+        A receive waiting when the port or the medium closes returns ``None`` at the end of its
+        ``timeout`` (at once without one), as python-can's ``virtual`` interface does: a
+        ``can.Notifier`` stopped after its bus is shut down then sees no error.
+
         :return: the frame, or ``None`` on timeout.
-        :raises VirtualBusOperationError: if the port or the medium is closed.
+        :raises VirtualBusOperationError: if the port or the medium is closed when called.
         """
         deadline = None if timeout is None else time.monotonic() + timeout
         queue = port.queue
         with self._lock:
+            if port.closed or self._closed:
+                raise VirtualBusOperationError(f"port {port.name!r} is closed")
             while True:
+                if port.closed or self._closed:
+                    if deadline is None:
+                        return None
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        return None
+                    self._rx_cond.wait(remaining)
+                    continue
                 if queue:
                     msg = queue.popleft()
                     if not self._wall and threading.get_ident() == self._owner:
@@ -353,8 +370,6 @@ class Medium:
                         if end > self._clock:
                             self._clock = end
                     return msg
-                if port.closed or self._closed:
-                    raise VirtualBusOperationError(f"port {port.name!r} is closed")
                 if (not self._wall and (not self._hold or threading.get_ident() == self._owner)
                         and self._step_frames(math.inf)):
                     continue
@@ -380,6 +395,7 @@ class Medium:
     def _detach(self, port: Port) -> None:
         with self._lock:
             self._receivers = [p for p in self._receivers if p is not port]
+            port.queue.clear()
             self._rx_cond.notify_all()
 
     @property
@@ -420,7 +436,7 @@ class Medium:
         if msg.is_fd or msg.dlc > 8 or len(msg.data) > 8:
             raise VirtualBusOperationError("only CAN 2.0 frames with dlc 0..8 are supported")
         remote = msg.is_remote_frame
-        if self.timing == "worst":
+        if self.frame_timing == "worst":
             return worst_frame_bits(msg.is_extended_id, remote, 0 if remote else len(msg.data))
         return self._exact.bits(msg.arbitration_id, msg.is_extended_id, remote, msg.dlc,
                                 b"" if remote else msg.data)
@@ -457,11 +473,11 @@ class Medium:
             raise VirtualBusOperationError("only CAN 2.0 frames with dlc 0..8 are supported")
         if remote:
             data = bytearray()
-            bits = (worst_frame_bits(extended, True, 0) if self.timing == "worst"
+            bits = (worst_frame_bits(extended, True, 0) if self.frame_timing == "worst"
                     else self._exact.bits(arbitration_id, extended, True, dlc, b""))
         else:
             data = bytearray(data)
-            bits = (worst_frame_bits(extended, False, len(data)) if self.timing == "worst"
+            bits = (worst_frame_bits(extended, False, len(data)) if self.frame_timing == "worst"
                     else self._exact.bits(arbitration_id, extended, False, dlc, data))
         copy = _new_message()
         copy.timestamp = 0.0
@@ -500,8 +516,11 @@ class Medium:
                 self._delayed += 1
                 self._push(now + delay, _DELAYED, frame)
             elif (not self._busy and not self._pending and not self._depth and not self._wall
-                  and not (self._events and self._events[0][0] <= now)):
+                  and not (self._events and self._events[0][0] <= now)
+                  and not (sender is not None and sender.tx_active)):
                 # Nothing else can compete at this instant: the frame starts at once.
+                if sender is not None and sender.fifo:
+                    sender.tx_active = True
                 self._start(frame, now)
             else:
                 self._enqueue(frame, now)
@@ -518,6 +537,16 @@ class Medium:
             self._rx_cond.notify_all()
 
     def _enqueue(self, frame: _Frame, now: int) -> None:
+        """The frame enters arbitration at ``now``, or waits behind its ``fifo`` sender's."""
+        sender = frame.sender
+        if sender is not None and sender.fifo:
+            if sender.tx_active:
+                sender.tx_backlog.append(frame)
+                return
+            sender.tx_active = True
+        self._contend(frame, now)
+
+    def _contend(self, frame: _Frame, now: int) -> None:
         self._seq += 1
         heapq.heappush(self._pending, (frame.key, self._seq, frame))
         if not self._busy and not self._arb_scheduled:
@@ -566,6 +595,13 @@ class Medium:
     def _end_frame(self, frame: _Frame, t_ns: int) -> None:
         self._busy = False
         self._in_flight = None
+        sender = frame.sender
+        if sender is not None and sender.fifo:
+            # The next frame of a fifo sender enters arbitration when its previous one ends.
+            if sender.tx_backlog:
+                self._contend(sender.tx_backlog.popleft(), t_ns)
+            else:
+                sender.tx_active = False
         if frame.aborted:
             self._meter.lost_frames += 1
         else:
@@ -576,7 +612,6 @@ class Medium:
                 # Delivery to every receiver but the sender (the per-frame path).
                 msg = frame.msg
                 msg.timestamp = (t_ns + self._epoch_offset_ns) / NS_PER_S
-                sender = frame.sender
                 for port in self._receivers:
                     if port is sender:
                         if port.receive_own:
@@ -584,7 +619,9 @@ class Medium:
                         continue
                     callback = port.on_frame
                     if callback is None:
-                        port.queue.append(msg)
+                        own = _copy_message(msg, port.channel)
+                        own.timestamp = msg.timestamp
+                        port.queue.append(own)
                     else:
                         try:
                             callback(msg)
@@ -600,15 +637,24 @@ class Medium:
 
     def _hand_own(self, port: Port, msg: can.Message) -> None:
         """The sender's own copy of its frame (``receive_own``): ``is_rx`` false."""
-        own = _copy_message(msg, msg.channel)
+        own = _copy_message(msg, port.channel)
         own.timestamp = msg.timestamp
         own.is_rx = False
-        self._hand(port, own)
-
-    def _hand(self, port: Port, msg: can.Message) -> None:
         callback = port.on_frame
         if callback is None:
-            port.queue.append(msg)
+            port.queue.append(own)
+        else:
+            self._call(callback, own)
+
+    def _hand(self, port: Port, msg: can.Message) -> None:
+        """``msg`` to one port: a queueing port gets its own copy, a callback the frame."""
+        callback = port.on_frame
+        if callback is None:
+            own = _copy_message(msg, port.channel)
+            own.timestamp = msg.timestamp
+            own.is_rx = msg.is_rx
+            own.is_error_frame = msg.is_error_frame
+            port.queue.append(own)
         else:
             self._call(callback, msg)
 
@@ -638,6 +684,10 @@ class Medium:
         if active:
             self._meter.lost_frames += len(self._pending)
             self._pending.clear()
+            for port in self._receivers:
+                self._meter.lost_frames += len(port.tx_backlog)
+                port.tx_backlog.clear()
+                port.tx_active = False
             if self._in_flight is not None:
                 self._in_flight.aborted = True
 

@@ -19,7 +19,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -38,9 +38,10 @@ class Port:
     """A device's attachment to a medium.
 
     Frames from other ports are handed to ``on_frame(msg)`` at their end time (the message is
-    shared with the other receivers: treat it as read-only). With ``on_frame`` ``None`` they
-    queue in :attr:`queue` for :meth:`recv` (this is how ``VirtualBus`` receives). ``on_frame``
-    may be assigned after construction.
+    shared with the other callbacks: treat it as read-only, copy what you keep). With
+    ``on_frame`` ``None`` they queue in :attr:`queue` for :meth:`recv`, each queueing port its
+    own copy (this is how ``VirtualBus`` receives). ``on_frame`` may be assigned after
+    construction.
 
     :param medium: the medium to attach to.
     :param on_frame: frame callback, called with the medium lock held; may send and schedule.
@@ -48,17 +49,29 @@ class Port:
     :param receive_own: also receive the port's own frames (``is_rx=False``).
     :param strict: ``send`` raises during bus-off (python-can semantics) instead of the frame
         being lost silently (device semantics).
+    :param fifo: the port's frames go out in the order it sent them, one at a time (a
+        SocketCAN socket's transmit queue); arbitration orders only frames of different
+        senders. Without it every frame of the port contends on its own (a controller's
+        transmit mailboxes: lowest id first).
+    :param channel: what queued frames carry as ``Message.channel`` (default: the medium's
+        name).
     :raises VirtualBusOperationError: if the medium is closed.
     """
 
     def __init__(self, medium: Medium, on_frame: FrameCallback | None = None, *, name: str = "",
-                 receive_own: bool = False, strict: bool = False) -> None:
+                 receive_own: bool = False, strict: bool = False, fifo: bool = False,
+                 channel: object = None) -> None:
         self.medium = medium
         self.on_frame = on_frame
         self.name = name
         self.receive_own = receive_own
         self.strict = strict
+        self.fifo = fifo
+        self.channel: object = medium.name if channel is None else channel
         self.queue: deque[can.Message] = deque()
+        #: ``fifo``: a frame of this port is in arbitration or on the bus; the ones behind it.
+        self.tx_active = False
+        self.tx_backlog: deque[Any] = deque()
         self.closed = False
         medium._attach(self)
 
@@ -93,7 +106,7 @@ class Port:
         return self.medium.run_frames(self, timeout)
 
     def close(self) -> None:
-        """Detach from the medium; idempotent."""
+        """Detach from the medium (frames still queued for :meth:`recv` are dropped); idempotent."""
         if not self.closed:
             self.closed = True
             self.medium._detach(self)

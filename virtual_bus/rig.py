@@ -221,7 +221,7 @@ def create_medium(
     seed: int = 0,
     name: str = "",
     bitrate: int = DEFAULT_BITRATE,
-    timing: Timing = "exact",
+    frame_timing: Timing = "exact",
     clock: ClockKind = "lockstep",
 ) -> Medium:
     """A medium carrying the rig's bus faults (``rig.bus_faults``).
@@ -230,10 +230,15 @@ def create_medium(
     :param seed: seed of the bus faults (``scenario.seed``).
     :param name: channel name.
     :param bitrate: bit/s.
-    :param timing: frame length model, ``"exact"`` or ``"worst"``.
+    :param frame_timing: frame length model, ``"exact"`` or ``"worst"``.
     :param clock: ``"lockstep"`` or ``"wall"``.
     :raises VirtualBusInitializationError: a bad medium option.
     """
     return Medium(
-        bitrate=bitrate, timing=timing, clock=clock, faults=spec.bus_faults, seed=seed, name=name
+        bitrate=bitrate,
+        frame_timing=frame_timing,
+        clock=clock,
+        faults=spec.bus_faults,
+        seed=seed,
+        name=name,
     )
