@@ -31,6 +31,7 @@ from psmc_hil.config_model import (
     KINEMATICS,
     LOG_PLACEHOLDERS,
     VIRTUAL_INTERFACE,
+    VIRTUAL_RIG_CHANNEL,
     BusConfig,
     Config,
     ControllerConfig,
@@ -50,6 +51,7 @@ from psmc_hil.config_model import (
     TrajectoryConfig,
     WatchdogsConfig,
     absolute_path,
+    is_virtual_rig_bus,
     to_plain,
 )
 from psmc_hil.config_schema import (
@@ -65,6 +67,7 @@ from psmc_hil.config_schema import (
     read_document,
 )
 from psmc_hil.errors import HilError
+from virtual_bus.channel import is_broker_channel
 
 # --------------------------------------------------------------------------- loading
 
@@ -75,7 +78,8 @@ def load_config(path: Path | str, *, check_files: bool = True, virtual: bool = F
     :param path: the YAML file; it is named as given in error messages.
     :param check_files: check that referenced input files (``drives.eds``) exist.
     :param virtual: validate it for a run on the virtual rig (``--virtual``): ``bus.interface``
-        becomes ``virtual_bus`` (channel kept, ``bus.options`` dropped), so the rig
+        becomes ``virtual_bus`` (channel kept unless it is a broker's socket, then
+        ``rig0``; ``bus.options`` dropped), so the rig
         specification is built and the rig's scenario events are allowed.
     :raises ConfigError: any problem, in one line: file, line, key path, problem.
     """
@@ -165,11 +169,14 @@ def build_config(
     top = Section(document, "", document.value, _TOP_KEYS)
     bus = _bus(top)
     if force_virtual:
-        bus = dataclasses.replace(bus, interface=VIRTUAL_INTERFACE, options=MappingProxyType({}))
+        channel = VIRTUAL_RIG_CHANNEL if is_broker_channel(bus.channel) else bus.channel
+        bus = dataclasses.replace(
+            bus, interface=VIRTUAL_INTERFACE, channel=channel, options=MappingProxyType({})
+        )
     loop = _loop(top)
     robot = _robot(top)
     joints = _joints(top)
-    virtual = bus.interface == VIRTUAL_INTERFACE
+    virtual = is_virtual_rig_bus(bus)
     rig_section = top.raw("rig", None)
     if rig_section is not None and not isinstance(rig_section, Mapping):
         raise top.error("rig", f"must be a mapping, got {describe(rig_section)}")
@@ -443,7 +450,7 @@ def _scenario(top: Section, virtual: bool) -> ScenarioConfig:
             raise s.document.error(
                 child_path(path, "kind"),
                 f"{kind} events need the virtual rig "
-                f"(bus.interface: {VIRTUAL_INTERFACE}, or --virtual)",
+                f"(bus.interface: {VIRTUAL_INTERFACE} on an in-process channel, or --virtual)",
             )
         events.append(
             HardwareEvent(

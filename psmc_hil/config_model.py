@@ -20,9 +20,13 @@ from typing import Any, ClassVar
 import yaml
 
 from psmc_hil.config_schema import Document, Where, display_name
+from virtual_bus.channel import is_broker_channel
 
 VIRTUAL_INTERFACE = "virtual_bus"
 """The python-can interface name of the virtual rig's bus."""
+
+VIRTUAL_RIG_CHANNEL = "rig0"
+"""The medium name ``--virtual`` gives a configuration whose channel is a broker's socket."""
 
 HARDWARE_EVENT_KINDS = ("power_cut", "wall", "force", "encoder_glitch", "silent", "overtemperature")
 """Scenario events the virtual rig carries out (validated by ``virtual_bus.spec``)."""
@@ -57,6 +61,13 @@ class BusConfig:
     channel: str
     bitrate: int = 1_000_000
     options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+
+def is_virtual_rig_bus(bus: BusConfig) -> bool:
+    """``virtual_bus`` on an in-process medium: the project's own rig. ``virtual_bus`` on a
+    broker's socket (a channel with ``/`` or ending in ``.sock``) is a bus like any other: the
+    gateway runs in real time against whatever is attached to that broker."""
+    return bus.interface == VIRTUAL_INTERFACE and not is_broker_channel(bus.channel)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -392,8 +403,8 @@ class Config:
 
     @property
     def is_virtual(self) -> bool:
-        """Whether the configured bus is the virtual rig's."""
-        return self.bus.interface == VIRTUAL_INTERFACE
+        """Whether the configured bus is the virtual rig's (:func:`is_virtual_rig_bus`)."""
+        return is_virtual_rig_bus(self.bus)
 
     def to_mapping(self) -> dict[str, Any]:
         """The resolved configuration as plain YAML values (every default filled in)."""

@@ -258,6 +258,9 @@ def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
     bus: can.BusABC | None = None
     try:
         processes.start_broker()
+        # One line, so python-can tools (can.logger, can.viewer) can attach to the live run.
+        print(f"psmc-hil: virtual bus broker: {processes.socket} "
+              f"(python -m can.logger -i virtual_bus -c {processes.socket})", flush=True)
         bus = can.Bus(interface="virtual_bus", channel=processes.socket)
         processes.start_drives(bus)
     except BaseException:

@@ -411,7 +411,7 @@ def test_hardware_events_need_the_virtual_rig(in_tmp: Path) -> None:
     text = MINIMAL + "scenario:\n  events:\n    - {kind: power_cut, start: 1.8, end: 4.2}\n"
     assert error_of(text) == (
         "x.yaml:26: scenario.events[0].kind: power_cut events need the virtual rig "
-        "(bus.interface: virtual_bus, or --virtual)"
+        "(bus.interface: virtual_bus on an in-process channel, or --virtual)"
     )
 
 
