@@ -22,7 +22,9 @@ from virtual_bus.broker import (
     RECORD_SIZE,
     Broker,
     WireError,
+    decode_option,
     decode_record,
+    encode_option,
     encode_record,
 )
 from virtual_bus.errors import SpecError, VirtualBusInitializationError, VirtualBusOperationError
@@ -114,6 +116,20 @@ def test_two_clients_exchange_frames(broker: Broker, sock_path: Path) -> None:
         stamps = [m.timestamp for m in got_b if m is not None]
         assert stamps == sorted(stamps) and before - 1.0 < stamps[0] < time.time() + 1.0
         assert a.recv(timeout=0.02) is None  # nothing echoed back to the sender
+
+
+def test_option_record_round_trip_and_validation() -> None:
+    assert decode_option(encode_option(True)) is True
+    assert decode_option(encode_option(False)) is False
+    assert decode_option(encode_record(std(1), 0)) is None
+    bad = bytearray(encode_option(True))
+    bad[8] = 1  # a dlc in an option record
+    with pytest.raises(WireError, match="bad option record"):
+        decode_option(bytes(bad))
+    own = encode_record(std(0x12, b"\x01"), 5, own=True)
+    with pytest.raises(WireError, match="bad flags"):
+        decode_record(own, allow_error=False)  # a client cannot claim an echo
+    assert decode_record(own, allow_error=True).is_rx is False
 
 
 def test_garbage_client_is_dropped_others_continue(

@@ -250,3 +250,15 @@ def test_bad_options_raise_initialization_error(kwargs: dict[str, object], match
     kw: dict[str, object] = {"channel": "bad-options", **kwargs}
     with pytest.raises(VirtualBusInitializationError, match=match):
         can.Bus(interface="virtual_bus", **kw)
+
+
+def test_receive_own_messages_in_every_mode(open_bus: Opener) -> None:
+    """``receive_own_messages``: the sender gets its frame back (``is_rx`` false) at its end,
+    through a broker too (an option record asks the broker for the echo)."""
+    with open_bus(receive_own_messages=True) as tx, open_bus() as rx:
+        tx.send(std(0x77, b"\x05"))
+        own, other = tx.recv(5.0), rx.recv(5.0)
+        assert own is not None and other is not None
+        assert (own.arbitration_id, own.is_rx, other.is_rx) == (0x77, False, True)
+        assert own.timestamp == other.timestamp
+        assert rx.recv(0.05) is None and tx.recv(0.05) is None

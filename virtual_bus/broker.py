@@ -10,10 +10,13 @@ Wire format, both directions: fixed-size little-endian records of :data:`RECORD_
 
     magic  b"VB"  | version u8 | flags u8 | id u32 | dlc u8 | 3 zero bytes | data[8] | t_ns u64
 
-``flags``: bit 0 extended id, bit 1 remote frame, bit 2 error frame (broker → client only).
-``t_ns`` is the end of the frame in ns since the epoch (ignored from clients). A client that
-sends anything else (bad magic or version, unknown flags, dlc > 8, id out of range, non-zero
-padding) is logged and disconnected; the others are not disturbed.
+``flags``: bit 0 extended id, bit 1 remote frame, bit 2 error frame (broker → client only),
+bit 3 the client's own frame echoed back (broker → client only, ``is_rx`` false), bit 4 an
+option record (client → broker only: ``id`` bit 0 = receive own frames, every other field
+zero; python-can's ``receive_own_messages``). ``t_ns`` is the end of the frame in ns since the
+epoch (ignored from clients). A client that sends anything else (bad magic or version, unknown
+flags, dlc > 8, id out of range, non-zero padding) is logged and disconnected; the others are
+not disturbed.
 """
 
 from __future__ import annotations
@@ -46,6 +49,10 @@ VERSION: Final = 1
 FLAG_EXTENDED: Final = 0x01
 FLAG_REMOTE: Final = 0x02
 FLAG_ERROR: Final = 0x04
+FLAG_OWN: Final = 0x08
+FLAG_OPTION: Final = 0x10
+#: ``id`` bit of an option record: echo the client's own frames back to it.
+OPTION_RECEIVE_OWN: Final = 0x01
 _RECORD: Final = struct.Struct("<2sBBIB3s8sQ")
 RECORD_SIZE: Final = _RECORD.size
 _PAD: Final = b"\0\0\0"
@@ -60,8 +67,10 @@ class WireError(VirtualBusOperationError):
     """A record on the broker socket is malformed."""
 
 
-def encode_record(msg: can.Message, t_ns: int) -> bytes:
+def encode_record(msg: can.Message, t_ns: int, own: bool = False) -> bytes:
     """One wire record for ``msg`` with end-of-frame time ``t_ns`` (epoch ns, 0 from clients).
+
+    :param own: broker → client: the client's own frame, echoed back (:data:`FLAG_OWN`).
 
     :raises WireError: a frame the wire cannot carry (FD, dlc > 8, id out of range).
     """
@@ -72,17 +81,37 @@ def encode_record(msg: can.Message, t_ns: int) -> bytes:
     if not 0 <= msg.arbitration_id <= limit:
         raise WireError(f"id 0x{msg.arbitration_id:X} out of range")
     flags = ((FLAG_EXTENDED if msg.is_extended_id else 0) | (FLAG_REMOTE if msg.is_remote_frame
-             else 0) | (FLAG_ERROR if msg.is_error_frame else 0))
+             else 0) | (FLAG_ERROR if msg.is_error_frame else 0) | (FLAG_OWN if own else 0))
     return _RECORD.pack(MAGIC, VERSION, flags, msg.arbitration_id, msg.dlc, _PAD,
                         data.ljust(8, b"\0"), t_ns)
 
 
+def encode_option(receive_own: bool) -> bytes:
+    """The option record a client sends first (:data:`FLAG_OPTION`)."""
+    return _RECORD.pack(MAGIC, VERSION, FLAG_OPTION, OPTION_RECEIVE_OWN if receive_own else 0,
+                        0, _PAD, bytes(8), 0)
+
+
+def decode_option(record: bytes | bytearray | memoryview) -> bool | None:
+    """``receive_own`` of an option record, ``None`` for any other record.
+
+    :raises WireError: a malformed option record.
+    """
+    magic, version, flags, option, dlc, pad, data, t_ns = _RECORD.unpack(record)
+    if not flags & FLAG_OPTION:
+        return None
+    if (magic != MAGIC or version != VERSION or flags != FLAG_OPTION
+            or option & ~OPTION_RECEIVE_OWN or dlc or pad != _PAD or any(data) or t_ns):
+        raise WireError("bad option record")
+    return bool(option & OPTION_RECEIVE_OWN)
+
+
 def decode_record(record: bytes | bytearray | memoryview, allow_error: bool) -> can.Message:
-    """Parse and validate one record.
+    """Parse and validate one frame record.
 
     :param record: exactly :data:`RECORD_SIZE` bytes.
-    :param allow_error: accept the error-frame flag (broker → client).
-    :return: the frame, ``timestamp`` = ``t_ns`` in s.
+    :param allow_error: broker → client: accept the error-frame and own-frame flags.
+    :return: the frame, ``timestamp`` = ``t_ns`` in s; ``is_rx`` false for an own frame.
     :raises WireError: with what is wrong.
     """
     magic, version, flags, can_id, dlc, pad, data, t_ns = _RECORD.unpack(record)
@@ -90,7 +119,7 @@ def decode_record(record: bytes | bytearray | memoryview, allow_error: bool) -> 
         raise WireError(f"bad magic {magic!r}")
     if version != VERSION:
         raise WireError(f"unsupported version {version}")
-    allowed = FLAG_EXTENDED | FLAG_REMOTE | (FLAG_ERROR if allow_error else 0)
+    allowed = FLAG_EXTENDED | FLAG_REMOTE | (FLAG_ERROR | FLAG_OWN if allow_error else 0)
     if flags & ~allowed:
         raise WireError(f"bad flags 0x{flags:02X}")
     if pad != _PAD:
@@ -112,7 +141,7 @@ def decode_record(record: bytes | bytearray | memoryview, allow_error: bool) -> 
     msg.dlc = dlc
     msg.data = bytearray() if remote else bytearray(data[:dlc])
     msg.is_fd = False
-    msg.is_rx = True
+    msg.is_rx = not flags & FLAG_OWN
     msg.bitrate_switch = False
     msg.error_state_indicator = False
     return msg
@@ -268,7 +297,8 @@ class Broker:
             return
         if msg is not self._last_msg:
             self._last_msg = msg
-            self._last_record = encode_record(msg, round(msg.timestamp * 1e9))
+            self._last_record = encode_record(msg, round(msg.timestamp * 1e9),
+                                              own=not msg.is_rx)
         client.outbuf += self._last_record
         if not client.queued:
             client.queued = True
@@ -403,11 +433,17 @@ class Broker:
         view = memoryview(buf)
         try:
             for used in range(0, whole, RECORD_SIZE):
-                try:
-                    msg = decode_record(view[used:used + RECORD_SIZE], allow_error=False)
-                except WireError as exc:
-                    self._drop(client, f"sent garbage ({exc})")
-                    return
+                with view[used:used + RECORD_SIZE] as record:
+                    try:
+                        # byte 3: the flags (an option record is rare: one per client)
+                        option = decode_option(record) if record[3] & FLAG_OPTION else None
+                        msg = None if option is not None else decode_record(record, False)
+                    except WireError as exc:
+                        self._drop(client, f"sent garbage ({exc})")
+                        return
+                if msg is None:
+                    port.receive_own = bool(option)
+                    continue
                 try:
                     port.send(msg)
                 except VirtualBusOperationError as exc:
@@ -492,14 +528,18 @@ class BrokerClient:
     ``CAN_ERR_RESTARTED``) and refuses to send meanwhile, as SocketCAN does.
 
     :param path: the broker's socket path.
+    :param receive_own: have the broker echo this client's frames back (``is_rx`` false), at
+        their end of frame, as SocketCAN's ``receive_own_messages``.
     :raises VirtualBusInitializationError: no broker at ``path``.
     """
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, path: str, receive_own: bool = False) -> None:
         self.path = path
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             self._sock.connect(path)
+            if receive_own:
+                self._sock.sendall(encode_option(True))
         except OSError as exc:
             self._sock.close()
             raise VirtualBusInitializationError(

@@ -214,7 +214,7 @@ class VirtualBus(can.BusABC):
 
     :param channel: medium name (a str or an int), or a broker's socket path.
     :param can_filters: python-can filters (applied by ``BusABC``).
-    :param receive_own_messages: also receive own frames (in-process media only).
+    :param receive_own_messages: also receive own frames (``is_rx`` false), at their end.
     :param medium: attach to this medium instead of the named one.
     :param bitrate: bit/s of a new named medium (must match an existing one).
     :param timing: python-can's bit timing (``can.BitTiming``): gives the bitrate;
@@ -240,11 +240,10 @@ class VirtualBus(can.BusABC):
         self._cyclic: list[CyclicSendTaskABC] = []
         bitrate = _check_options(bitrate, timing, frame_timing, clock, seed)
         if is_broker_channel(channel):
-            if medium is not None or faults is not None or receive_own_messages:
+            if medium is not None or faults is not None:
                 raise VirtualBusInitializationError(
-                    "a broker channel takes no medium, faults or receive_own_messages "
-                    "(configure the broker instead)")
-            self._client = BrokerClient(channel)
+                    "a broker channel takes no medium or faults (configure the broker instead)")
+            self._client = BrokerClient(channel, receive_own=receive_own_messages)
             self.channel_info = f"virtual_bus broker {channel}"
         else:
             if medium is None:
