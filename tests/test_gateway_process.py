@@ -25,7 +25,10 @@ def start(args: list[str], tmp: Path) -> subprocess.Popen[str]:
         start_new_session=True, env={**os.environ, "TMPDIR": str(tmp)},
     )
     assert proc.stdout is not None
-    line = proc.stdout.readline()  # "psmc-hil: logging to PATH": bring-up is under way
+    line = proc.stdout.readline()
+    if "virtual bus broker:" in line:  # --realtime names its broker's socket first
+        line = proc.stdout.readline()
+    # "psmc-hil: logging to PATH": bring-up is under way
     assert "logging to" in line, line + (proc.stderr.read() if proc.stderr else "")
     return proc
 
