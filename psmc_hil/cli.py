@@ -4,8 +4,10 @@
 
     psmc-hil --virtual                   the default virtual rig (configs/virtual.yaml), lockstep
     psmc-hil run --config FILE [--virtual] [--realtime] [--duration S] [--out FILE.mcap] [--seed N]
+                 [--set KEY=VALUE ...]
     psmc-hil replay FILE.mcap [...]      post-analysis of a log (psmc_hil.replay.cli)
     psmc-hil check-config FILE           validate a configuration
+    psmc-hil sweep --config FILE --grid KEY=V1,V2,... --out DIR [...]   (psmc_hil.sweep)
     psmc-hil --version
 
 Exit codes:
@@ -37,6 +39,8 @@ from psmc_hil.config import load_config
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
 from psmc_hil.options import RunOptions
+from psmc_hil.overrides import add_override_argument, parse_assignments
+from psmc_hil.sweep import add_sweep_command
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -65,6 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: --help, --version (0) and usage errors (2)
         return _exit_code(exc)
     try:
+        if getattr(args, "handler", None) is not None:  # a command of its own module
+            return int(args.handler(args))
         if args.command == "check-config":
             return _check_config(Path(args.file))
         if args.command == "run":
@@ -109,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, metavar="S", help="override scenario.duration, s")
     run.add_argument("--out", type=Path, metavar="FILE.mcap", help="override log.path")
     run.add_argument("--seed", type=int, metavar="N", help="override scenario.seed")
+    add_override_argument(run)
 
     commands.add_parser(
         "replay", help="analyse an MCAP log (see psmc-hil replay --help)", add_help=False
@@ -116,6 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     check = commands.add_parser("check-config", help="validate a configuration and exit")
     check.add_argument("file", metavar="FILE", help="configuration (YAML)")
+    add_sweep_command(commands)
     return parser
 
 
@@ -154,7 +162,8 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
     seed: int | None = getattr(args, "seed", None)
     out: Path | None = getattr(args, "out", None)
     config = load_config(path, virtual=virtual)
-    config = config.with_overrides(duration=duration, seed=seed, log_path=out)
+    settings = parse_assignments(getattr(args, "set", None) or [])
+    config = config.with_overrides(duration=duration, seed=seed, log_path=out, settings=settings)
     options = RunOptions(
         virtual=config.is_virtual,
         realtime=bool(getattr(args, "realtime", False)),
@@ -163,11 +172,14 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
         seed=seed,
         progress=sys.stdout.isatty(),
     )
+    from psmc_hil.cli_logging import console_logging
+    from psmc_hil.cli_signals import SignalStop
     from psmc_hil.gateway import run_gateway
 
     usage_errors, fault_errors = _gateway_error_kinds()
     try:
-        return run_gateway(config, options)
+        with console_logging(verbose=options.progress):
+            return run_gateway(config, options, SignalStop())
     except usage_errors as exc:
         return _fail(f"psmc-hil: error: {exc}", EXIT_USAGE)
     except fault_errors as exc:

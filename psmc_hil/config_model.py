@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os.path
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 import yaml
 
 from psmc_hil.config_schema import Document, Where, display_name
+from psmc_hil.overrides import apply_overrides
 
 VIRTUAL_INTERFACE = "virtual_bus"
 """The python-can interface name of the virtual rig's bus."""
@@ -455,24 +456,28 @@ class Config:
         duration: float | None = None,
         seed: int | None = None,
         log_path: Path | None = None,
+        settings: Iterable[tuple[str, Any]] = (),
     ) -> Config:
         """A copy with command-line overrides applied and validated like the file.
 
         :param duration: ``scenario.duration``, s.
         :param seed: ``scenario.seed``.
         :param log_path: ``log.path`` (relative: to the current directory; placeholders allowed).
-        :raises ConfigError: an override is out of range.
+        :param settings: ``--set`` overrides, (dotted key, value), applied first
+            (:mod:`psmc_hil.overrides`).
+        :raises ConfigError: an override is out of range, or names no key of the configuration.
         """
         mapping = self.to_mapping()
+        origin = Where(
+            f"{display_name(self.source_path)} (with overrides)", None, self.source_path.parent
+        )
+        apply_overrides(mapping, settings, origin)
         if duration is not None:
             mapping["scenario"]["duration"] = duration
         if seed is not None:
             mapping["scenario"]["seed"] = seed
         if log_path is not None:
             mapping["log"]["path"] = str(absolute_path(Path(log_path)))
-        origin = Where(
-            f"{display_name(self.source_path)} (with overrides)", None, self.source_path.parent
-        )
         document = Document(value=mapping, where={"": origin})
         from psmc_hil.config import build_config  # the loader imports this module
 

@@ -6,16 +6,21 @@ The imperative shell around the pure core. Three ways to run (DESIGN.md):
 - real time on the virtual rig (``--virtual --realtime``): broker + drives in child processes;
 - real time on the configured python-can interface (hardware).
 
-Exit codes: 0 done (or stopped by SIGINT/SIGTERM), 3 safe stop (a watchdog or a failed
-bring-up; one line on stderr says which and when). Configuration errors (2) never get here.
+Exit codes: 0 done (or stopped on request: SIGINT/SIGTERM in the CLI), 3 safe stop (a watchdog
+or a failed bring-up; one line, logged at ERROR, says which and when). Configuration errors (2)
+never get here.
+
+Quiet and thread-safe as a library: what it reports goes through :mod:`logging` (loggers
+``psmc_hil.gateway``, ``psmc_hil.events``, ``psmc_hil.report``; the CLI installs the handlers),
+it installs no signal handler (the caller passes ``stop``), and the interpreter-wide settings
+of the loop are shared by concurrent runs (:mod:`psmc_hil.process_settings`).
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
-import gc
-import signal
+import logging
 import socket
 import sys
 import time
@@ -23,8 +28,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from types import FrameType
-from typing import Any
+from typing import Any, Literal
 
 import can
 
@@ -39,8 +43,10 @@ from psmc_hil.log.tap import TappedBus
 from psmc_hil.log.writer import LogStats, McapLogger
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
+from psmc_hil.process_settings import no_gc, switch_interval
 from psmc_hil.rtos import apply_realtime, set_timer_slack
 from psmc_hil.scenario import Jump, JumpingTrajectory
+from psmc_hil.stop import StopRequest
 from psmc_hil.timing import LoopTiming
 from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 
@@ -53,6 +59,19 @@ _SETTLE_AFTER_NS = 200_000_000
 _HELD_LINES = 200
 #: GIL switch interval while the real-time loop runs, s.
 _SWITCH_INTERVAL_S = 2e-4
+_LOG = logging.getLogger("psmc_hil.gateway")
+#: The drivers' and the gateway's events (also in the MCAP log's ``/events``).
+_EVENTS_LOG = logging.getLogger("psmc_hil.events")
+#: What a run reports on stdout at the CLI: the log file, the end-of-run summary.
+REPORT_LOG = logging.getLogger("psmc_hil.report")
+#: ``LogLevel`` of an event → :mod:`logging` level.
+_LOGGING_LEVELS = {
+    LogLevel.DEBUG: logging.DEBUG,
+    LogLevel.INFO: logging.INFO,
+    LogLevel.WARN: logging.WARNING,
+    LogLevel.ERROR: logging.ERROR,
+    LogLevel.FATAL: logging.CRITICAL,
+}
 
 
 def build_trajectory(config: Config) -> JumpingTrajectory:
@@ -102,105 +121,65 @@ def joint_configs(config: Config) -> list[Any]:
 
 
 class _Events:
-    """The drivers' and the gateway's event sink: stamps, logs, and echoes to stderr.
+    """The drivers' and the gateway's event sink: stamps, logs to MCAP, and to ``logging``.
 
-    Inside the loop the echo is held back (the sink must not block the cycle on a slow
-    terminal) and printed when the loop is done; the log gets every event at once.
+    Inside the loop the ``logging`` records are held back (the sink must not block the cycle
+    on a slow handler) and emitted when the loop is done; the MCAP log gets every event at once.
     """
 
-    def __init__(self, logger: McapLogger, now_ns: Callable[[], int], verbose: bool) -> None:
+    def __init__(self, logger: McapLogger, now_ns: Callable[[], int]) -> None:
         self._logger = logger
         self._now_ns = now_ns
-        self._verbose = verbose
-        self._held: collections.deque[str] | None = None
+        self._held: collections.deque[tuple[int, str]] | None = None
         self._held_dropped = 0
 
     def event(self, level: int, name: str, text: str) -> None:
         self._logger.event(level, name, text, self._now_ns())
-        if level >= LogLevel.WARN or self._verbose:
-            line = f"psmc-hil: {LogLevel(level).name.lower()}: {name}: {text}"
-            if self._held is None:
-                print(line, file=sys.stderr)
-            elif len(self._held) < _HELD_LINES:
-                self._held.append(line)
-            else:
-                self._held_dropped += 1
+        py_level = _LOGGING_LEVELS.get(LogLevel(level), logging.INFO)
+        if not _EVENTS_LOG.isEnabledFor(py_level):
+            return
+        line = f"psmc-hil: {LogLevel(level).name.lower()}: {name}: {text}"
+        if self._held is None:
+            _EVENTS_LOG.log(py_level, line)
+        elif len(self._held) < _HELD_LINES:
+            self._held.append((py_level, line))
+        else:
+            self._held_dropped += 1
 
     @contextlib.contextmanager
     def held_echo(self) -> Iterator[None]:
-        """Hold the stderr echo back while the loop runs; print it afterwards."""
+        """Hold the ``logging`` records back while the loop runs; emit them afterwards."""
         self._held = collections.deque()
         try:
             yield
         finally:
             held, self._held = self._held, None
-            for line in held:
-                print(line, file=sys.stderr)
+            for py_level, line in held:
+                _EVENTS_LOG.log(py_level, line)
             if self._held_dropped:
-                print(
-                    f"psmc-hil: {self._held_dropped} more events in the log", file=sys.stderr
-                )
+                _EVENTS_LOG.warning("psmc-hil: %d more events in the log", self._held_dropped)
                 self._held_dropped = 0
-
-
-@dataclass
-class _Stop:
-    """Set by SIGINT/SIGTERM; the loop checks it once per cycle."""
-
-    signum: int | None = None
-
-    def __call__(self) -> bool:
-        return self.signum is not None
-
-
-@contextlib.contextmanager
-def _signals(stop: _Stop) -> Iterator[None]:
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.signum = signum
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-
-
-@contextlib.contextmanager
-def _no_gc() -> Iterator[None]:
-    """No collector pause inside the loop: freeze what bring-up built, collect afterwards."""
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
-        gc.unfreeze()
-        gc.collect()
 
 
 @contextlib.contextmanager
 def _prompt_wakeups(realtime: bool) -> Iterator[None]:
     """In real time, wake the loop thread promptly: it must not wait the interpreter's default
     5 ms for the GIL while the log writer thread runs (switch every 200 µs), nor the kernel's
-    default 50 µs timer slack on each sleep (1 ns)."""
+    default 50 µs timer slack on each sleep (1 ns; per thread)."""
     if not realtime:
         yield
         return
-    previous = sys.getswitchinterval()
-    sys.setswitchinterval(_SWITCH_INTERVAL_S)
-    slack = set_timer_slack(1)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(previous)
-        if slack is not None:
-            set_timer_slack(slack)
+    with switch_interval(_SWITCH_INTERVAL_S):
+        slack = set_timer_slack(1)
+        try:
+            yield
+        finally:
+            if slack is not None:
+                set_timer_slack(slack)
 
 
 class _Progress:
-    """``t = 3.2 / 9.0 s`` on a terminal, overwritten in place."""
+    """``t = 3.2 / 9.0 s`` on a terminal, overwritten in place (only when asked for)."""
 
     def __init__(self, duration: float) -> None:
         self._duration = duration
@@ -211,6 +190,19 @@ class _Progress:
 
     def done(self) -> None:
         sys.stdout.write("\n")
+
+
+class _NoFrames:
+    """The tap's log without the frames (``log_frames=False``): its events still go in."""
+
+    def __init__(self, logger: McapLogger) -> None:
+        self._logger = logger
+
+    def frame(self, direction: Literal["rx", "tx"], msg: can.Message, t_ns: int) -> None:
+        """Dropped."""
+
+    def event(self, level: int, name: str, text: str, t_ns: int) -> None:
+        self._logger.event(level, name, text, t_ns)
 
 
 @dataclass
@@ -309,8 +301,10 @@ def _timing_lines(timing: LoopTiming) -> list[str]:
     return lines
 
 
-def run_gateway(config: Config, options: RunOptions) -> int:
+def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = None) -> int:
     """Run the configured experiment once; see the module docstring for the exit codes.
+
+    :param stop: ends the loop early, in order, when set; default: never.
 
     :raises HilError: the bus (:class:`BusOpenError`) or the rig cannot be opened, the log
         cannot be created (nothing has moved yet; the CLI prints the line).
@@ -356,9 +350,10 @@ def run_gateway(config: Config, options: RunOptions) -> int:
     except HilError:
         rig.close()
         raise
-    print(f"psmc-hil: logging to {out}")
-    events = _Events(logger, stamp, verbose=options.progress)
-    bus = TappedBus(rig.bus, logger, stamp, rx_stamp="frame" if lockstep else "now")
+    REPORT_LOG.info("psmc-hil: logging to %s", out)
+    events = _Events(logger, stamp)
+    frame_log = logger if options.log_frames else _NoFrames(logger)
+    bus = TappedBus(rig.bus, frame_log, stamp, rx_stamp="frame" if lockstep else "now")
     code = EXIT_SAFE_STOP
     result: LoopResult | None = None
     group: Any = None
@@ -375,11 +370,14 @@ def run_gateway(config: Config, options: RunOptions) -> int:
             ):
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         with events.held_echo():
-            result = _loop(config, options, rig, bus, group, kinematics, trajectory, law, logger)
-        code = _finish(result, group, events, clock)
+            result = _loop(
+                config, options, rig, bus, group, kinematics, trajectory, law, logger,
+                stop if stop is not None else StopRequest(),
+            )
+        code = _finish(result, group, events, clock, stop)
     except DriveError as exc:
         events.event(LogLevel.FATAL, _EVENT_SOURCE, f"bring-up failed: {exc}")
-        print(f"psmc-hil: safe stop: bring-up failed: {exc}", file=sys.stderr)
+        _LOG.error("psmc-hil: safe stop: bring-up failed: %s", exc)
         code = EXIT_SAFE_STOP
     finally:
         if group is not None:
@@ -411,6 +409,7 @@ def _loop(
     trajectory: JumpingTrajectory,
     law: Psmc,
     logger: McapLogger,
+    stop: StopRequest,
 ) -> LoopResult:
     period_ns = round(config.loop.period * 1e9)
     cycles = round(config.scenario.duration / config.loop.period)
@@ -440,7 +439,6 @@ def _loop(
         stamp_offset_ns=rig.stamp_offset_ns,
         spin_feedback=isinstance(clock, RealTimeClock) and config.loop.spin,
     )
-    stop = _Stop()
     progress = _Progress(config.scenario.duration) if options.progress else None
     loop = ControlLoop(
         settings,
@@ -457,7 +455,7 @@ def _loop(
         stop,
         progress,
     )
-    with _signals(stop), _no_gc(), _prompt_wakeups(clock.kind == "realtime"):
+    with stop.armed(), no_gc(), _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:
             clock.sleep_until(t_start - period_ns)
             group.start_kernel_sync(config.loop.period)
@@ -467,7 +465,9 @@ def _loop(
     return result
 
 
-def _finish(result: LoopResult, group: Any, events: _Events, clock: Clock) -> int:
+def _finish(
+    result: LoopResult, group: Any, events: _Events, clock: Clock, stop: StopRequest | None
+) -> int:
     if result.trip is not None:
         group.safe_stop(clock.now_ns())  # first: with a kernel SYNC the drives still run
     for line in _timing_lines(result.timing):
@@ -477,15 +477,20 @@ def _finish(result: LoopResult, group: Any, events: _Events, clock: Clock) -> in
     if result.trip is not None:
         line = result.trip.line(result.t_start_ns)
         events.event(LogLevel.FATAL, f"watchdog.{result.trip.name}", line)
-        print(f"psmc-hil: {line}", file=sys.stderr)
+        _LOG.error("psmc-hil: %s", line)
         return EXIT_SAFE_STOP
     if result.interrupted:
-        events.event(LogLevel.INFO, _EVENT_SOURCE, "stopped by signal: orderly shutdown")
+        reason = stop.reason if stop is not None else "request"
+        events.event(LogLevel.INFO, _EVENT_SOURCE, f"stopped by {reason}: orderly shutdown")
     return EXIT_OK
 
 
 def _report(out: Path, result: LoopResult | None, stats: LogStats, rig: _Rig) -> None:
-    """The end-of-run summary on stdout, computed from the log just written."""
-    from psmc_hil.run_summary import print_run_summary
+    """The end-of-run summary to ``psmc_hil.report`` (computed from the log just written,
+    only when someone listens: the CLI prints it on stdout)."""
+    if not REPORT_LOG.isEnabledFor(logging.INFO):
+        return
+    from psmc_hil.run_summary import summary_lines
 
-    print_run_summary(out, result, stats, rig.medium)
+    for line in summary_lines(out, result, stats, rig.medium):
+        REPORT_LOG.info("  %s", line)

@@ -21,6 +21,8 @@ class RunOptions:
     :param out: MCAP output file override; ``None``: the configuration's ``log.path``.
     :param seed: random seed override; ``None``: the configuration's ``scenario.seed``.
     :param progress: show progress (stdout is a terminal).
+    :param log_frames: log every CAN frame (``/can/rx``, ``/can/tx``); ``False``: the cycle
+        states and events only (``psmc-hil sweep --no-frames``; the log's bus load is then 0).
     """
 
     virtual: bool = False
@@ -29,3 +31,4 @@ class RunOptions:
     out: Path | None = None
     seed: int | None = None
     progress: bool = False
+    log_frames: bool = True

@@ -44,7 +44,7 @@ def gateway(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Config, RunOptions]]:
     module = types.ModuleType("psmc_hil.gateway")
     behaviour: dict[str, Callable[[], int]] = {"run": lambda: 0}
 
-    def run_gateway(config: Config, options: RunOptions) -> int:
+    def run_gateway(config: Config, options: RunOptions, stop: object = None) -> int:
         calls.append((config, options))
         return behaviour["run"]()
 
@@ -355,4 +355,4 @@ def test_an_interface_that_cannot_be_opened_exits_2_before_anything_runs(tmp_pat
 def test_parser_lists_every_command() -> None:
     parser: Any = cli.build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    assert sorted(commands.choices) == ["check-config", "replay", "run"]
+    assert sorted(commands.choices) == ["check-config", "replay", "run", "sweep"]

@@ -27,6 +27,7 @@ from typing import Any
 from psmc_hil.errors import HilError
 from psmc_hil.replay.analysis import AnalysisOptions, summarize
 from psmc_hil.replay.export import WRITERS, export_frames
+from psmc_hil.replay.state_table import STATE_FORMATS
 from psmc_hil.replay.table import LabelledSummary, render_table, to_json
 from psmc_hil.replay.verify import DEFAULT_TOLERANCE, verify
 
@@ -64,7 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--export",
         nargs=2,
         metavar=("FMT", "OUT"),
-        help=f"write the raw frames with python-can: FMT one of {', '.join(WRITERS)}",
+        help=f"write the raw frames with python-can: FMT one of {', '.join(WRITERS)}; "
+        f"or the state table (one row per cycle): {' or '.join(STATE_FORMATS)}",
     )
     defaults = AnalysisOptions()
     parser.add_argument(
@@ -143,8 +145,14 @@ def _run(args: argparse.Namespace) -> int:
         print(f"plot written to {args.plot}", file=sys.stderr)
     if args.export is not None:
         fmt, out = args.export
-        count = export_frames(logs[0], fmt, out)
-        print(f"{count} frames written to {out} ({fmt.lower().lstrip('.')})", file=sys.stderr)
+        if fmt.lower() in STATE_FORMATS:
+            from psmc_hil.replay.state_table import export_states
+
+            rows = export_states(logs[0], fmt.lower(), out)
+            print(f"{rows} cycle states written to {out} ({fmt.lower()})", file=sys.stderr)
+        else:
+            count = export_frames(logs[0], fmt, out)
+            print(f"{count} frames written to {out} ({fmt.lower().lstrip('.')})", file=sys.stderr)
     damaged = [log for log in logs if log.report.chunks_bad or log.report.bad_messages]
     if damaged:
         # The summary of what was recovered is out; the damage still makes the run fail.
@@ -160,8 +168,9 @@ def _usage_problem(args: argparse.Namespace, paths: list[Path]) -> str | None:
         if len(paths) > 1:
             return "--export takes one log, not --compare"
         fmt = args.export[0]
-        if fmt.lower().lstrip(".") not in WRITERS:
-            return f"unknown export format {fmt!r}; use one of {', '.join(WRITERS)}"
+        if fmt.lower().lstrip(".") not in WRITERS and fmt.lower() not in STATE_FORMATS:
+            known = ", ".join([*WRITERS, *STATE_FORMATS])
+            return f"unknown export format {fmt!r}; use one of {known}"
     for name, value in (
         ("--tolerance", args.tolerance),
         ("--rest-window", args.rest_window),

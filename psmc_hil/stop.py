@@ -1,0 +1,34 @@
+"""A request to end a run's loop early, in order (the run then exits 0, as after its duration).
+
+The gateway installs no signal handler: whoever runs it decides what asks for a stop. The CLI
+arms SIGINT/SIGTERM around the loop (:mod:`psmc_hil.cli_signals`); a library caller may call
+:meth:`StopRequest.set` from any thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Iterator
+
+
+class StopRequest:
+    """Checked by the loop once per cycle (``stop()``); :meth:`set` from any thread."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.reason = ""
+
+    def set(self, reason: str = "request") -> None:
+        """Ask the loop to stop at its next cycle; ``reason`` goes into the log's event."""
+        if not self._event.is_set():
+            self.reason = reason
+            self._event.set()
+
+    def __call__(self) -> bool:
+        return self._event.is_set()
+
+    @contextlib.contextmanager
+    def armed(self) -> Iterator[None]:
+        """While the loop runs (a subclass hooks its sources in here)."""
+        yield
