@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from mcap.reader import make_reader
 
+import psmc_hil
 from psmc_hil.cli import main
 from psmc_hil.sweep_engine import dask_client, local_cluster, run_dask
 from psmc_hil.sweep_plan import build_points, parse_grid
@@ -88,13 +89,12 @@ def test_pool_dask_and_alone_give_the_same_rows(
 
 def test_no_frames_logs_the_same_states_without_frames(tmp_path: Path) -> None:
     config = short_config(tmp_path)
-    for name, extra in (("full", []), ("lean", ["--no-frames"])):
-        assert main(["sweep", "--config", str(config), "--grid", "controller.H=0.2",
-                     "--out", str(tmp_path / name), "--workers", "1", *extra]) == 0
-    full = message_data(tmp_path / "full" / "runs" / "0000.mcap")
-    lean = message_data(tmp_path / "lean" / "runs" / "0000.mcap")
-    assert {t for t, _ in lean} == {"/psmc/state", "/events"}
-    assert lean == [(t, d) for t, d in full if t in ("/psmc/state", "/events")]
+    full, lean = tmp_path / "full.mcap", tmp_path / "lean.mcap"
+    assert psmc_hil.run(config, out=full).exit_code == 0
+    assert psmc_hil.run(config, out=lean, log_frames=False).exit_code == 0
+    kept = ("/psmc/state", "/events")
+    assert {t for t, _ in message_data(lean)} == set(kept)
+    assert message_data(lean) == [(t, d) for t, d in message_data(full) if t in kept]
 
 
 def descendants(pid: int) -> list[int]:
@@ -119,7 +119,7 @@ def test_a_pool_worker_killed_mid_sweep_has_its_points_rerun(tmp_path: Path) -> 
     out = tmp_path / "sweep"
     proc = subprocess.Popen(
         [*CLI, "sweep", "--config", str(config), "--grid", "controller.H=0.05,0.1,0.2,0.3",
-         "--duration", "2", "--out", str(out), "--workers", "2"],
+         "--duration", "1", "--out", str(out), "--workers", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:

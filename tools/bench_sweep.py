@@ -1,0 +1,101 @@
+"""Benchmark: ``psmc-hil sweep`` of 16 points of the paper's 9 s experiment, side by side on
+the local process pool with 1 and 2 workers and on a 2-worker Dask ``LocalCluster`` (127.0.0.1).
+
+Prints the wall time of each, and:
+
+- scaling: wall(pool, 1 worker) / wall(pool, 2 workers), target ≥ 1.7× (on 2 free cores);
+- Dask overhead per run: (wall(Dask, 2 workers) − wall(pool, 2 workers)) / 16, as a share of
+  the pool's wall time per run, target ≤ 5 % (the cluster is started before the clock runs:
+  ``--scheduler`` takes an existing cluster; its start-up is printed apart);
+- runs per minute per core on the 2-worker pool, with and without ``--no-frames``.
+
+The machine's load average before and after is printed: the figures are only as good as the
+cores were free. Usage: ``python tools/bench_sweep.py [--points 16] [--duration 9]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from psmc_hil.sweep_engine import dask_client, local_cluster, run_dask, run_local
+from psmc_hil.sweep_plan import Axis, Point, build_points
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "virtual.yaml"
+
+
+def grid(points: int) -> list[Axis]:
+    """``points`` values of controller.H around Table I's (0.05 ... 0.2 s)."""
+    return [Axis("controller.H", tuple(round(0.05 + 0.15 * k / max(points - 1, 1), 4)
+                                       for k in range(points)))]
+
+
+def timed(run: Callable[[str], list[dict[str, Any]]]) -> tuple[float, list[dict[str, Any]]]:
+    with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
+        t = time.perf_counter()
+        rows = run(tmp)
+        return time.perf_counter() - t, rows
+
+
+def check(rows: list[dict[str, Any]], what: str) -> None:
+    bad = [r["run"] for r in rows if r["exit_code"] != 0]
+    if bad:
+        raise SystemExit(f"{what}: runs {bad} did not complete: {rows[0].get('error')}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=16)
+    parser.add_argument("--duration", type=float, default=9.0)
+    args = parser.parse_args()
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
+          f"({os.cpu_count()} cores)")
+    plans: dict[bool, list[Point]] = {
+        frames: build_points(CONFIG, grid(args.points), duration=args.duration,
+                             log_frames=frames)
+        for frames in (True, False)
+    }
+    pts = plans[True]
+    walls: dict[str, float] = {}
+    for workers in (1, 2):
+        walls[f"pool-{workers}"], rows = timed(lambda d, w=workers: run_local(pts, d, w, _noop))
+        check(rows, f"pool {workers}")
+    walls["pool-2-no-frames"], rows = timed(lambda d: run_local(plans[False], d, 2, _noop))
+    check(rows, "pool 2 --no-frames")
+    t = time.perf_counter()
+    with local_cluster(2) as cluster, dask_client(cluster.scheduler_address) as client:
+        startup = time.perf_counter() - t
+        walls["dask-2"], rows = timed(lambda d: run_dask(pts, d, client, _noop))
+        check(rows, "dask 2")
+    n = len(pts)
+    print(f"{n} points x {args.duration:g} s experiment (configs/virtual.yaml, grid over "
+          f"controller.H)")
+    print(f"{'':24}{'wall s':>9}{'s/run':>9}")
+    for name, wall in walls.items():
+        print(f"{name:24}{wall:9.1f}{wall / n:9.2f}")
+    print(f"{'(dask cluster start-up)':24}{startup:9.1f}")
+    scaling = walls["pool-1"] / walls["pool-2"]
+    overhead = (walls["dask-2"] - walls["pool-2"]) / n
+    share = overhead / (walls["pool-2"] / n)
+    per_core = n / (walls["pool-2"] / 60) / 2
+    per_core_lean = n / (walls["pool-2-no-frames"] / 60) / 2
+    print(f"scaling 2/1 workers (pool): {scaling:.2f}x (target >= 1.7x)")
+    print(f"Dask overhead per run: {overhead * 1e3:+.0f} ms = {share * 100:+.1f} % of the "
+          f"pool's {walls['pool-2'] / n:.2f} s per run (target <= 5 %)")
+    print(f"runs per minute per core (2 workers): {per_core:.1f} with frames, "
+          f"{per_core_lean:.1f} with --no-frames ({per_core_lean / per_core:.2f}x)")
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+def _noop(_row: dict[str, Any]) -> None:
+    return None
+
+
+if __name__ == "__main__":
+    main()
