@@ -10,13 +10,15 @@ Prints the wall time of each, and:
 - runs per minute per core on the 2-worker pool, with and without ``--no-frames``.
 
 The machine's load average before and after is printed: the figures are only as good as the
-cores were free. Usage: ``python tools/bench_sweep.py [--points 16] [--duration 9]``
+cores were free; the rounds are interleaved and the medians reported. Usage:
+``python tools/bench_sweep.py [--points 16] [--duration 9] [--repeat 3]``
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import time
 from collections.abc import Callable
@@ -49,10 +51,27 @@ def check(rows: list[dict[str, Any]], what: str) -> None:
         raise SystemExit(f"{what}: runs {bad} did not complete: {rows[0].get('error')}")
 
 
+def pool_startup(workers: int) -> float:
+    """Wall time to start a local pool and import the worker's modules in each process, s."""
+    import concurrent.futures
+    import multiprocessing
+
+    t = time.perf_counter()
+    context = multiprocessing.get_context("forkserver")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        list(pool.map(_import_worker, range(workers)))
+    return time.perf_counter() - t
+
+
+def _import_worker(_k: int) -> None:
+    import psmc_hil.sweep_worker  # noqa: F401 - what a first point imports
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=16)
     parser.add_argument("--duration", type=float, default=9.0)
+    parser.add_argument("--repeat", type=int, default=3, help="rounds, interleaved (median)")
     args = parser.parse_args()
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
           f"({os.cpu_count()} cores)")
@@ -62,32 +81,40 @@ def main() -> None:
         for frames in (True, False)
     }
     pts = plans[True]
-    walls: dict[str, float] = {}
-    for workers in (1, 2):
-        walls[f"pool-{workers}"], rows = timed(lambda d, w=workers: run_local(pts, d, w, _noop))
-        check(rows, f"pool {workers}")
-    walls["pool-2-no-frames"], rows = timed(lambda d: run_local(plans[False], d, 2, _noop))
-    check(rows, "pool 2 --no-frames")
+    walls: dict[str, list[float]] = {}
+
+    def record(name: str, run: Callable[[str], list[dict[str, Any]]]) -> None:
+        wall, rows = timed(run)
+        check(rows, name)
+        walls.setdefault(name, []).append(wall)
+
     t = time.perf_counter()
     with local_cluster(2) as cluster, dask_client(cluster.scheduler_address) as client:
         startup = time.perf_counter() - t
-        walls["dask-2"], rows = timed(lambda d: run_dask(pts, d, client, _noop))
-        check(rows, "dask 2")
+        for _ in range(args.repeat):  # interleaved: a change of the machine's load hits all
+            record("pool-1", lambda d: run_local(pts, d, 1, _noop))
+            record("pool-2", lambda d: run_local(pts, d, 2, _noop))
+            record("dask-2", lambda d: run_dask(pts, d, client, _noop))
+            record("pool-2-no-frames", lambda d: run_local(plans[False], d, 2, _noop))
+    start_pool = statistics.median(pool_startup(2) for _ in range(3))
+    wall = {name: statistics.median(values) for name, values in walls.items()}
     n = len(pts)
     print(f"{n} points x {args.duration:g} s experiment (configs/virtual.yaml, grid over "
-          f"controller.H)")
-    print(f"{'':24}{'wall s':>9}{'s/run':>9}")
-    for name, wall in walls.items():
-        print(f"{name:24}{wall:9.1f}{wall / n:9.2f}")
-    print(f"{'(dask cluster start-up)':24}{startup:9.1f}")
-    scaling = walls["pool-1"] / walls["pool-2"]
-    overhead = (walls["dask-2"] - walls["pool-2"]) / n
-    share = overhead / (walls["pool-2"] / n)
-    per_core = n / (walls["pool-2"] / 60) / 2
-    per_core_lean = n / (walls["pool-2-no-frames"] / 60) / 2
+          f"controller.H), median of {args.repeat} interleaved rounds")
+    print(f"{'':24}{'wall s':>9}{'s/run':>9}   all rounds, s")
+    for name, value in wall.items():
+        rounds = " ".join(f"{v:.1f}" for v in walls[name])
+        print(f"{name:24}{value:9.1f}{value / n:9.2f}   {rounds}")
+    print(f"{'(pool start-up, 2)':24}{start_pool:9.1f}   (in each pool-N wall)")
+    print(f"{'(dask cluster start-up)':24}{startup:9.1f}   (not in dask-2: an existing cluster)")
+    scaling = wall["pool-1"] / wall["pool-2"]
+    overhead = (wall["dask-2"] - wall["pool-2"]) / n
+    share = overhead / (wall["pool-2"] / n)
+    per_core = n / (wall["pool-2"] / 60) / 2
+    per_core_lean = n / (wall["pool-2-no-frames"] / 60) / 2
     print(f"scaling 2/1 workers (pool): {scaling:.2f}x (target >= 1.7x)")
     print(f"Dask overhead per run: {overhead * 1e3:+.0f} ms = {share * 100:+.1f} % of the "
-          f"pool's {walls['pool-2'] / n:.2f} s per run (target <= 5 %)")
+          f"pool's {wall['pool-2'] / n:.2f} s per run (target <= 5 %)")
     print(f"runs per minute per core (2 workers): {per_core:.1f} with frames, "
           f"{per_core_lean:.1f} with --no-frames ({per_core_lean / per_core:.2f}x)")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
