@@ -19,6 +19,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import multiprocessing
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -110,8 +111,9 @@ def run_dask(
     """Every point as one task on the Dask cluster of ``client`` (module docstring)."""
     from distributed import as_completed
 
+    token = uuid.uuid4().hex[:12]  # task keys unique on a cluster other clients share
     futures = {
-        client.submit(run_point, p, runs_dir, key=f"psmc-hil-sweep-{p.run}-{id(points)}",
+        client.submit(run_point, p, runs_dir, key=f"psmc-hil-sweep-{token}-{p.run}",
                       pure=False): p
         for p in points
     }

@@ -15,12 +15,12 @@ from typing import Any
 
 from psmc_hil.replay.state_table import require
 
-#: (column, axis label, scale to the unit of the label).
-METRICS: tuple[tuple[str, str, float], ...] = (
-    ("summary.tracking.rms", "tracking RMS (normal operation) [mm]", 1e3),
-    ("summary.events.0.overshoot", "overshoot after the abnormal event [mm]", 1e3),
-    ("summary.rest.mean", "rest error (mean) [mm]", 1e3),
-    ("peak_tau_ratio", "peak |τ| / limit [1] (eq. 30)", 1.0),
+#: (column, panel title, unit, scale to that unit).
+METRICS: tuple[tuple[str, str, str, float], ...] = (
+    ("summary.tracking.rms", "tracking RMS in normal operation", "mm", 1e3),
+    ("summary.events.0.overshoot", "overshoot after the (first) abnormal event", "mm", 1e3),
+    ("summary.rest.mean", "rest error, mean", "mm", 1e3),
+    ("peak_tau_ratio", "peak |τ_i| / limit_i (eq. 30)", "1", 1.0),
 )
 
 
@@ -59,12 +59,14 @@ def write_plot(frame: Any, keys: Sequence[str], path: Path, title: str) -> None:
     numeric = len(keys) == 1 and all(
         isinstance(v, int | float) and not isinstance(v, bool) for v in frame[keys[0]]
     )
-    combos = frame[list(keys)].astype(str).agg("|".join, axis=1)
+    varied = [k for k in keys if frame[k].astype(str).nunique() > 1] or list(keys)
+    fixed = [k for k in keys if k not in varied]
+    combos = frame[varied].astype(str).agg("|".join, axis=1)
     order = list(dict.fromkeys(combos))
-    labels = {c: point_label(frame, keys, list(combos).index(c)) for c in order}
+    labels = {c: point_label(frame, varied, list(combos).index(c)) for c in order}
     fig, axes = plt.subplots(len(METRICS), 1, figsize=(max(6.0, 0.9 * len(order) + 2), 9),
                              sharex=True, constrained_layout=True)
-    for ax, (column, label, scale) in zip(axes, METRICS, strict=True):
+    for ax, (column, name, unit, scale) in zip(axes, METRICS, strict=True):
         values = frame[column] * scale if column in frame else [math.nan] * len(frame)
         x = frame[keys[0]] if numeric else [order.index(c) for c in combos]
         stopped = frame["exit_code"] != 0
@@ -80,15 +82,22 @@ def write_plot(frame: Any, keys: Sequence[str], path: Path, title: str) -> None:
             ax.plot(means.index, means.values, "-", color="C0", alpha=0.6, label="mean")
         if column == "peak_tau_ratio":
             ax.axhline(1.0, color="C3", linestyle="--", linewidth=1, label="limit")
-        ax.set_ylabel(label, fontsize=8)
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.set_ylabel(unit, fontsize=8)
         ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    handles: dict[str, Any] = {}
+    for ax in axes:
+        for handle, text in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(text, handle)
+    fig.legend(list(handles.values()), list(handles), loc="outside right upper", fontsize=8)
     if numeric:
         axes[-1].set_xlabel(keys[0])
     else:
         axes[-1].set_xticks(range(len(order)), [labels[c] for c in order], rotation=30,
                             ha="right", fontsize=8)
-        axes[-1].set_xlabel(", ".join(keys))
-    axes[0].set_title(title, fontsize=10)
+        axes[-1].set_xlabel(", ".join(varied))
+    if fixed:
+        title += " (" + ", ".join(f"{point_label(frame, [k], 0)}" for k in fixed) + ")"
+    fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
