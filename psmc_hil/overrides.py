@@ -29,13 +29,14 @@ def add_override_argument(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a configuration key by dotted path, e.g. controller.K=5e4 or "
+        help="override a configuration key by dotted path, e.g. controller.K=50000 or "
         "joints.0.torque_limit=20 (VALUE is YAML; repeatable; validated like the file)",
     )
 
 
 def parse_assignment(text: str) -> Override:
-    """``"controller.K=5e4"`` → ``("controller.K", 50000.0)``.
+    """``"controller.K=5.0e+4"`` → ``("controller.K", 50000.0)`` (YAML 1.1, read as the file
+    is: ``5e4`` is text there).
 
     :raises ConfigError: no ``=``, an empty key or path element, or a value that is not YAML.
     """

@@ -10,7 +10,8 @@ Prints the wall time of each, and:
 - runs per minute per core on the 2-worker pool, with and without ``--no-frames``.
 
 The machine's load average before and after is printed: the figures are only as good as the
-cores were free; the rounds are interleaved and the medians reported. Usage:
+cores were free; the rounds are interleaved (the order rotated each round) and the medians
+reported. Usage:
 ``python tools/bench_sweep.py [--points 16] [--duration 9] [--repeat 3]``
 """
 
@@ -91,13 +92,17 @@ def main() -> None:
     t = time.perf_counter()
     with local_cluster(2) as cluster, dask_client(cluster.scheduler_address) as client:
         startup = time.perf_counter() - t
-        for _ in range(args.repeat):  # interleaved: a change of the machine's load hits all
-            record("pool-1", lambda d: run_local(pts, d, 1, _noop))
-            record("pool-2", lambda d: run_local(pts, d, 2, _noop))
-            record("dask-2", lambda d: run_dask(pts, d, client, _noop))
-            record("pool-2-no-frames", lambda d: run_local(plans[False], d, 2, _noop))
+        cases: list[tuple[str, Callable[[str], list[dict[str, Any]]]]] = [
+            ("pool-1", lambda d: run_local(pts, d, 1, _noop)),
+            ("pool-2", lambda d: run_local(pts, d, 2, _noop)),
+            ("dask-2", lambda d: run_dask(pts, d, client, _noop)),
+            ("pool-2-no-frames", lambda d: run_local(plans[False], d, 2, _noop)),
+        ]
+        for k in range(args.repeat):  # interleaved, the order rotated every round: a change
+            for name, run in cases[k % 4:] + cases[: k % 4]:  # of load hits each case alike
+                record(name, run)
     start_pool = statistics.median(pool_startup(2) for _ in range(3))
-    wall = {name: statistics.median(values) for name, values in walls.items()}
+    wall = {name: statistics.median(walls[name]) for name, _ in cases}
     n = len(pts)
     print(f"{n} points x {args.duration:g} s experiment (configs/virtual.yaml, grid over "
           f"controller.H), median of {args.repeat} interleaved rounds")
