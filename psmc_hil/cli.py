@@ -6,10 +6,12 @@
     psmc-hil run --config FILE [--virtual] [RUN OPTIONS]
     psmc-hil replay FILE.mcap [...]      post-analysis of a log (psmc_hil.replay.cli)
     psmc-hil check-config FILE           validate a configuration
+    psmc-hil sweep --config FILE --grid KEY=V1,V2,... --out DIR [...]   (psmc_hil.sweep)
     psmc-hil --version
 
 RUN OPTIONS (one definition, :func:`add_run_arguments`, for ``run`` and ``--virtual``):
-``--config FILE --realtime --duration S --out FILE.mcap --force --seed N``; everywhere
+``--config FILE --realtime --duration S --out FILE.mcap --force --seed N --set KEY=VALUE``;
+everywhere
 ``-q``/``-v`` (the level of the ``psmc_hil`` logger, :mod:`psmc_hil.cli_logging`).
 
 Exit codes:
@@ -38,13 +40,15 @@ from pathlib import Path
 import can
 
 import psmc_hil
-from psmc_hil.cli_logging import configure_logging
+from psmc_hil.cli_logging import console_logging
 from psmc_hil.config import load_config
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
 from psmc_hil.options import RunOptions
 from psmc_hil.package_data import configs_dir, find_config
 from psmc_hil.plausibility import print_warnings, warnings_suffix
+from psmc_hil.overrides import add_override_argument, parse_assignments
+from psmc_hil.sweep import add_sweep_command
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -104,7 +108,7 @@ exit codes:
   2    usage error, or a log or output that cannot be used (one line)"""
 
 #: Destinations of the run options (for "given where they do not belong").
-_RUN_DESTS = ("config", "realtime", "duration", "out", "force", "seed")
+_RUN_DESTS = ("config", "realtime", "duration", "out", "force", "seed", "set")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -119,7 +123,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(args_list)
-        configure_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0))
         if args.default_virtual and args.command is not None:
             parser.error("--virtual alone runs the default rig; with a command, use run --virtual")
         given = [d for d in _RUN_DESTS if hasattr(args, d)]
@@ -129,19 +132,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"--{given[0]} is an option of run and of --virtual")
     except SystemExit as exc:  # argparse: --help, --version (0) and usage errors (2)
         return _exit_code(exc)
+    verbosity = getattr(args, "verbose", 0), getattr(args, "quiet", 0)
     try:
-        if args.command == "check-config":
-            return _check_config(_config_path(args.file))
-        if args.command == "run":
-            return _run(args, _config_path(args.config), virtual=args.virtual)
-        if args.default_virtual:
-            config = getattr(args, "config", None)
-            path = find_default_virtual_config() if config is None else _config_path(config)
-            return _run(args, path, virtual=True)
+        with console_logging(*verbosity, terminal=sys.stdout.isatty()):
+            return _command(args, parser)
     except ConfigError as exc:
         return _fail(str(exc), EXIT_USAGE)
     except KeyboardInterrupt:
         return _fail("psmc-hil: interrupted", EXIT_INTERRUPTED)
+
+
+def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Dispatch a parsed command line (the console handler installed)."""
+    if getattr(args, "handler", None) is not None:  # a command of its own module
+        return int(args.handler(args))
+    if args.command == "check-config":
+        return _check_config(_config_path(args.file))
+    if args.command == "run":
+        return _run(args, _config_path(args.config), virtual=args.virtual)
+    if args.default_virtual:
+        config = getattr(args, "config", None)
+        path = find_default_virtual_config() if config is None else _config_path(config)
+        return _run(args, path, virtual=True)
     parser.print_usage(sys.stderr)
     return _fail("psmc-hil: error: give a command, or --virtual", EXIT_USAGE)
 
@@ -193,6 +205,7 @@ def add_run_arguments(parser: argparse.ArgumentParser, *, config_required: bool)
     parser.add_argument(
         "--seed", type=int, default=argparse.SUPPRESS, metavar="N", help="override scenario.seed"
     )
+    add_override_argument(parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -239,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("file", metavar="FILE", help="configuration (YAML)")
     add_verbosity_arguments(check)
+    add_sweep_command(commands)
     return parser
 
 
@@ -289,7 +303,8 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
     out: Path | None = getattr(args, "out", None)
     config = load_config(path, virtual=virtual)
     print_warnings(config)  # with the file's lines (the overrides do not change them)
-    config = config.with_overrides(duration=duration, seed=seed, log_path=out)
+    settings = parse_assignments(getattr(args, "set", None) or [])
+    config = config.with_overrides(duration=duration, seed=seed, log_path=out, settings=settings)
     options = RunOptions(
         virtual=config.is_virtual,
         realtime=bool(getattr(args, "realtime", False)),
@@ -299,11 +314,12 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
         progress=sys.stdout.isatty(),
         force=bool(getattr(args, "force", False)),
     )
+    from psmc_hil.cli_signals import SignalStop
     from psmc_hil.gateway import run_gateway
 
     usage_errors, fault_errors = _gateway_error_kinds()
     try:
-        return run_gateway(config, options)
+        return run_gateway(config, options, SignalStop())
     except usage_errors as exc:
         return _fail(f"psmc-hil: error: {exc}", EXIT_USAGE)
     except fault_errors as exc:
@@ -332,11 +348,11 @@ def _replay(argv: list[str]) -> int:
     add_verbosity_arguments(parser)
     try:
         args = parser.parse_args(argv)
-        configure_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0))
     except SystemExit as exc:
         return _exit_code(exc)
     try:
-        return int(run(args))
+        with console_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0)):
+            return int(run(args))
     except (HilError, OSError) as exc:
         return _fail(f"psmc-hil replay: error: {exc}", EXIT_USAGE)
     except KeyboardInterrupt:

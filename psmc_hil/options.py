@@ -22,6 +22,8 @@ class RunOptions:
     :param seed: random seed override; ``None``: the configuration's ``scenario.seed``.
     :param progress: show progress (stdout is a terminal).
     :param force: write the log over an existing file (:mod:`psmc_hil.log_target`).
+    :param log_frames: log every CAN frame (``/can/rx``, ``/can/tx``); ``False``: the cycle
+        states and events only (``psmc-hil sweep --no-frames``; the log's bus load is then 0).
     """
 
     virtual: bool = False
@@ -31,3 +33,4 @@ class RunOptions:
     seed: int | None = None
     progress: bool = False
     force: bool = False
+    log_frames: bool = True

@@ -10,7 +10,6 @@ constant-memory histograms: percentiles as upper bounds, ``≤``).
 
 from __future__ import annotations
 
-import logging
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -21,7 +20,6 @@ import numpy as np
 from psmc_hil.log.writer import LogStats
 from psmc_hil.loop import LoopResult
 
-_log = logging.getLogger(__name__)
 
 
 def _value(x: float, spec: str, unit: str, why: str) -> str:
@@ -151,11 +149,3 @@ def summary_lines(
         )
     lines.append(load)
     return lines
-
-
-def print_run_summary(out: Path, result: LoopResult | None, stats: LogStats, medium: Any) -> None:
-    """:func:`summary_lines` at INFO on the ``psmc_hil.run_summary`` logger (the CLI's handler
-    writes them to stdout; ``-q`` leaves them out; a library caller without a handler gets
-    none printed)."""
-    for line in summary_lines(out, result, stats, medium):
-        _log.info("  %s", line)

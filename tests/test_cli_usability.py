@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from psmc_hil import cli, gateway
-from psmc_hil.cli_logging import LOGGER_NAME
+from psmc_hil.cli_logging import LOGGER_NAME, console_logging
 from psmc_hil.config_model import Config
 from psmc_hil.options import RunOptions
 from psmc_hil.replay.analysis import bus_load, summarize
@@ -297,24 +297,42 @@ def test_python_dash_m_is_the_command(tmp_path: Path) -> None:
      (["-v"], logging.DEBUG), (["-v", "-q"], logging.INFO)],
 )
 def test_quiet_and_verbose_set_the_psmc_hil_logger(
-    flags: list[str], level: int, capsys: pytest.CaptureFixture[str]
+    flags: list[str], level: int, capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    seen: list[int] = []
+    monkeypatch.setattr(
+        cli, "_check_config", lambda path: seen.append(logging.getLogger(LOGGER_NAME).level) or 0
+    )
     assert cli.main([*flags, "check-config", str(VIRTUAL)]) == 0
-    logger = logging.getLogger(LOGGER_NAME)
-    assert logger.level == level
+    assert seen == [level]
+    verbose, quiet = flags.count("-v"), flags.count("-q") + 2 * flags.count("-qq")
     capsys.readouterr()
-    child = logging.getLogger(f"{LOGGER_NAME}.gateway")
-    child.info("an info line")
-    child.warning("a warning\nline")
+    with console_logging(verbose, quiet):
+        child = logging.getLogger(f"{LOGGER_NAME}.gateway")
+        child.info("an info line")
+        child.warning("a warning\nline")
     captured = capsys.readouterr()
     assert captured.out == ("an info line\n" if level <= logging.INFO else "")
     expected = "psmc-hil: warning: a warning line\n" if level <= logging.WARNING else ""
     assert captured.err == expected
 
 
-def test_verbosity_after_the_command_counts_too() -> None:
+def test_the_console_handler_lasts_one_command(capsys: pytest.CaptureFixture[str]) -> None:
+    """The CLI's handler is gone after the command: the library (API, threads) stays quiet."""
+    assert cli.main(["-v", "check-config", str(VIRTUAL)]) == 0
+    capsys.readouterr()
+    logging.getLogger(f"{LOGGER_NAME}.gateway").warning("after the command")
+    assert capsys.readouterr() == ("", "")
+
+
+def test_verbosity_after_the_command_counts_too(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: list[int] = []
+    monkeypatch.setattr(
+        cli, "_check_config", lambda path: seen.append(logging.getLogger(LOGGER_NAME).level) or 0
+    )
     assert cli.main(["check-config", str(VIRTUAL), "-q"]) == 0
-    assert logging.getLogger(LOGGER_NAME).level == logging.WARNING
+    assert seen == [logging.WARNING]
 
 
 def test_quiet_leaves_the_summary_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

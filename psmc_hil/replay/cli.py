@@ -34,6 +34,7 @@ from psmc_hil.errors import HilError
 from psmc_hil.replay.analysis import AnalysisOptions, summarize
 from psmc_hil.replay.export import TEXT_FORMATS, WRITERS, KeepOpen, export_frames
 from psmc_hil.replay.outputs import PLOT_SUFFIXES, output_problem
+from psmc_hil.replay.state_table import STATE_FORMATS
 from psmc_hil.replay.table import LabelledSummary, render_table, to_json
 from psmc_hil.replay.verify import DEFAULT_TOLERANCE, verify
 
@@ -80,7 +81,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs=2,
         metavar=("FMT", "OUT"),
         help=f"write the raw frames with python-can: FMT one of {', '.join(WRITERS)}; "
-        "OUT '-' is stdout (text formats)",
+        "OUT '-' is stdout (text formats); "
+        f"or the state table (one row per cycle): {' or '.join(STATE_FORMATS)}",
     )
     parser.add_argument(
         "--repair",
@@ -176,17 +178,23 @@ def _run(args: argparse.Namespace) -> int:
         print(f"plot written to {args.plot}", file=sys.stderr)
     if args.export is not None:
         fmt, out = args.export
-        target: Any = KeepOpen(sys.stdout) if out == "-" else out
-        try:
-            count = export_frames(logs[0], fmt, target)
-        except BrokenPipeError:
-            if out != "-":
-                raise
-            # the reader of the pipe stopped (``| head``): its choice, not an error
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return code
-        where = "stdout" if out == "-" else out
-        print(f"{count} frames written to {where} ({fmt.lower().lstrip('.')})", file=sys.stderr)
+        if fmt.lower() in STATE_FORMATS:
+            from psmc_hil.replay.state_table import export_states
+
+            rows = export_states(logs[0], fmt.lower(), out)
+            print(f"{rows} cycle states written to {out} ({fmt.lower()})", file=sys.stderr)
+        else:
+            target: Any = KeepOpen(sys.stdout) if out == "-" else out
+            try:
+                count = export_frames(logs[0], fmt, target)
+            except BrokenPipeError:
+                if out != "-":
+                    raise
+                # the reader of the pipe stopped (``| head``): its choice, not an error
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return code
+            where = "stdout" if out == "-" else out
+            print(f"{count} frames written to {where} ({fmt.lower().lstrip('.')})", file=sys.stderr)
     damaged = [log for log in logs if log.report.damaged]
     if damaged:
         # The summary of what was recovered is out; the damage still makes the run fail.
@@ -220,8 +228,9 @@ def _usage_problem(args: argparse.Namespace, paths: list[Path]) -> str | None:
             return "--export takes one log, not --compare"
         fmt, out = args.export
         name = fmt.lower().lstrip(".")
-        if name not in WRITERS:
-            return f"unknown export format {fmt!r}; use one of {', '.join(WRITERS)}"
+        if name not in WRITERS and fmt.lower() not in STATE_FORMATS:
+            known = ", ".join([*WRITERS, *STATE_FORMATS])
+            return f"unknown export format {fmt!r}; use one of {known}"
         if out == "-":
             if name not in TEXT_FORMATS:
                 return f"--export {name} - : {name} is binary; give a file name"
