@@ -102,9 +102,11 @@ def _check_options(bitrate: object, timing: object, frame_timing: object, clock:
     :return: the bitrate, from ``bitrate`` or python-can's ``timing`` (a ``can.BitTiming``).
     :raises VirtualBusInitializationError: a bad or conflicting option.
     """
-    if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
-                                or bitrate <= 0):
-        raise VirtualBusInitializationError(f"bitrate must be a positive int, not {bitrate!r}")
+    rate: int | None = None
+    if bitrate is not None:
+        if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
+            raise VirtualBusInitializationError(f"bitrate must be a positive int, not {bitrate!r}")
+        rate = bitrate
     if timing is not None:
         if isinstance(timing, can.BitTimingFd):
             raise VirtualBusInitializationError(
@@ -113,10 +115,10 @@ def _check_options(bitrate: object, timing: object, frame_timing: object, clock:
             raise VirtualBusInitializationError(
                 f"timing must be a can.BitTiming, not {timing!r} (the frame length model is "
                 f"frame_timing='exact' or 'worst')")
-        if bitrate is not None and bitrate != timing.bitrate:
+        if rate is not None and rate != timing.bitrate:
             raise VirtualBusInitializationError(
-                f"bitrate={bitrate} contradicts timing ({timing.bitrate} bit/s)")
-        bitrate = timing.bitrate
+                f"bitrate={rate} contradicts timing ({timing.bitrate} bit/s)")
+        rate = int(timing.bitrate)
     if frame_timing is not None and frame_timing not in ("exact", "worst"):
         raise VirtualBusInitializationError(
             f"frame_timing must be 'exact' or 'worst', not {frame_timing!r}")
@@ -124,7 +126,7 @@ def _check_options(bitrate: object, timing: object, frame_timing: object, clock:
         raise VirtualBusInitializationError(f"clock must be 'lockstep' or 'wall', not {clock!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise VirtualBusInitializationError(f"seed must be an int, not {seed!r}")
-    return bitrate
+    return rate
 
 
 def _registry_medium(name: str, bitrate: int | None, frame_timing: Timing | None,
