@@ -167,18 +167,16 @@ class _Bus:
         clock = self._clock
         while True:
             now = clock.now_ns()
+            if now >= until_ns:  # first: on a full bus there is always another frame
+                return None
             if self._lockstep:
                 msg = self._recv(0.0)
                 if msg is None:
-                    if now >= until_ns:
-                        return None
                     clock.sleep_until(until_ns)
                     continue
             else:
-                msg = self._recv(max(0, until_ns - now) / 1e9)
+                msg = self._recv((until_ns - now) / 1e9)
                 if msg is None:
-                    if clock.now_ns() >= until_ns:
-                        return None
                     continue
             if msg.is_error_frame:
                 if msg.arbitration_id & CAN_ERR_BUSOFF:
