@@ -54,7 +54,7 @@ def test_disk_full_trips_log_failed_within_the_bound_and_deterministically(
         t_trip = float(found.group(1))
         assert out.stat().st_size <= LIMIT_BYTES
         states = read_log(out).states  # salvaged: the file was cut back to its last record
-        t_last = float(states["t"][-1] - states["t"][0])  # the trip's t= counts from cycle 0
+        t_last = float(states["t"][-1])  # experiment time, as the trip's t=
         assert 0.0 <= t_trip - t_last <= 2 * FLUSH_INTERVAL + 0.001, (t_trip, t_last)
         trips.append((t_trip, len(states)))
     assert trips[0] == trips[1]
