@@ -20,8 +20,8 @@ from typing import Any, ClassVar
 import yaml
 
 from psmc_hil.config_schema import Document, Where, display_name
-from virtual_bus.channel import is_broker_channel
 from psmc_hil.overrides import apply_overrides
+from virtual_bus.channel import is_broker_channel
 
 VIRTUAL_INTERFACE = "virtual_bus"
 """The python-can interface name of the virtual rig's bus."""

@@ -21,7 +21,6 @@ from psmc_hil.log.writer import LogStats
 from psmc_hil.loop import LoopResult
 
 
-
 def _value(x: float, spec: str, unit: str, why: str) -> str:
     """``x`` formatted, or ``n/a (why)`` when the log cannot give it."""
     return f"{x:{spec}} {unit}" if math.isfinite(x) else f"n/a ({why})"
