@@ -23,6 +23,10 @@ from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
 NATIVE = runpy.run_path(str(ROOT / "psmc_hil" / "native.py"), run_name="psmc_hil_native_build")
+#: Each compiled source's SHA-256, taken just before mypyc reads it: a source edited while the
+#: build runs then differs from its record, and runs from source with a warning (a digest taken
+#: after compiling recorded the edited file for the old code).
+DIGESTS: dict[str, str] = {}
 
 
 def _want_native() -> bool:
@@ -52,7 +56,7 @@ class BuildExtWithManifest(build_ext):
             target.unlink(missing_ok=True)
             print("psmc-hil: compiling the hot path failed: installed pure Python (slower)")
             return
-        manifest = {
+        manifest = dict(DIGESTS) or {
             module: NATIVE["source_digest"](NATIVE["source_path"](module, ROOT))
             for module in NATIVE["NATIVE_MODULES"]
         }
@@ -77,6 +81,7 @@ def _extensions() -> list[Extension]:
 
     modules = NATIVE["NATIVE_MODULES"]
     sources = [str(NATIVE["source_path"](m, ROOT).relative_to(ROOT)) for m in modules]
+    DIGESTS.update({m: NATIVE["source_digest"](NATIVE["source_path"](m, ROOT)) for m in modules})
     # The same translation wherever it is built (an isolated build environment has no runtime
     # dependencies installed; a development one may): installed packages are not read, so
     # python-can, canopen and numpy are Any to the compiler, never checked at run time.
