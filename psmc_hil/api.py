@@ -71,6 +71,7 @@ def run(
     seed: int | None = None,
     out: str | os.PathLike[str] | None = None,
     log_frames: bool = True,
+    force: bool = False,
 ) -> RunResult:
     """Run one experiment, as ``psmc-hil run`` does, and summarise its log.
 
@@ -84,6 +85,7 @@ def run(
     :param seed: ``scenario.seed`` override.
     :param out: the MCAP file; default the configuration's ``log.path``.
     :param log_frames: log every CAN frame; ``False``: cycle states and events only.
+    :param force: write the log over an existing file (``--force``; never over an input).
     :raises ConfigError: the configuration or an override is invalid (the CLI's exit 2).
     :raises HilError: the bus, the rig or the log cannot be opened (the CLI's exit 2).
     """
@@ -107,6 +109,7 @@ def run(
         out=out_path,
         seed=seed,
         log_frames=log_frames,
+        force=force,
     )
     try:
         code = run_gateway(loaded, options, StopRequest())
@@ -159,7 +162,9 @@ def summary_dict(log: LogData) -> dict[str, Any]:
     from psmc_hil.replay.analysis import summarize
     from psmc_hil.replay.table import LabelledSummary, summary_to_dict
 
-    item = LabelledSummary(Path(log.path).name, summarize(log), log.report.describe())
+    item = LabelledSummary(
+        Path(log.path).name, summarize(log), log.report.describe(), report=log.report
+    )
     parsed: dict[str, Any] = json.loads(json.dumps(summary_to_dict(item)))
     return parsed
 

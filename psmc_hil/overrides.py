@@ -27,7 +27,7 @@ def add_override_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--set",
         action="append",
-        default=[],
+        default=argparse.SUPPRESS,  # an attribute only when given (see cli.add_run_arguments)
         metavar="KEY=VALUE",
         help="override a configuration key by dotted path, e.g. controller.K=50000 or "
         "joints.0.torque_limit=20 (VALUE is YAML; repeatable; validated like the file)",

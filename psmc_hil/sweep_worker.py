@@ -38,7 +38,9 @@ def run_point(point: Point, runs_dir: str) -> dict[str, Any]:
 
     config = parse_config(point.config_yaml, source_name=f"sweep-{point.run}.yaml")
     out = Path(runs_dir) / f"{point.run}.mcap"
-    result = run(config, out=out, log_frames=point.log_frames)
+    # force: a point rerun after its worker died writes over its own partial log (the sweep
+    # refused a DIR that was not empty, so nothing else is there)
+    result = run(config, out=out, log_frames=point.log_frames, force=True)
     return make_row(point, result.exit_code, result.trip, result.error, result.summary)
 
 

@@ -40,7 +40,7 @@ def recorded(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Config, RunOptions]]
     """run_gateway replaced by a recorder (returns 0)."""
     calls: list[tuple[Config, RunOptions]] = []
 
-    def run_gateway(config: Config, options: RunOptions) -> int:
+    def run_gateway(config: Config, options: RunOptions, stop: object = None) -> int:
         calls.append((config, options))
         return 0
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from psmc_hil.cli import main
+from psmc_hil.cli_logging import console_logging
 from psmc_hil.config import load_config
 from psmc_hil.errors import ConfigError
 from psmc_hil.gateway import run_gateway
@@ -173,7 +174,8 @@ def test_sdo_abort_of_bring_up_names_the_key_and_value(
     config = dataclasses.replace(
         config, joints=(dataclasses.replace(left, torque_limit=300.0), right)
     )
-    assert run_gateway(config, RunOptions(virtual=True, out=in_tmp / "x.mcap")) == 3
+    with console_logging():  # the CLI's handler: the gateway itself prints nothing
+        assert run_gateway(config, RunOptions(virtual=True, out=in_tmp / "x.mcap")) == 3
     err = capsys.readouterr().err
     assert (
         "bring-up failed: joints[0].torque_limit = 300 N·m is above what drive node 1 accepts "
