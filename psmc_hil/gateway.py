@@ -400,11 +400,13 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         _LOG.error("psmc-hil: safe stop: bring-up failed: %s", reason)
         code = EXIT_SAFE_STOP
     finally:
-        if group is not None:
-            group.shutdown()
+        # Each step on its own: a failing one never skips the others; the log is always closed.
+        failed = _teardown_step("safe stop", group.shutdown if group is not None else None, events)
         stats = logger.close()
-        bus.shutdown()
-        rig.close()
+        failed += _teardown_step("bus shutdown", bus.shutdown, None)
+        failed += _teardown_step("rig close", rig.close, None)
+    if failed:
+        code = EXIT_SAFE_STOP
     if logger.failed and code == EXIT_OK:  # never exit 0 with a log that lost data
         code = EXIT_SAFE_STOP
         _LOG.error(
@@ -418,6 +420,21 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
             else:
                 REPORT_LOG.info("psmc-hil: shutdown: %s", outcome.text)
     return code
+
+
+def _teardown_step(what: str, step: Callable[[], object] | None, events: _Events | None) -> int:
+    """Run one teardown step; 1 (reported on stderr and in ``/events``) if it raised, else 0."""
+    if step is None:
+        return 0
+    try:
+        step()
+    except Exception as exc:  # any: the other steps must still run; reported, exit 3
+        text = f"{what} failed: {type(exc).__name__}: {exc}"
+        _LOG.error("psmc-hil: safe stop: %s", text)
+        if events is not None:
+            events.event(LogLevel.FATAL, _EVENT_SOURCE, text)
+        return 1
+    return 0
 
 
 def _drive_metadata(constants: list[dict[str, Any]]) -> dict[str, str]:

@@ -8,11 +8,22 @@ disables it, and that ``/events`` and stderr say per node what was confirmed.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
-from test_gateway import Captured, captured, run, scenario_event, write_config
+from test_gateway import (
+    Captured,
+    assert_mcap_complete,
+    captured,
+    run,
+    scenario_event,
+    write_config,
+)
 
+import drivers.cia402.group as group_module
+import psmc_hil.gateway as gateway
+from drivers.cia402.group import DriveGroup
 from psmc_hil.cli import main
 from psmc_hil.replay.reader import read_log
 from psmc_hil.stop_check import last_controlwords
@@ -131,3 +142,47 @@ def test_a_short_bus_off_during_bring_up_is_waited_out(tmp_path: Path) -> None:
     assert code == 0
     warnings = [t for _, level, _, t in read_log(out).events if level == 30]
     assert any("CAN send failed" in t and "retrying for up to 2 s" in t for t in warnings)
+
+
+def test_a_stop_that_raises_still_stops_the_heartbeat_closes_the_log_and_exits_3(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Measured: an exception in the stop (an IndexError after an SDO abort) escaped the
+    gateway's finally: the host heartbeat kept beating, the MCAP had no summary, the bus and
+    the rig were not closed and the exit code was neither 0 nor 3. Now each teardown step
+    runs on its own and the run exits 3 with one line."""
+    groups: list[DriveGroup] = []
+    closed: list[str] = []
+    shutdown = DriveGroup.shutdown
+
+    def record(self: DriveGroup) -> None:
+        groups.append(self)
+        shutdown(self)
+
+    def broken(*_args: object) -> None:
+        raise IndexError("tuple index out of range")
+
+    build = gateway._lockstep_rig
+
+    def tracked(config: Any, start: tuple[float, float]) -> Any:
+        made = build(config, start)
+        close = made.close
+
+        def closing() -> None:
+            closed.append("rig")
+            close()
+
+        made.close = closing
+        return made
+
+    monkeypatch.setattr(DriveGroup, "shutdown", record)
+    monkeypatch.setattr(group_module, "run_safe_stop", broken)
+    monkeypatch.setattr(gateway, "_lockstep_rig", tracked)
+    code, out = run(tmp_path, "", duration=0.3)
+    assert code == 3
+    assert_mcap_complete(out)
+    assert groups and not groups[0].host_heartbeat.running
+    assert closed == ["rig"]
+    err = capsys.readouterr().err
+    assert "psmc-hil: safe stop: safe stop failed: IndexError: tuple index out of range" in err
+    assert "Traceback" not in err

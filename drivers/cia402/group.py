@@ -463,15 +463,18 @@ class DriveGroup:
         if self._shut_down:
             return
         self._shut_down = True
-        for drive in self._drives:
-            drive.halt()
-        self._stop_sync()
-        if self._brought_up:
-            self._stop_nodes([drive.node_id for drive in self._drives])
-        elif self._enabled_nodes:
-            self._stop_nodes(self._enabled_nodes)
-        # Last: the drives' consumers time out on a host that is gone, after the stop.
-        self.host_heartbeat.stop()
+        try:
+            for drive in self._drives:
+                drive.halt()
+            self._stop_sync()
+            if self._brought_up:
+                self._stop_nodes([drive.node_id for drive in self._drives])
+            elif self._enabled_nodes:
+                self._stop_nodes(self._enabled_nodes)
+        finally:
+            # Last, even if the stop failed: the drives' consumers time out on a host that is
+            # gone, after the stop.
+            self.host_heartbeat.stop()
         self._event(Level.INFO, "shutdown complete")
 
     def _stop_nodes(self, node_ids: Sequence[int]) -> None:

@@ -281,6 +281,9 @@ class SafeStop:
         for node in self._nodes:
             if node.done or node.sent_at_ns is not None or now < node.not_before_ns:
                 continue
+            if node.step >= len(_STEPS):  # never expected: every path ends on the last step
+                self._finish(node, self._unconfirmed(node, "stop sequence ended unconfirmed"))
+                continue
             step = _STEPS[node.step]
             if step.value is None:
                 data = sdo_expedited.upload_request(step.var)
@@ -339,7 +342,11 @@ class SafeStop:
         node.sent_at_ns = None
         node.answered = True
         if reply.abort_code is not None:
-            node.refusals.append(f"{step.label} refused (SDO abort 0x{reply.abort_code:08X})")
+            refusal = f"{step.label} refused (SDO abort 0x{reply.abort_code:08X})"
+            if step.value is None:  # the statusword, the only confirmation, is refused
+                self._finish(node, self._unconfirmed(node, refusal))
+                return
+            node.refusals.append(refusal)
             self._advance(node)
             return
         if step.value is None:
