@@ -549,6 +549,9 @@ def _drive_protection(s: Section, d: DrivesConfig) -> dict[str, Any]:
         ),
         "allow_unprotected": s.boolean("allow_unprotected", d.allow_unprotected),
         "safe_stop_timeout": s.number("safe_stop_timeout", d.safe_stop_timeout, gt=0.0, le=60.0),
+        "safe_stop_sdo_timeout": s.number(
+            "safe_stop_sdo_timeout", d.safe_stop_sdo_timeout, gt=0.0, le=10.0
+        ),
     }
 
 

@@ -337,6 +337,7 @@ class DrivesConfig:
         1 fault, 2 disable voltage, 3 quick stop; see the drive's manual).
     :param allow_unprotected: run with a drive that refuses 0x1016 or 0x6007.
     :param safe_stop_timeout: bound of the whole safe stop, bus-off waits included, s.
+    :param safe_stop_sdo_timeout: wait for one SDO reply during the safe stop, s.
     """
 
     eds: Path | None = None
@@ -355,6 +356,7 @@ class DrivesConfig:
     abort_connection_option: int = 3
     allow_unprotected: bool = False
     safe_stop_timeout: float = 2.0
+    safe_stop_sdo_timeout: float = 0.05
 
     @property
     def consumer_heartbeat(self) -> float:

@@ -121,6 +121,7 @@ RANGES: dict[str, Range] = {
     "drives.consumer_heartbeat_time": Range(0.0, 65.535, "s", "0x1016 is 16-bit ms", open_low=True),
     "drives.abort_connection_option": Range(-32768, 32767, "", "0x6007 is INTEGER16"),
     "drives.safe_stop_timeout": Range(0.0, 60.0, "s", open_low=True),
+    "drives.safe_stop_sdo_timeout": Range(0.0, 10.0, "s", open_low=True),
     "watchdogs.feedback_missing_cycles": Range(1, 100_000, "cycles"),
     "watchdogs.max_motor_speed": Range(0.0, 1e4, "rad/s", "95000 rpm", open_low=True),
     "watchdogs.overrun_streak": Range(1, 100_000_000, "cycles"),

@@ -101,6 +101,7 @@ def drive_settings(config: Config) -> Any:
         bus_load_ceiling=d.bus_load_ceiling,
         bitrate=config.bus.bitrate,
         safe_stop_timeout_s=d.safe_stop_timeout,
+        safe_stop_sdo_timeout_s=d.safe_stop_sdo_timeout,
         host_node_id=d.host_node_id,
         host_heartbeat_period_s=d.host_heartbeat_period,
         consumer_heartbeat_s=d.consumer_heartbeat,

@@ -186,3 +186,20 @@ def test_a_stop_that_raises_still_stops_the_heartbeat_closes_the_log_and_exits_3
     err = capsys.readouterr().err
     assert "psmc-hil: safe stop: safe stop failed: IndexError: tuple index out of range" in err
     assert "Traceback" not in err
+
+
+def test_every_step_to_a_silent_node_fits_in_the_stop_bound(tmp_path: Path) -> None:
+    """Measured: with the bring-up SDO timeout (0.5 s × 3 attempts) the first step alone took
+    1.5 s of the 2 s bound and a silent node never got the SDO disable. With the stop's own
+    reply timeout (drives.safe_stop_sdo_timeout, 0.05 s) all three steps are sent 3 times
+    each and the node ends on its statusword read, well before the bound."""
+    body = scenario_event("{kind: silent, start: 0.1, end: 100.0, joint: 1}")
+    code, out = run(tmp_path, body, duration=1.0)
+    assert code == 3
+    events = stop_events(out)
+    assert any(t.startswith("node 2: silent (no SDO reply to statusword after 3 attempts)")
+               for t in events), events
+    tx = read_log(out).frames_tx
+    stop_start = int(tx["t_ns"][tx["id"] == 0x202][-1])  # the last RPDO round
+    requests = [bytes(f["data"][:4]) for f in tx if f["id"] == 0x602 and f["t_ns"] > stop_start]
+    assert requests.count(b"\x2b\x40\x60\x00") == 3  # controlword 0x0000, 3 attempts

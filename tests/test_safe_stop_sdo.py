@@ -126,3 +126,23 @@ def test_a_drive_refusing_every_sdo_ends_unconfirmed_and_the_others_are_stopped(
     assert sorted(responder.nmt) == [bytes((0x80, 1)), bytes((0x80, 2))]
     disable = struct.pack("<H", 0)
     assert (2, b"\x2b\x40\x60\x00" + disable + bytes(2)) in responder.requests
+
+
+def test_an_unanswered_write_still_gets_the_disable_sent_and_the_statusword_read(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """Measured: when 'target torque 0' got no reply after its attempts, the node was abandoned
+    without the controlword 0x0000 write. Now the next steps still go out; the statusword
+    read confirms the drive off, and the missed write is named in the outcome."""
+    outcomes, responder = stop(
+        buses,
+        lambda node, req: None if index_of(req) == objects.TARGET_TORQUE.index
+        else reply(node, req, None),
+        nodes=(1,),
+    )
+    assert [(o.node_id, o.confirmed) for o in outcomes] == [(1, True)], outcomes
+    assert "; no SDO reply to target torque 0 after 3 attempts" in outcomes[0].text
+    indexes = [index_of(req) for _, req in responder.requests]
+    assert indexes.count(objects.TARGET_TORQUE.index) == 3
+    assert objects.CONTROLWORD.index in indexes
+    assert indexes[-1] == objects.STATUSWORD.index

@@ -488,7 +488,7 @@ class DriveGroup:
             self._clock,
             StopSettings(
                 period_ns=round(settings.period_s * 1e9),
-                sdo_timeout_ns=round(settings.sdo_timeout_s * 1e9),
+                sdo_timeout_ns=round(settings.safe_stop_sdo_timeout_s * 1e9),
                 attempts=settings.stop_sdo_attempts,
                 timeout_ns=round(settings.safe_stop_timeout_s * 1e9),
             ),

@@ -11,7 +11,11 @@ DESIGN.md "Drive-side protection": the stop never leaves a drive whose bus works
    disable voltage (0x0000), statusword read until the power stage is off. Each request is
    retried up to ``attempts`` times on a missing or garbled reply (a lost 0x58x frame); an
    attempt that ran while the bus was down (send failure, bus-off error frame) is not counted.
-   A node that never answers is reported silent and does not hold up the others.
+   A write that stays unanswered or is refused (SDO abort) does not end the sequence: the
+   next steps are still sent; only the statusword read confirms. A refused or unanswered
+   statusword read ends the node unconfirmed. A node that never answers is reported silent
+   and does not hold up the others. The reply timeout is the stop's own (short) one, so that
+   all attempts of all steps fit in ``timeout_ns``.
 3. NMT pre-operational to each node once its sequence ended (unconfirmed: in pre-operational
    a drive takes no RPDO, so no later frame can command torque).
 
@@ -318,12 +322,12 @@ class SafeStop:
                 node.attempt -= 1  # the bus was down meanwhile: the drive never saw it
             elif node.attempt >= self._settings.attempts:
                 step = _STEPS[node.step]
-                self._finish(
-                    node,
-                    self._unconfirmed(
-                        node, f"no SDO reply to {step.label} after {node.attempt} attempts"
-                    ),
-                )
+                missing = f"no SDO reply to {step.label} after {node.attempt} attempts"
+                if step.value is None:  # only the statusword read decides "confirmed"
+                    self._finish(node, self._unconfirmed(node, missing))
+                else:  # a write went unanswered: the disable is still sent (unconfirmed)
+                    node.refusals.append(missing)
+                    self._advance(node)
 
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_extended_id or msg.is_remote_frame:
@@ -360,7 +364,8 @@ class SafeStop:
                         True,
                         f"node {node.node_id}: disabled, confirmed by SDO 0x6041 = "
                         f"0x{reply.value:04X} ({state.label}); last controlword "
-                        f"0x{node.last_controlword or 0:04X} sent by {node.last_controlword_by}",
+                        f"0x{node.last_controlword or 0:04X} sent by {node.last_controlword_by}"
+                        + "".join(f"; {refusal}" for refusal in node.refusals),
                     ),
                 )
                 return

@@ -85,6 +85,8 @@ class DriveSettings:
     :param bus_load_ceiling: refuse a configuration above this worst-case load, (0, 1].
     :param bitrate: CAN bit rate, bit/s.
     :param safe_stop_timeout_s: bound of the whole safe stop, bus-off waits included, s.
+    :param safe_stop_sdo_timeout_s: wait for one SDO reply during the safe stop, s (short, so
+        that every attempt of every step fits in ``safe_stop_timeout_s``).
     :param stop_sdo_attempts: SDO requests per safe-stop step before a node counts as not
         confirmed, ≥ 1 (a lost reply is retried).
     :param host_node_id: the host's node id; its heartbeat is 0x700 + this id.
@@ -109,6 +111,7 @@ class DriveSettings:
     bus_load_ceiling: float = 0.8
     bitrate: int = 1_000_000
     safe_stop_timeout_s: float = 2.0
+    safe_stop_sdo_timeout_s: float = 0.05
     stop_sdo_attempts: int = 3
     host_node_id: int = 127
     host_heartbeat_period_s: float = 0.1
@@ -120,6 +123,7 @@ class DriveSettings:
         for name in (
             "period_s",
             "safe_stop_timeout_s",
+            "safe_stop_sdo_timeout_s",
             "host_heartbeat_period_s",
             "consumer_heartbeat_s",
             "heartbeat_period_s",
