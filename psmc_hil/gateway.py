@@ -408,6 +408,13 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         failed += _teardown_step("rig close", rig.close, None)
     if failed:
         code = EXIT_SAFE_STOP
+    unconfirmed = [o.node_id for o in group.stop_outcomes if not o.confirmed] if group else []
+    if unconfirmed and code == EXIT_OK:  # never exit 0 with a drive not confirmed disabled
+        code = EXIT_SAFE_STOP
+        _LOG.error(
+            "psmc-hil: safe stop: node(s) %s not confirmed disabled at the end of the run",
+            ", ".join(map(str, unconfirmed)),
+        )
     if logger.failed and code == EXIT_OK:  # never exit 0 with a log that lost data
         code = EXIT_SAFE_STOP
         _LOG.error(

@@ -203,3 +203,18 @@ def test_every_step_to_a_silent_node_fits_in_the_stop_bound(tmp_path: Path) -> N
     stop_start = int(tx["t_ns"][tx["id"] == 0x202][-1])  # the last RPDO round
     requests = [bytes(f["data"][:4]) for f in tx if f["id"] == 0x602 and f["t_ns"] > stop_start]
     assert requests.count(b"\x2b\x40\x60\x00") == 3  # controlword 0x0000, 3 attempts
+
+
+def test_a_drive_not_confirmed_disabled_at_the_end_of_a_run_exits_3(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Measured: a node going silent just before the end of the run was reported
+    'shutdown: node 2: silent ...' and the run exited 0. Now it exits 3 with one line."""
+    body = scenario_event("{kind: silent, start: 0.299, end: 100.0, joint: 1}")
+    code, out = run(tmp_path, body, duration=0.5)
+    events = stop_events(out)
+    assert any(t.startswith("node 2: silent") for t in events), events
+    assert not any(name.startswith("watchdog.") for _, _, name, _ in read_log(out).events)
+    assert code == 3
+    err = capsys.readouterr().err
+    assert "psmc-hil: safe stop: node(s) 2 not confirmed disabled at the end of the run" in err
