@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from drivers.cia402 import codec
 from drivers.cia402.drive import Cia402Drive, Counters, Feedback, Health, Phase
+from drivers.cia402.objects import is_disabling
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
 from drivers.errors import FrameError
@@ -157,3 +158,11 @@ def test_fuzzed_codec_raises_only_frame_error(data: bytes) -> None:
             continue
         values = decoded if isinstance(decoded, tuple) else (decoded,)
         assert all(isinstance(v, int) for v in values)
+
+
+def test_only_genuinely_disabling_controlwords_count_as_disabling() -> None:
+    """Bit 7 (fault reset) acts only in 'fault': 0x008F enables operation in any other state
+    and 0x0087 switches on, so neither disables; 0x0080 (with disable voltage) does."""
+    assert not is_disabling(0x008F) and not is_disabling(0x0087)
+    assert not is_disabling(0x000F) and not is_disabling(0x0007)
+    assert all(is_disabling(cw) for cw in (0x0000, 0x0002, 0x0006, 0x0080, 0x0082, 0x0086))

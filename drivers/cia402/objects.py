@@ -229,8 +229,8 @@ class Mode(IntEnum):
 
 def is_disabling(controlword: int) -> bool:
     """Whether a controlword commands the power stage off or a stop (CiA 402 command coding):
-    disable voltage (xxxx xx0x), quick stop (xxxx x01x) or shutdown (xxxx x110); a fault
-    reset (bit 7) enables nothing either. 'Switch on' / 'disable operation' (0x0007) and
-    'enable operation' (0x000F) are not."""
+    disable voltage (xxxx xx0x), quick stop (xxxx x01x) or shutdown (xxxx x110). 'Switch on' /
+    'disable operation' (0x0007) and 'enable operation' (0x000F) are not, with or without the
+    fault reset bit 7: it acts only in 'fault', so 0x008F enables operation in any other state."""
     low = controlword & 0x0F
-    return bool(controlword & 0x80) or not low & 0x02 or not low & 0x04 or low & 0x07 == 0x06
+    return not low & 0x02 or not low & 0x04 or low & 0x07 == 0x06
