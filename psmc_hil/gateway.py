@@ -376,6 +376,9 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     code = EXIT_SAFE_STOP
     result: LoopResult | None = None
     group: Any = None
+    request = stop if stop is not None else StopRequest()
+    signals = contextlib.ExitStack()  # armed from the loop until the log is closed
+    at_stop = 0  # requests (signals) received before the stop began
     try:
         group = DriveGroup(bus, joint_configs(config), drive_settings(config), events, clock)
         events.event(
@@ -389,11 +392,12 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
                 config.loop.priority, config.loop.mlockall, config.loop.cpu
             ):
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
+        signals.enter_context(request.armed())
         with events.held_echo():
             result = _loop(
-                config, options, rig, bus, group, kinematics, trajectory, law, logger,
-                stop if stop is not None else StopRequest(),
+                config, options, rig, bus, group, kinematics, trajectory, law, logger, request
             )
+        at_stop = len(request.received)
         code = _finish(result, group, events, config.scenario.t0, stop)
     except DriveError as exc:
         reason = explain_bringup_error(exc, config)
@@ -403,7 +407,11 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     finally:
         # Each step on its own: a failing one never skips the others; the log is always closed.
         failed = _teardown_step("safe stop", group.shutdown if group is not None else None, events)
+        for name in request.received[at_stop:]:
+            text = f"{name} during the shutdown: recorded, the stop went on"
+            events.event(LogLevel.WARN, _EVENT_SOURCE, text)
         stats = logger.close()
+        signals.close()
         failed += _teardown_step("bus shutdown", bus.shutdown, None)
         failed += _teardown_step("rig close", rig.close, None)
     if failed:
@@ -513,7 +521,7 @@ def _loop(
         stop,
         progress,
     )
-    with stop.armed(), no_gc(), _prompt_wakeups(clock.kind == "realtime"):
+    with no_gc(), _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:
             clock.sleep_until(t_start - period_ns)
             group.start_kernel_sync(config.loop.period)

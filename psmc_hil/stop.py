@@ -1,8 +1,9 @@
 """A request to end a run's loop early, in order (the run then exits 0, as after its duration).
 
 The gateway installs no signal handler: whoever runs it decides what asks for a stop. The CLI
-arms SIGINT/SIGTERM around the loop (:mod:`psmc_hil.cli_signals`); a library caller may call
-:meth:`StopRequest.set` from any thread.
+arms SIGINT/SIGTERM from the loop until the shutdown and the log's close are done
+(:mod:`psmc_hil.cli_signals`); a library caller may call :meth:`StopRequest.set` from any
+thread.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ class StopRequest:
     def __init__(self) -> None:
         self._event = threading.Event()
         self.reason = ""
+        #: every request source seen while armed, in order (e.g. ``"SIGINT"``); those after the
+        #: loop ended are reported as events: they do not interrupt the stop
+        self.received: list[str] = []
 
     def set(self, reason: str = "request") -> None:
         """Ask the loop to stop at its next cycle; ``reason`` goes into the log's event."""
@@ -30,5 +34,5 @@ class StopRequest:
 
     @contextlib.contextmanager
     def armed(self) -> Iterator[None]:
-        """While the loop runs (a subclass hooks its sources in here)."""
+        """From the loop's start until the shutdown is done (a subclass hooks its sources in)."""
         yield

@@ -95,3 +95,47 @@ def _group_alive(pgid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
+
+
+def test_signals_during_the_safe_stop_are_recorded_and_the_stop_goes_on(tmp_path: Path) -> None:
+    """Measured: the handlers were armed only around the loop, so a second Ctrl-C during the
+    SDO phase raised KeyboardInterrupt mid-stop and a SIGTERM killed it. Now SIGINT and
+    SIGTERM sent while the stop waits on a silent node are events; the stop ends with every
+    node reported, the log closed, exit 3."""
+    config = tmp_path / "rt.yaml"
+    # The silent node 2 makes the stop wait 3 steps × 3 attempts × 0.3 s in real time.
+    config.write_text(
+        f"base: {VIRTUAL}\n"
+        "watchdogs: {feedback_missing_cycles: 50, overrun_streak: 100000}\n"
+        "drives: {safe_stop_sdo_timeout: 0.3, safe_stop_timeout: 20.0}\n"
+        "scenario:\n  events:\n    - {kind: silent, start: 0.5, end: 1000.0, joint: 1}\n",
+        encoding="utf-8",
+    )
+    out = tmp_path / "rt.mcap"
+    proc = start(["run", "--config", str(config), "--virtual", "--realtime", "--duration",
+                  "600", "--out", str(out)], tmp_path)
+    assert proc.stderr is not None
+    lines = []
+    try:
+        for line in proc.stderr:  # the stop's errors are echoed as they happen
+            lines.append(line)
+            if "safe stop requested at" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)
+        _, rest = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    stderr = "".join(lines) + rest
+    assert proc.returncode == 3, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    assert "node 1: disabled, confirmed by SDO" in stderr
+    assert "node 2: silent (no SDO reply to statusword after 3 attempts)" in stderr
+    events = [msg for _, _, _, msg in read_log(out).events]
+    for name in ("SIGINT", "SIGTERM"):
+        assert f"{name} during the shutdown: recorded, the stop went on" in events, events[-8:]
+    with out.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
