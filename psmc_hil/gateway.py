@@ -101,6 +101,7 @@ def drive_settings(config: Config) -> Any:
         bus_load_ceiling=d.bus_load_ceiling,
         bitrate=config.bus.bitrate,
         safe_stop_timeout_s=d.safe_stop_timeout,
+        safe_stop_sdo_timeout_s=d.safe_stop_sdo_timeout,
         host_node_id=d.host_node_id,
         host_heartbeat_period_s=d.host_heartbeat_period,
         consumer_heartbeat_s=d.consumer_heartbeat,
@@ -375,6 +376,9 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     code = EXIT_SAFE_STOP
     result: LoopResult | None = None
     group: Any = None
+    request = stop if stop is not None else StopRequest()
+    signals = contextlib.ExitStack()  # armed from the loop until the log is closed
+    at_stop = 0  # requests (signals) received before the stop began
     try:
         group = DriveGroup(bus, joint_configs(config), drive_settings(config), events, clock)
         events.event(
@@ -388,11 +392,12 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
                 config.loop.priority, config.loop.mlockall, config.loop.cpu
             ):
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
+        signals.enter_context(request.armed())
         with events.held_echo():
             result = _loop(
-                config, options, rig, bus, group, kinematics, trajectory, law, logger,
-                stop if stop is not None else StopRequest(),
+                config, options, rig, bus, group, kinematics, trajectory, law, logger, request
             )
+        at_stop = len(request.received)
         code = _finish(result, group, events, config.scenario.t0, stop)
     except DriveError as exc:
         reason = explain_bringup_error(exc, config)
@@ -400,11 +405,24 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         _LOG.error("psmc-hil: safe stop: bring-up failed: %s", reason)
         code = EXIT_SAFE_STOP
     finally:
-        if group is not None:
-            group.shutdown()
+        # Each step on its own: a failing one never skips the others; the log is always closed.
+        failed = _teardown_step("safe stop", group.shutdown if group is not None else None, events)
+        for name in request.received[at_stop:]:
+            text = f"{name} during the shutdown: recorded, the stop went on"
+            events.event(LogLevel.WARN, _EVENT_SOURCE, text)
         stats = logger.close()
-        bus.shutdown()
-        rig.close()
+        signals.close()
+        failed += _teardown_step("bus shutdown", bus.shutdown, None)
+        failed += _teardown_step("rig close", rig.close, None)
+    if failed:
+        code = EXIT_SAFE_STOP
+    unconfirmed = [o.node_id for o in group.stop_outcomes if not o.confirmed] if group else []
+    if unconfirmed and code == EXIT_OK:  # never exit 0 with a drive not confirmed disabled
+        code = EXIT_SAFE_STOP
+        _LOG.error(
+            "psmc-hil: safe stop: node(s) %s not confirmed disabled at the end of the run",
+            ", ".join(map(str, unconfirmed)),
+        )
     if logger.failed and code == EXIT_OK:  # never exit 0 with a log that lost data
         code = EXIT_SAFE_STOP
         _LOG.error(
@@ -418,6 +436,21 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
             else:
                 REPORT_LOG.info("psmc-hil: shutdown: %s", outcome.text)
     return code
+
+
+def _teardown_step(what: str, step: Callable[[], object] | None, events: _Events | None) -> int:
+    """Run one teardown step; 1 (reported on stderr and in ``/events``) if it raised, else 0."""
+    if step is None:
+        return 0
+    try:
+        step()
+    except Exception as exc:  # any: the other steps must still run; reported, exit 3
+        text = f"{what} failed: {type(exc).__name__}: {exc}"
+        _LOG.error("psmc-hil: safe stop: %s", text)
+        if events is not None:
+            events.event(LogLevel.FATAL, _EVENT_SOURCE, text)
+        return 1
+    return 0
 
 
 def _drive_metadata(constants: list[dict[str, Any]]) -> dict[str, str]:
@@ -488,7 +521,7 @@ def _loop(
         stop,
         progress,
     )
-    with stop.armed(), no_gc(), _prompt_wakeups(clock.kind == "realtime"):
+    with no_gc(), _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:
             clock.sleep_until(t_start - period_ns)
             group.start_kernel_sync(config.loop.period)

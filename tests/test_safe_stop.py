@@ -8,11 +8,22 @@ disables it, and that ``/events`` and stderr say per node what was confirmed.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
-from test_gateway import Captured, captured, run, scenario_event, write_config
+from test_gateway import (
+    Captured,
+    assert_mcap_complete,
+    captured,
+    run,
+    scenario_event,
+    write_config,
+)
 
+import drivers.cia402.group as group_module
+import psmc_hil.gateway as gateway
+from drivers.cia402.group import DriveGroup
 from psmc_hil.cli import main
 from psmc_hil.replay.reader import read_log
 from psmc_hil.stop_check import last_controlwords
@@ -131,3 +142,79 @@ def test_a_short_bus_off_during_bring_up_is_waited_out(tmp_path: Path) -> None:
     assert code == 0
     warnings = [t for _, level, _, t in read_log(out).events if level == 30]
     assert any("CAN send failed" in t and "retrying for up to 2 s" in t for t in warnings)
+
+
+def test_a_stop_that_raises_still_stops_the_heartbeat_closes_the_log_and_exits_3(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Measured: an exception in the stop (an IndexError after an SDO abort) escaped the
+    gateway's finally: the host heartbeat kept beating, the MCAP had no summary, the bus and
+    the rig were not closed and the exit code was neither 0 nor 3. Now each teardown step
+    runs on its own and the run exits 3 with one line."""
+    groups: list[DriveGroup] = []
+    closed: list[str] = []
+    shutdown = DriveGroup.shutdown
+
+    def record(self: DriveGroup) -> None:
+        groups.append(self)
+        shutdown(self)
+
+    def broken(*_args: object) -> None:
+        raise IndexError("tuple index out of range")
+
+    build = gateway._lockstep_rig
+
+    def tracked(config: Any, start: tuple[float, float]) -> Any:
+        made = build(config, start)
+        close = made.close
+
+        def closing() -> None:
+            closed.append("rig")
+            close()
+
+        made.close = closing
+        return made
+
+    monkeypatch.setattr(DriveGroup, "shutdown", record)
+    monkeypatch.setattr(group_module, "run_safe_stop", broken)
+    monkeypatch.setattr(gateway, "_lockstep_rig", tracked)
+    code, out = run(tmp_path, "", duration=0.3)
+    assert code == 3
+    assert_mcap_complete(out)
+    assert groups and not groups[0].host_heartbeat.running
+    assert closed == ["rig"]
+    err = capsys.readouterr().err
+    assert "psmc-hil: safe stop: safe stop failed: IndexError: tuple index out of range" in err
+    assert "Traceback" not in err
+
+
+def test_every_step_to_a_silent_node_fits_in_the_stop_bound(tmp_path: Path) -> None:
+    """Measured: with the bring-up SDO timeout (0.5 s × 3 attempts) the first step alone took
+    1.5 s of the 2 s bound and a silent node never got the SDO disable. With the stop's own
+    reply timeout (drives.safe_stop_sdo_timeout, 0.05 s) all three steps are sent 3 times
+    each and the node ends on its statusword read, well before the bound."""
+    body = scenario_event("{kind: silent, start: 0.1, end: 100.0, joint: 1}")
+    code, out = run(tmp_path, body, duration=1.0)
+    assert code == 3
+    events = stop_events(out)
+    assert any(t.startswith("node 2: silent (no SDO reply to statusword after 3 attempts)")
+               for t in events), events
+    tx = read_log(out).frames_tx
+    stop_start = int(tx["t_ns"][tx["id"] == 0x202][-1])  # the last RPDO round
+    requests = [bytes(f["data"][:4]) for f in tx if f["id"] == 0x602 and f["t_ns"] > stop_start]
+    assert requests.count(b"\x2b\x40\x60\x00") == 3  # controlword 0x0000, 3 attempts
+
+
+def test_a_drive_not_confirmed_disabled_at_the_end_of_a_run_exits_3(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Measured: a node going silent just before the end of the run was reported
+    'shutdown: node 2: silent ...' and the run exited 0. Now it exits 3 with one line."""
+    body = scenario_event("{kind: silent, start: 0.299, end: 100.0, joint: 1}")
+    code, out = run(tmp_path, body, duration=0.5)
+    events = stop_events(out)
+    assert any(t.startswith("node 2: silent") for t in events), events
+    assert not any(name.startswith("watchdog.") for _, _, name, _ in read_log(out).events)
+    assert code == 3
+    err = capsys.readouterr().err
+    assert "psmc-hil: safe stop: node(s) 2 not confirmed disabled at the end of the run" in err

@@ -11,7 +11,11 @@ DESIGN.md "Drive-side protection": the stop never leaves a drive whose bus works
    disable voltage (0x0000), statusword read until the power stage is off. Each request is
    retried up to ``attempts`` times on a missing or garbled reply (a lost 0x58x frame); an
    attempt that ran while the bus was down (send failure, bus-off error frame) is not counted.
-   A node that never answers is reported silent and does not hold up the others.
+   A write that stays unanswered or is refused (SDO abort) does not end the sequence: the
+   next steps are still sent; only the statusword read confirms. A refused or unanswered
+   statusword read ends the node unconfirmed. A node that never answers is reported silent
+   and does not hold up the others. The reply timeout is the stop's own (short) one, so that
+   all attempts of all steps fit in ``timeout_ns``.
 3. NMT pre-operational to each node once its sequence ended (unconfirmed: in pre-operational
    a drive takes no RPDO, so no later frame can command torque).
 
@@ -279,6 +283,9 @@ class SafeStop:
         for node in self._nodes:
             if node.done or node.sent_at_ns is not None or now < node.not_before_ns:
                 continue
+            if node.step >= len(_STEPS):  # never expected: every path ends on the last step
+                self._finish(node, self._unconfirmed(node, "stop sequence ended unconfirmed"))
+                continue
             step = _STEPS[node.step]
             if step.value is None:
                 data = sdo_expedited.upload_request(step.var)
@@ -313,12 +320,12 @@ class SafeStop:
                 node.attempt -= 1  # the bus was down meanwhile: the drive never saw it
             elif node.attempt >= self._settings.attempts:
                 step = _STEPS[node.step]
-                self._finish(
-                    node,
-                    self._unconfirmed(
-                        node, f"no SDO reply to {step.label} after {node.attempt} attempts"
-                    ),
-                )
+                missing = f"no SDO reply to {step.label} after {node.attempt} attempts"
+                if step.value is None:  # only the statusword read decides "confirmed"
+                    self._finish(node, self._unconfirmed(node, missing))
+                else:  # a write went unanswered: the disable is still sent (unconfirmed)
+                    node.refusals.append(missing)
+                    self._advance(node)
 
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_extended_id or msg.is_remote_frame:
@@ -337,7 +344,11 @@ class SafeStop:
         node.sent_at_ns = None
         node.answered = True
         if reply.abort_code is not None:
-            node.refusals.append(f"{step.label} refused (SDO abort 0x{reply.abort_code:08X})")
+            refusal = f"{step.label} refused (SDO abort 0x{reply.abort_code:08X})"
+            if step.value is None:  # the statusword, the only confirmation, is refused
+                self._finish(node, self._unconfirmed(node, refusal))
+                return
+            node.refusals.append(refusal)
             self._advance(node)
             return
         if step.value is None:
@@ -351,7 +362,8 @@ class SafeStop:
                         True,
                         f"node {node.node_id}: disabled, confirmed by SDO 0x6041 = "
                         f"0x{reply.value:04X} ({state.label}); last controlword "
-                        f"0x{node.last_controlword or 0:04X} sent by {node.last_controlword_by}",
+                        f"0x{node.last_controlword or 0:04X} sent by {node.last_controlword_by}"
+                        + "".join(f"; {refusal}" for refusal in node.refusals),
                     ),
                 )
                 return
