@@ -67,6 +67,8 @@ def test_a_write_failing_only_at_close_does_not_exit_0(tmp_path: Path) -> None:
     full = tmp_path / "full.mcap"
     assert _run_with_file_limit(full, None, 1.0).returncode == 0
     out = tmp_path / "cut.mcap"
-    done = _run_with_file_limit(out, full.stat().st_size - 200, 1.0)
+    # 1000 bytes short: inside the summary written at close, and more than the run-to-run
+    # difference of the compressed chunks (lockstep log times start at the real start time)
+    done = _run_with_file_limit(out, full.stat().st_size - 1000, 1.0)
     assert done.returncode == 3, done.stderr
     assert "psmc-hil: log_failed: the log lost data it was given: writing" in done.stderr
