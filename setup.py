@@ -67,7 +67,7 @@ class BuildExtWithManifest(build_ext):
         """In a source tree: delete extension files of modules no longer compiled (they would
         shadow their ``.py``)."""
         suffix = sysconfig.get_config_var("EXT_SUFFIX")
-        for package in ("psmc_hil", "drivers", "virtual_bus"):
+        for package in ("psmc_hil", "drivers", "virtual_bus", "cia402"):
             for lib in (ROOT / package).rglob(f"*{suffix}"):
                 module = ".".join(lib.relative_to(ROOT).with_name(lib.name[: -len(suffix)]).parts)
                 if module not in NATIVE["NATIVE_MODULES"]:
@@ -96,7 +96,7 @@ def _extensions() -> list[Extension]:
 
 setup(
     packages=[
-        *find_packages(include=["psmc_hil*", "drivers*", "virtual_bus*"]),
+        *find_packages(include=["psmc_hil*", "drivers*", "virtual_bus*", "cia402*"]),
         "psmc_hil.configs",
     ],
     package_dir={"psmc_hil.configs": "configs"},

@@ -12,8 +12,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.cia402 import objects
-from drivers.cia402.objects import is_disabling
+from cia402 import objects
+from cia402.objects import is_disabling
 
 _SDO_DOWNLOAD_2_BYTES = 0x2B
 
@@ -35,7 +35,7 @@ class LastControlword:
 
     @property
     def disabling(self) -> bool:
-        """It disables the drive (see :func:`drivers.cia402.objects.is_disabling`)."""
+        """It disables the drive (see :func:`cia402.objects.is_disabling`)."""
         return self.value is not None and is_disabling(self.value)
 
 

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cia402.objects import is_disabling
 from drivers.cia402 import codec
 from drivers.cia402.drive import Cia402Drive, Counters, Feedback, Health, Phase
-from drivers.cia402.objects import is_disabling
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
 from drivers.errors import FrameError

@@ -38,7 +38,7 @@ def environment(extra: dict[str, str]) -> dict[str, str]:
 def copy_packages(tmp: Path) -> Path:
     """A copy of the three packages (with any compiled files in them) under ``tmp``."""
     copy = tmp / "tree"
-    for package in ("psmc_hil", "drivers", "virtual_bus"):
+    for package in ("psmc_hil", "drivers", "virtual_bus", "cia402"):
         shutil.copytree(ROOT / package, copy / package)
     return copy
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import can
 import pytest
 
-from drivers.cia402 import objects
+from cia402 import objects
 from drivers.cia402.safe_stop import NodeOutcome, StopSettings, WallClock, run_safe_stop
 from drivers.events import Level
 

@@ -23,7 +23,8 @@ from collections.abc import Callable
 
 import canopen
 
-from drivers.cia402 import codec, objects
+from cia402 import objects
+from drivers.cia402 import codec
 from drivers.cia402.dictionary import builtin_dictionary
 from drivers.cia402.drive import Cia402Drive, Counters, Feedback, Health
 from drivers.cia402.settings import DriveSettings, JointConfig

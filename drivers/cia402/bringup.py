@@ -25,8 +25,8 @@ import can
 import canopen
 from canopen.objectdictionary import ObjectDictionary
 
-from drivers.cia402 import objects
-from drivers.cia402.objects import Command, Mode, NmtCommand, ODVar, State, StatusBit
+from cia402 import objects
+from cia402.objects import Command, Mode, NmtCommand, ODVar, State, StatusBit
 from drivers.cia402.safe_stop import StopClock, WallClock
 from drivers.cia402.settings import DriveSettings, JointConfig, interpolation_period
 from drivers.cia402.units import JointUnits

@@ -15,7 +15,7 @@ from __future__ import annotations
 import struct
 from typing import Final
 
-from drivers.cia402 import objects
+from cia402 import objects
 from drivers.errors import FrameError
 
 TPDO1: Final = struct.Struct("<" + "".join(v.fmt[1:] for v in objects.TPDO1_ENTRIES))

@@ -1,7 +1,7 @@
 """The built-in object dictionary: the objects this driver touches, for ``canopen``.
 
 Used for the ``canopen.RemoteNode`` when no vendor EDS is configured
-(``DriveSettings.eds_path``). It is built in code from :mod:`drivers.cia402.objects`
+(``DriveSettings.eds_path``). It is built in code from :mod:`cia402.objects`
 so that every index and type is named once; no EDS file ships with the package.
 """
 
@@ -12,8 +12,8 @@ from typing import Final
 from canopen import objectdictionary as od
 from canopen.objectdictionary import datatypes
 
-from drivers.cia402 import objects
-from drivers.cia402.objects import ODVar
+from cia402 import objects
+from cia402.objects import ODVar
 
 _DATA_TYPES: Final = {
     "<B": datatypes.UNSIGNED8,

@@ -21,9 +21,10 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Final
 
-from drivers.cia402 import codec, objects
+from cia402 import objects
+from cia402.objects import Command, NmtState, State, StatusBit, decode_state
+from drivers.cia402 import codec
 from drivers.cia402.emcy import decode_emcy
-from drivers.cia402.objects import Command, NmtState, State, StatusBit, decode_state
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.cia402.units import JointUnits
 from drivers.errors import FrameError

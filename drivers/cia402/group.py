@@ -17,7 +17,8 @@ import can
 import canopen
 from can.broadcastmanager import CyclicSendTaskABC
 
-from drivers.cia402 import bringup, objects, protection
+from cia402 import objects
+from drivers.cia402 import bringup, protection
 from drivers.cia402.busload import BusLoad, bus_load, check_bus_load
 from drivers.cia402.drive import (
     HEALTH_OK,

@@ -25,8 +25,8 @@ from can.broadcastmanager import (
     ThreadBasedCyclicSendTask,
 )
 
-from drivers.cia402 import objects
-from drivers.cia402.objects import NmtState
+from cia402 import objects
+from cia402.objects import NmtState
 
 
 class HostHeartbeat:

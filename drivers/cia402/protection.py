@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from drivers.cia402 import objects
+from cia402 import objects
+from cia402.objects import ODVar
 from drivers.cia402.bringup import NodeSteps
-from drivers.cia402.objects import ODVar
 from drivers.errors import BringUpError, BringUpTimeout
 from drivers.events import Level
 

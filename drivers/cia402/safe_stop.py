@@ -34,8 +34,9 @@ from typing import Final, Protocol
 
 import can
 
-from drivers.cia402 import codec, objects, sdo_expedited
-from drivers.cia402.objects import Command, NmtCommand, ODVar, State
+from cia402 import objects
+from cia402.objects import Command, NmtCommand, ODVar, State
+from drivers.cia402 import codec, sdo_expedited
 from drivers.events import EventSink, Level
 
 #: Consecutive periods of RPDO disable that must all have gone out before the SDO phase.

@@ -12,7 +12,7 @@ import struct
 from dataclasses import dataclass
 from typing import Final
 
-from drivers.cia402.objects import ODVar
+from cia402.objects import ODVar
 
 #: command specifier bytes
 _DOWNLOAD_REQUEST: Final = 0x23  #: initiate download, expedited, size indicated (| (4-n) << 2)

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Final, Literal
 
-from drivers.cia402 import objects
+from cia402 import objects
 from drivers.errors import DriveConfigError
 
 OnFault = Literal["safe_stop", "reset"]
