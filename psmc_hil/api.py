@@ -162,9 +162,7 @@ def summary_dict(log: LogData) -> dict[str, Any]:
     from psmc_hil.replay.analysis import summarize
     from psmc_hil.replay.table import LabelledSummary, summary_to_dict
 
-    item = LabelledSummary(
-        Path(log.path).name, summarize(log), log.report.describe(), report=log.report
-    )
+    item = LabelledSummary.of(Path(log.path).name, log, summarize(log))
     parsed: dict[str, Any] = json.loads(json.dumps(summary_to_dict(item)))
     return parsed
 

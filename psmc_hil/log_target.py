@@ -3,23 +3,22 @@
 Rules (DESIGN.md "Usability"), the same for ``--out`` and for ``log.path``:
 
 - the name ends in ``.mcap`` (a log written into ``x.csv`` is a trap for whoever opens it);
-- an existing file is refused unless ``force`` (``--force``); a directory always is;
-- an input of the run (the configuration file, an EDS of the drives or of the simulated
-  rig) is never written over, ``force`` or not. A ``base`` file of the configuration is
-  YAML, which the suffix rule already keeps out.
+- then the rule of every output file (:mod:`psmc_hil.output_file`), with the run's inputs:
+  the configuration file, an EDS of the drives or of the simulated rig. A ``base`` file of the
+  configuration is YAML, which the suffix rule already keeps out.
 
 A refusal is a :class:`~psmc_hil.errors.ConfigError`: one line, exit 2, nothing has moved.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
 
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError
+from psmc_hil.output_file import output_problem
 
 LOG_SUFFIX = ".mcap"
 
@@ -45,20 +44,7 @@ def log_target(config: Config, started: datetime, out: Path | None, *, force: bo
     source = "--out" if out is not None else "log.path"
     if path.suffix.lower() != LOG_SUFFIX:
         raise ConfigError(f"{source} {path}: a log file must end in {LOG_SUFFIX}")
-    if path.is_dir():
-        raise ConfigError(f"{source} {path}: is a directory; give a file name ending in .mcap")
-    for item in run_inputs(config):
-        if _same_file(path, item):
-            raise ConfigError(
-                f"{source} {path}: is an input of this run ({item}); not written over"
-            )
-    if path.exists() and not force:
-        raise ConfigError(f"{source} {path}: exists; use --force to write over it")
+    problem = output_problem(path, run_inputs(config), force=force, option=source)
+    if problem is not None:
+        raise ConfigError(problem)
     return path
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist: compare the names
-        return os.path.abspath(a) == os.path.abspath(b)

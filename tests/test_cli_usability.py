@@ -129,8 +129,8 @@ def test_run_options_elsewhere_are_a_usage_error(
     [
         ("x.csv", False, "--out x.csv: a log file must end in .mcap"),
         ("existing.mcap", False, "--out existing.mcap: exists; use --force to write over it"),
-        ("run.mcap", True, "--out run.mcap: is an input of this run"),
-        ("drive.mcap", True, "--out drive.mcap: is an input of this run"),
+        ("run.mcap", True, "--out run.mcap: is an input of this command"),
+        ("drive.mcap", True, "--out drive.mcap: is an input of this command"),
         ("folder.mcap", True, "--out folder.mcap: is a directory"),
     ],
     ids=["suffix", "exists", "config", "eds", "directory"],

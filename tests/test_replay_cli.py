@@ -490,10 +490,10 @@ def test_export_prints_no_table_and_refuses_to_overwrite(
     assert err == f"{E.frames} frames written to {out} (log)\n"
     before = out.read_bytes()
     code, _, err = _run([logs["pulse"], "--export", "asc", out], capsys)
-    assert code == 2 and "give --force" in _one_error_line(err)
+    assert code == 2 and "use --force" in _one_error_line(err)
     assert out.read_bytes() == before
     code, _, err = _run([logs["pulse"], "--export", "log", logs["pulse"], "--force"], capsys)
-    assert code == 2 and "is the input" in _one_error_line(err)
+    assert code == 2 and "is an input of this command" in _one_error_line(err)
     code, _, _ = _run([logs["pulse"], "--export", "asc", out, "--force"], capsys)
     assert code == 0 and out.read_bytes() != before
 

@@ -11,6 +11,7 @@ import io
 import json
 import random
 import re
+import sys
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,9 @@ from mcap_ros2.decoder import DecoderFactory
 from psmc_hil.cli import main as psmc_hil_main
 from psmc_hil.replay.cli import main
 from psmc_hil.replay.reader import read_log
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import log_damage
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "virtual.yaml"
 
@@ -168,7 +172,7 @@ def test_repair_refuses_to_write_over_its_input_or_an_existing_file(
     real_log: Path, tmp_path: Path
 ) -> None:
     code, _, err = _run(["--repair", real_log, real_log, "--force"])
-    assert code == 2 and "is the input" in _one_error_line(err)
+    assert code == 2 and "is an input of this command" in _one_error_line(err)
     out = tmp_path / "out.mcap"
     out.write_bytes(b"keep me")
     code, _, err = _run(["--repair", real_log, out])
@@ -267,20 +271,10 @@ def test_a_flipped_byte_in_a_frame_chunk_is_not_read_as_100_percent(
 def _hostile_variants(raw: bytes) -> list[tuple[str, bytes]]:
     rng = random.Random(16)
     variants: list[tuple[str, bytes]] = [("empty", b""), ("text", b"hello\n" * 20)]
-    variants.append(("magic only", raw[:8]))
-    for _ in range(24):
-        where = rng.randrange(8, len(raw))
-        flipped = bytearray(raw)
-        flipped[where] ^= 1 << rng.randrange(8)
-        variants.append((f"flip at {where}", bytes(flipped)))
-    for _ in range(6):
-        cut = rng.randrange(1, len(raw))
-        variants.append((f"cut at {cut}", raw[:cut]))
-    for _ in range(4):
-        where, size = rng.randrange(8, len(raw)), rng.randrange(1, 4096)
-        zeroed = bytearray(raw)
-        zeroed[where : where + size] = bytes(min(size, len(raw) - where))
-        variants.append((f"{size} zeros at {where}", bytes(zeroed)))
+    variants.append(("magic only", raw[: log_damage.MAGIC_SIZE]))
+    variants += [log_damage.random_flip(raw, rng) for _ in range(24)]
+    variants += [log_damage.random_cut(raw, rng) for _ in range(6)]
+    variants += [log_damage.random_zeros(raw, rng, max_size=4096) for _ in range(4)]
     return variants
 
 

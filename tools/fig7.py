@@ -93,7 +93,7 @@ def main() -> None:
             log = read_log(out)
             summary = summarize(log)
             runs.append((name, log, summary))
-            items.append(LabelledSummary(name, summary, log.report.describe(), report=log.report))
+            items.append(LabelledSummary.of(name, log, summary))
             lines.append(claims(name, log))
         write_plot(runs, DOCS / "fig7.png", dpi=100, named=True)
         (DOCS / "fig7-table.txt").write_text(render_table(items) + "\n", encoding="utf-8")

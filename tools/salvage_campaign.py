@@ -29,6 +29,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import log_damage
 from mcap.reader import make_reader
 
 from psmc_hil.cli import main as psmc_hil_main
@@ -36,21 +37,6 @@ from psmc_hil.replay.reader import LogReadError, read_log
 from psmc_hil.replay.repair import repair
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def variant(raw: bytes, rng: random.Random) -> tuple[str, bytes]:
-    """One damaged copy of ``raw`` and the name of its kind of damage."""
-    kind = rng.choice(("flip", "zeros", "cut", "cut+flip"))
-    data = bytearray(raw)
-    if kind in ("cut", "cut+flip"):
-        data = data[: rng.randrange(1, len(data))]
-    if kind in ("flip", "cut+flip") and len(data) > 8:
-        data[rng.randrange(8, len(data))] ^= 1 << rng.randrange(8)
-    if kind == "zeros":
-        where = rng.randrange(8, len(data))
-        size = min(rng.randrange(1, 8192), len(data) - where)
-        data[where : where + size] = bytes(size)
-    return kind, bytes(data)
 
 
 def check(path: Path, full: dict[str, int], out: Path) -> list[str]:
@@ -103,7 +89,7 @@ def main() -> None:
         violations: list[str] = []
         times = []
         for k in range(args.count):
-            kind, data = variant(raw, rng)
+            kind, data = log_damage.random_damage(raw, rng)
             kinds[kind] += 1
             path = folder / "damaged.mcap"
             path.write_bytes(data)

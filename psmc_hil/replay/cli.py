@@ -31,9 +31,10 @@ from pathlib import Path
 from typing import Any
 
 from psmc_hil.errors import HilError
+from psmc_hil.output_file import output_problem
 from psmc_hil.replay.analysis import AnalysisOptions, summarize
 from psmc_hil.replay.export import TEXT_FORMATS, WRITERS, KeepOpen, export_frames
-from psmc_hil.replay.outputs import PLOT_SUFFIXES, output_problem
+from psmc_hil.replay.outputs import PLOT_SUFFIXES
 from psmc_hil.replay.state_table import STATE_FORMATS
 from psmc_hil.replay.table import LabelledSummary, render_table, to_json
 from psmc_hil.replay.verify import DEFAULT_TOLERANCE, verify
@@ -145,7 +146,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     logs = [_read(path) for path in paths]
     items = [
-        LabelledSummary(label, summarize(log, options), log.report.describe(), report=log.report)
+        LabelledSummary.of(label, log, summarize(log, options))
         for label, log in zip(_labels(paths), logs, strict=True)
     ]
     if args.verify:

@@ -42,7 +42,7 @@ from functools import partial
 from typing import Any
 
 from psmc_hil.replay.analysis import AbnormalEvent, Summary
-from psmc_hil.replay.logdata import ReadReport, time_text
+from psmc_hil.replay.logdata import LogData, ReadReport, time_text
 from psmc_hil.replay.verify import VerifyResult
 
 SCHEMA = "psmc_hil.replay.summary/1"
@@ -64,6 +64,11 @@ class LabelledSummary:
     read_report: str = ""
     verify: VerifyResult | None = None
     report: ReadReport | None = None
+
+    @classmethod
+    def of(cls, label: str, log: LogData, summary: Summary) -> LabelledSummary:
+        """The summary of ``log`` under ``label``, with what its reader reported."""
+        return cls(label, summary, log.report.describe(), report=log.report)
 
 
 def lost_to_dict(report: ReadReport) -> dict[str, Any]:
