@@ -182,12 +182,13 @@ class FiveBar:
     def __repr__(self) -> str:
         return f"FiveBar({self.geometry!r}, singular_threshold={self.singular_threshold!r})"
 
-    def _close(
+    def _solve(
         self, q0: float, q1: float
-    ) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float]:
-        """Solve the loop closure at q.
+    ) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+        """Solve the loop closure at q: the circles of radius b_i about the elbows E_i.
 
-        :returns: (px, py, w0x, w0y, w1x, w1y, c0, c1, cos q0, sin q0, cos q1, sin q1).
+        :returns: (E0x, E0y, ux, uy, rx, ry, cos q0, sin q0, cos q1, sin q1) with u = E1 − E0
+            and r = P − E0 as solved (P = E0 + r).
         :raises NonFiniteInputError: q is not finite.
         :raises UnreachablePoseError: the distal links cannot meet.
         """
@@ -208,14 +209,37 @@ class FiveBar:
         if h_sq < 0.0 or l_sq == 0.0:
             raise self._not_closing(q0, q1, l_sq)
         height = math.sqrt(h_sq)
-        px = e0x + (along * ux - height * uy) / l_sq
-        py = e0y + (along * uy + height * ux) / l_sq
-        w0x = px - e0x
-        w0y = py - e0y
+        rx = (along * ux - height * uy) / l_sq
+        ry = (along * uy + height * ux) / l_sq
+        return e0x, e0y, ux, uy, rx, ry, cq0, sq0, cq1, sq1
+
+    def _columns(
+        self, w0x: float, w0y: float, ux: float, uy: float,
+        cq0: float, sq0: float, cq1: float, sq1: float,
+    ) -> tuple[float, float, float, float]:
+        """(w1x, w1y, c0, c1) for the elbow-to-tip vector w0 of side 0: w1 = w0 − u and
+        c_i = a_i (cos q_i w_iy − sin q_i w_ix)."""
         w1x = w0x - ux
         w1y = w0y - uy
         c0 = self._a0 * (cq0 * w0y - sq0 * w0x)
         c1 = self._a1 * (cq1 * w1y - sq1 * w1x)
+        return w1x, w1y, c0, c1
+
+    def _close(
+        self, q0: float, q1: float
+    ) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float]:
+        """The closure at q with the elbow-to-tip vectors taken from the tip, w_i = P − E_i.
+
+        :returns: (px, py, w0x, w0y, w1x, w1y, c0, c1, cos q0, sin q0, cos q1, sin q1).
+        :raises NonFiniteInputError: q is not finite.
+        :raises UnreachablePoseError: the distal links cannot meet.
+        """
+        e0x, e0y, ux, uy, rx, ry, cq0, sq0, cq1, sq1 = self._solve(q0, q1)
+        px = e0x + rx
+        py = e0y + ry
+        w0x = px - e0x
+        w0y = py - e0y
+        w1x, w1y, c0, c1 = self._columns(w0x, w0y, ux, uy, cq0, sq0, cq1, sq1)
         return px, py, w0x, w0y, w1x, w1y, c0, c1, cq0, sq0, cq1, sq1
 
     def _jacobian_checked(
@@ -285,23 +309,11 @@ class FiveBar:
         return self.forward_and_jacobian(q)[1]
 
     def forward_and_jacobian(self, q: Vec2) -> tuple[Vec2, Mat2]:
-        """(p, J) in one closure solve (that of :meth:`forward_jacobian_and_singularity`).
+        """(p, J) in one closure solve.
 
-        RT-safe.
-
-        :raises NonFiniteInputError: q is not finite.
-        :raises UnreachablePoseError: the linkage cannot close at q.
-        :raises SingularPoseError: :meth:`singularity` is at or below the threshold.
-        """
-        p, J, _ = self.forward_jacobian_and_singularity(q)
-        return p, J
-
-    def forward_jacobian_and_singularity(self, q: Vec2) -> tuple[Vec2, Mat2, float]:
-        """(p, J, :meth:`singularity`) from one closure solve: the loop's call per cycle.
-
-        The closure and the Jacobian of ``_close``/``_jacobian_checked``, inlined (this is the
-        loop's call; separate calls and their tuples cost a third of its time); the measure is
-        the same value, to the bit, as :meth:`singularity`. RT-safe.
+        J is taken from the solved r = P − E0 (``_solve``), not from P − E0 recomputed from
+        the rounded tip as in :meth:`forward_jacobian_and_rate` (the two may differ in the
+        last bit). RT-safe.
 
         :raises NonFiniteInputError: q is not finite.
         :raises UnreachablePoseError: the linkage cannot close at q.
@@ -309,56 +321,33 @@ class FiveBar:
         """
         q0 = q[0]
         q1 = q[1]
-        if q0 - q0 != 0.0 or q1 - q1 != 0.0:
-            raise NonFiniteInputError(f"joint angles q is not finite: ({q0!r}, {q1!r})")
-        cos = math.cos
-        sin = math.sin
-        cq0 = cos(q0)
-        sq0 = sin(q0)
-        cq1 = cos(q1)
-        sq1 = sin(q1)
-        a0 = self._a0
-        a1 = self._a1
-        b0sq = self._b0sq
-        b1sq = self._b1sq
-        e0x = self._bx0 + a0 * cq0
-        e0y = a0 * sq0
-        ux = self._bx1 + a1 * cq1 - e0x
-        uy = a1 * sq1 - e0y
-        l_sq = ux * ux + uy * uy
-        along = 0.5 * (b0sq - b1sq + l_sq)
-        h_sq = b0sq * l_sq - along * along
-        if h_sq < 0.0 or l_sq == 0.0:
-            raise self._not_closing(q0, q1, l_sq)
-        height = math.sqrt(h_sq)
-        w0x = (along * ux - height * uy) / l_sq
-        w0y = (along * uy + height * ux) / l_sq
-        w1x = w0x - ux
-        w1y = w0y - uy
-        c0 = a0 * (cq0 * w0y - sq0 * w0x)
-        c1 = a1 * (cq1 * w1y - sq1 * w1x)
-        det_a = w0x * w1y - w0y * w1x
-        if 2.0 * abs(det_a * c0 * c1) <= self._g_min * (c0 * c0 * b1sq + c1 * c1 * b0sq):
-            raise self._singular(q0, q1, det_a, c0, c1)
-        inv = 1.0 / det_a
-        px = e0x + w0x
-        py = e0y + w0y
-        # The measure as singularity() computes it, from _close's elbow-to-tip vectors
-        # (p − E0, which may differ from w0 in the last bit).
+        e0x, e0y, ux, uy, rx, ry, cq0, sq0, cq1, sq1 = self._solve(q0, q1)
+        w1x, w1y, c0, c1 = self._columns(rx, ry, ux, uy, cq0, sq0, cq1, sq1)
+        j00, j01, j10, j11 = self._jacobian_checked(q0, q1, rx, ry, w1x, w1y, c0, c1)
+        return (e0x + rx, e0y + ry), ((j00, j01), (j10, j11))
+
+    def forward_jacobian_and_singularity(self, q: Vec2) -> tuple[Vec2, Mat2, float]:
+        """(p, J, :meth:`singularity`) from one closure solve: the loop's call per cycle.
+
+        p and J are those of :meth:`forward_and_jacobian`, the measure that of
+        :meth:`singularity` (from w_i = P − E_i), each to the bit. RT-safe.
+
+        :raises NonFiniteInputError: q is not finite.
+        :raises UnreachablePoseError: the linkage cannot close at q.
+        :raises SingularPoseError: :meth:`singularity` is at or below the threshold.
+        """
+        q0 = q[0]
+        q1 = q[1]
+        e0x, e0y, ux, uy, rx, ry, cq0, sq0, cq1, sq1 = self._solve(q0, q1)
+        w1x, w1y, c0, c1 = self._columns(rx, ry, ux, uy, cq0, sq0, cq1, sq1)
+        j00, j01, j10, j11 = self._jacobian_checked(q0, q1, rx, ry, w1x, w1y, c0, c1)
+        px = e0x + rx
+        py = e0y + ry
         s0x = px - e0x
         s0y = py - e0y
-        s1x = s0x - ux
-        s1y = s0y - uy
-        conditioning = self._measure(
-            s0x * s1y - s0y * s1x,
-            a0 * (cq0 * s0y - sq0 * s0x),
-            a1 * (cq1 * s1y - sq1 * s1x),
-        )
-        return (
-            (px, py),
-            ((w1y * c0 * inv, -w0y * c1 * inv), (-w1x * c0 * inv, w0x * c1 * inv)),
-            conditioning,
-        )
+        s1x, s1y, d0, d1 = self._columns(s0x, s0y, ux, uy, cq0, sq0, cq1, sq1)
+        conditioning = self._measure(s0x * s1y - s0y * s1x, d0, d1)
+        return (px, py), ((j00, j01), (j10, j11)), conditioning
 
     def forward_jacobian_and_rate(self, q: Vec2) -> tuple[Vec2, Mat2, Quad2]:
         """(p, J, D) where D gives the velocity-product acceleration J̇(q, q̇) q̇.

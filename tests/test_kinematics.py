@@ -3,8 +3,10 @@ the error paths, and the default geometry's fitness for the paper's figure-eight
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
+import random
 import re
 from collections.abc import Callable
 
@@ -377,3 +379,43 @@ def test_serial_errors() -> None:
         Serial2Link(0.5, 0.4, elbow="sideways")
     with pytest.raises(ParameterError, match="l2"):
         Serial2Link(0.5, 0.0)
+
+
+#: SHA-256 of every output of :func:`_outputs_digest`, taken from the kinematics before the
+#: closure solve of ``forward_jacobian_and_singularity`` was folded into ``_solve`` (issue 15):
+#: the loop's and the plant's values, to the bit.
+OUTPUTS_SHA256 = "62ce93cfaf1987ac111cead0f41175d0037845934cdaa80fffd1fdac4ceae375"
+
+
+def _outputs_digest() -> str:
+    rng = random.Random(15)
+    digest = hashlib.sha256()
+    kinematics: list[tuple[FiveBar | Serial2Link, Callable[[], tuple[float, float]]]] = [
+        (FiveBar(PAPER_FIVE_BAR, singular_threshold=1e-9),
+         lambda: (rng.uniform(math.pi / 2, 1.3 * math.pi), rng.uniform(-0.3 * math.pi, math.pi / 2))),
+        (FIVE_BAR, lambda: (rng.uniform(-math.pi, 2 * math.pi), rng.uniform(-math.pi, 2 * math.pi))),
+        (FiveBar(FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3))),
+         lambda: (rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi))),
+        (Serial2Link(0.3, 0.25, singular_threshold=1e-9),
+         lambda: (rng.uniform(-4.0, 4.0), rng.uniform(-3.0, 3.0))),
+        (Serial2Link(0.3, 0.25), lambda: (rng.uniform(-4.0, 4.0), rng.uniform(-0.5, 0.5))),
+    ]
+    for _ in range(1000):
+        for kin, draw in kinematics:
+            q = draw()
+            calls: list[Callable[[tuple[float, float]], object]] = [
+                kin.forward, kin.forward_and_jacobian, kin.forward_jacobian_and_singularity,
+                kin.singularity,
+            ]
+            if isinstance(kin, FiveBar):
+                calls.append(kin.forward_jacobian_and_rate)
+            for call in calls:
+                try:
+                    digest.update(repr(call(q)).encode())
+                except (UnreachablePoseError, SingularPoseError) as err:
+                    digest.update(f"{type(err).__name__}: {err}".encode())
+    return digest.hexdigest()
+
+
+def test_outputs_are_bit_identical_to_the_pinned_ones() -> None:
+    assert _outputs_digest() == OUTPUTS_SHA256
