@@ -390,15 +390,17 @@ OUTPUTS_SHA256 = "62ce93cfaf1987ac111cead0f41175d0037845934cdaa80fffd1fdac4ceae3
 def _outputs_digest() -> str:
     rng = random.Random(15)
     digest = hashlib.sha256()
+    pi = math.pi
+
+    def box(lo0: float, hi0: float, lo1: float, hi1: float) -> Callable[[], tuple[float, float]]:
+        return lambda: (rng.uniform(lo0, hi0), rng.uniform(lo1, hi1))
+
     kinematics: list[tuple[FiveBar | Serial2Link, Callable[[], tuple[float, float]]]] = [
-        (FiveBar(PAPER_FIVE_BAR, singular_threshold=1e-9),
-         lambda: (rng.uniform(math.pi / 2, 1.3 * math.pi), rng.uniform(-0.3 * math.pi, math.pi / 2))),
-        (FIVE_BAR, lambda: (rng.uniform(-math.pi, 2 * math.pi), rng.uniform(-math.pi, 2 * math.pi))),
-        (FiveBar(FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3))),
-         lambda: (rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi))),
-        (Serial2Link(0.3, 0.25, singular_threshold=1e-9),
-         lambda: (rng.uniform(-4.0, 4.0), rng.uniform(-3.0, 3.0))),
-        (Serial2Link(0.3, 0.25), lambda: (rng.uniform(-4.0, 4.0), rng.uniform(-0.5, 0.5))),
+        (FiveBar(PAPER_FIVE_BAR, 1e-9), box(pi / 2, 1.3 * pi, -0.3 * pi, pi / 2)),
+        (FIVE_BAR, box(-pi, 2 * pi, -pi, 2 * pi)),
+        (FiveBar(FiveBarGeometry(0.5, (0.3, 0.3), (0.3, 0.3))), box(-pi, pi, -pi, pi)),
+        (Serial2Link(0.3, 0.25, singular_threshold=1e-9), box(-4.0, 4.0, -3.0, 3.0)),
+        (Serial2Link(0.3, 0.25), box(-4.0, 4.0, -0.5, 0.5)),
     ]
     for _ in range(1000):
         for kin, draw in kinematics:
