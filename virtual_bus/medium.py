@@ -105,8 +105,9 @@ _new_message: Final = functools.partial(can.Message.__new__, can.Message)
 
 
 def _copy_message(msg: can.Message, channel: Any) -> can.Message:
-    """A receiver's own copy of a frame (the timestamp is set by the caller)."""
-    out = can.Message.__new__(can.Message)
+    """A receiver's own copy of a frame, data as a bytearray (the timestamp is set by the
+    caller). ``is_fd`` is kept so that :meth:`Medium.submit` refuses a copied FD frame."""
+    out = _new_message()
     out.timestamp = 0.0
     out.arbitration_id = msg.arbitration_id
     out.is_extended_id = msg.is_extended_id
@@ -115,7 +116,7 @@ def _copy_message(msg: can.Message, channel: Any) -> can.Message:
     out.channel = channel
     out.dlc = msg.dlc
     out.data = bytearray() if msg.is_remote_frame else bytearray(msg.data)
-    out.is_fd = False
+    out.is_fd = msg.is_fd
     out.is_rx = True
     out.bitrate_switch = False
     out.error_state_indicator = False
@@ -249,83 +250,46 @@ class Medium:
     def _frames_active(self) -> bool:
         return self._busy or bool(self._pending) or self._delayed > 0
 
-    def _run_events(self, limit_ns: float, frames_only: bool) -> None:
-        """Dispatch events in ``(time, sequence)`` order up to ``limit_ns`` (lockstep).
+    def _next_event(self, limit_ns: float, frames_only: bool) -> tuple[int, int, int, Any] | None:
+        """Pop the next event to dispatch in ``(time, sequence)`` order, or None (lockstep and
+        wall alike).
 
-        ``frames_only``: stop, like :meth:`_step_frames`, at a timer once the bus is quiescent
-        (cancelled timers on top are dropped); otherwise every event up to the limit runs. One
-        loop for the whole run: the dispatching state (:attr:`_depth`, the dispatcher) is set
-        once, as :meth:`_dispatch` would set it for each event.
-        """
-        events = self._events
-        pending = self._pending
-        heappop = heapq.heappop
-        outer = self._depth
-        if not outer:
-            self._dispatcher = threading.get_ident()
-        self._depth = outer + 1
-        try:
-            while events:
-                t_ns, _seq, kind, payload = events[0]
-                if kind == _FRAME_END:
-                    if t_ns > limit_ns:
-                        return
-                    heappop(events)
-                    self._now = t_ns
-                    self._end_frame(payload, t_ns)
-                elif kind == _ARBITRATE:
-                    if t_ns > limit_ns:
-                        return
-                    heappop(events)
-                    self._now = t_ns
-                    self._arb_scheduled = False
-                    if not self._busy and pending:
-                        self._start(heappop(pending)[2], t_ns)
-                elif kind == _TIMER:
-                    if frames_only:
-                        if payload.cancelled:
-                            heappop(events)
-                            continue
-                        if not (self._busy or pending or self._delayed):
-                            break
-                    if t_ns > limit_ns:
-                        return
-                    heappop(events)
-                    self._now = t_ns
-                    if not payload.cancelled:
-                        self._call(payload.callback)
-                else:
-                    if t_ns > limit_ns:
-                        return
-                    heappop(events)
-                    self._dispatch_delayed(payload, t_ns)
-            if frames_only:
-                self._hold = False
-        finally:
-            self._depth = outer
-
-    def _step_frames(self, limit_ns: float) -> bool:
-        """Process the next event of a frame chain; False once the bus is quiescent.
-
-        While a frame is pending, delayed or on the bus, events (timers included) are processed
-        in time order: the frame's end lies ahead and time must reach it. With the bus idle
-        and nothing pending, a timer is never run: that would be a jump in time.
+        None once the next event lies beyond ``limit_ns``. ``frames_only`` (a frame chain):
+        while a frame is pending, delayed or on the bus, timers count like any event (the
+        frame's end lies ahead and time must reach it); with the bus quiescent a timer is never
+        due (that would be a jump in time; cancelled timers on top are dropped), and the chain
+        has ended: :attr:`_hold` is released.
         """
         events = self._events
         while events:
             top = events[0]
-            if top[2] >= _TIMER:
+            if frames_only and top[2] == _TIMER:
                 if top[3].cancelled:
                     heapq.heappop(events)
                     continue
-                if not (self._busy or self._pending or self._delayed):
+                if not self._frames_active():
                     break
             if top[0] > limit_ns:
-                return False
-            self._dispatch(*heapq.heappop(events))
-            return True
-        self._hold = False
-        return False
+                return None
+            return heapq.heappop(events)
+        if frames_only:
+            self._hold = False
+        return None
+
+    def _run_events(self, limit_ns: float, frames_only: bool) -> None:
+        """Dispatch events up to ``limit_ns`` (see :meth:`_next_event`)."""
+        while (event := self._next_event(limit_ns, frames_only)) is not None:
+            t_ns, _seq, kind, payload = event
+            self._dispatch(t_ns, kind, payload)
+
+    def _step_frames(self, limit_ns: float) -> bool:
+        """Process the next event of a frame chain; False once the bus is quiescent."""
+        event = self._next_event(limit_ns, True)
+        if event is None:
+            return False
+        t_ns, _seq, kind, payload = event
+        self._dispatch(t_ns, kind, payload)
+        return True
 
     def run_frames(self, port: Port, timeout: float | None) -> can.Message | None:
         """Next frame queued for ``port``, advancing a lockstep medium through frame chains only.
@@ -465,36 +429,9 @@ class Medium:
             raise VirtualBusOperationError(
                 f"cannot send id 0x{arbitration_id:X} (extended={extended}, "
                 f"error frame={msg.is_error_frame})")
-        # frame_bits(), _copy_message() and arbitration_key() inline: the per-frame hot path.
-        remote = msg.is_remote_frame
-        data = msg.data
-        dlc = msg.dlc
-        if msg.is_fd or dlc > 8 or len(data) > 8:
-            raise VirtualBusOperationError("only CAN 2.0 frames with dlc 0..8 are supported")
-        if remote:
-            data = bytearray()
-            bits = (worst_frame_bits(extended, True, 0) if self.frame_timing == "worst"
-                    else self._exact.bits(arbitration_id, extended, True, dlc, b""))
-        else:
-            data = bytearray(data)
-            bits = (worst_frame_bits(extended, False, len(data)) if self.frame_timing == "worst"
-                    else self._exact.bits(arbitration_id, extended, False, dlc, data))
-        copy = _new_message()
-        copy.timestamp = 0.0
-        copy.arbitration_id = arbitration_id
-        copy.is_extended_id = extended
-        copy.is_remote_frame = remote
-        copy.is_error_frame = False
-        copy.channel = self.name
-        copy.dlc = dlc
-        copy.data = data
-        copy.is_fd = False
-        copy.is_rx = True
-        copy.bitrate_switch = False
-        copy.error_state_indicator = False
-        frame = _Frame(copy, sender, bits * NS_PER_S // self.bitrate,
-                       arbitration_key(arbitration_id, True, remote) if extended
-                       else (arbitration_id << 2 | (2 if remote else 0)) << 19)
+        copy = _copy_message(msg, self.name)
+        frame = _Frame(copy, sender, self.frame_time_ns(copy),  # raises for FD, a dlc above 8
+                       arbitration_key(arbitration_id, extended, msg.is_remote_frame))
         with self._lock:
             if self._closed:
                 raise VirtualBusOperationError(f"medium {self.name!r} is closed")
@@ -553,7 +490,8 @@ class Medium:
             self._arb_scheduled = True
             self._push(now, _ARBITRATE, None)
 
-    def _dispatch(self, t_ns: int, _seq: int, kind: int, payload: Any) -> None:
+    def _dispatch(self, t_ns: int, kind: int, payload: Any) -> None:
+        """Process one event at its time ``t_ns`` (the one place events are handled)."""
         self._now = t_ns
         if not self._depth:
             self._dispatcher = threading.get_ident()
@@ -714,15 +652,20 @@ class Medium:
     # -- wall clock ----------------------------------------------------------------------------
 
     def _wall_loop(self) -> None:
-        events = self._events
         with self._lock:
             while not self._closed and self._external_wake is None:
-                now = time.monotonic_ns()
-                while events and events[0][0] <= now:
-                    self._dispatch(*heapq.heappop(events))
-                    now = time.monotonic_ns()
-                wait = (events[0][0] - now) / NS_PER_S if events else None
+                upcoming = self._run_wall_due()
+                wait = None if upcoming is None else (upcoming - time.monotonic_ns()) / NS_PER_S
                 self._loop_cond.wait(wait)
+
+    def _run_wall_due(self) -> int | None:
+        """Wall clock, lock held: process every event due by ``time.monotonic_ns()`` (events
+        that become due meanwhile included); the time of the next event, ns, or ``None``."""
+        while (event := self._next_event(time.monotonic_ns(), False)) is not None:
+            t_ns, _seq, kind, payload = event
+            self._dispatch(t_ns, kind, payload)
+        events = self._events
+        return events[0][0] if events else None
 
     def _wake_loop(self) -> None:
         """An event was added (lock held): the loop that runs the events must look again."""
@@ -760,15 +703,10 @@ class Medium:
         :return: the monotonic time of the next event, ns, or ``None`` if there is none (or the
             medium is closed).
         """
-        events = self._events
         with self._lock:
             if self._closed:
                 return None
-            now = time.monotonic_ns()
-            while events and events[0][0] <= now:
-                self._dispatch(*heapq.heappop(events))
-                now = time.monotonic_ns()
-            return events[0][0] if events else None
+            return self._run_wall_due()
 
     # -- life cycle ----------------------------------------------------------------------------
 
