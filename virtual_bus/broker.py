@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import functools
 import logging
 import math
 import os
@@ -58,9 +57,6 @@ RECORD_SIZE: Final = _RECORD.size
 _PAD: Final = b"\0\0\0"
 _PR_SET_TIMERSLACK: Final = 29
 _SELECT_FD_LIMIT: Final = 1024  # FD_SETSIZE: select() cannot watch a higher descriptor
-
-
-_new_message: Final = functools.partial(can.Message.__new__, can.Message)
 
 
 class WireError(VirtualBusOperationError):
@@ -130,21 +126,16 @@ def decode_record(record: bytes | bytearray | memoryview, allow_error: bool) -> 
     if can_id > (0x1FFFFFFF if extended else 0x7FF):
         raise WireError(f"id 0x{can_id:X} out of range")
     remote = bool(flags & FLAG_REMOTE)
-    # Every field set here, without can.Message.__init__'s argument handling: per-frame path.
-    msg = _new_message()
-    msg.timestamp = t_ns / 1e9
-    msg.arbitration_id = can_id
-    msg.is_extended_id = extended
-    msg.is_remote_frame = remote
-    msg.is_error_frame = bool(flags & FLAG_ERROR)
-    msg.channel = None
-    msg.dlc = dlc
-    msg.data = bytearray() if remote else bytearray(data[:dlc])
-    msg.is_fd = False
-    msg.is_rx = not flags & FLAG_OWN
-    msg.bitrate_switch = False
-    msg.error_state_indicator = False
-    return msg
+    return can.Message(
+        timestamp=t_ns / 1e9,
+        arbitration_id=can_id,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        is_error_frame=bool(flags & FLAG_ERROR),
+        dlc=dlc,
+        data=None if remote else data[:dlc],
+        is_rx=not flags & FLAG_OWN,
+    )
 
 
 def _prepare_socket_path(path: str) -> None:
