@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import threading
 
 import can
@@ -11,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
+from virtual_bus.faults import faults_from_sequence
 from virtual_bus.frame_timing import (
     arbitration_key,
     crc15,
@@ -402,3 +404,68 @@ def test_clock_moves_only_in_its_own_thread() -> None:
     worker.join()
     assert medium.now_ns() == 55_000       # neither that send nor that receive moved it
     assert rx.recv(timeout=0) is not None and medium.now_ns() == 110_000
+
+
+# -- the event order, pinned ---------------------------------------------------------------------
+
+#: SHA-256 of what :func:`_busy_segment_digest` records, taken before the five dispatch loops of
+#: medium.py became one event selection and one handler (issue 15).
+BUSY_SEGMENT_SHA256 = "117608102ef8ed35f2f50347d1d8cf485b7eaa955667a818e1bc07c116ffda1a"
+
+
+def _busy_segment_digest() -> str:
+    """Every frame every port sees, in order, on a lockstep segment with replies from callbacks,
+    timers (some cancelled), a fifo sender, receive_own, and delay, drop, corrupt, bus-off and
+    babble faults; plus the load totals."""
+    medium = Medium(seed=3, faults=faults_from_sequence([
+        {"kind": "delay", "ids": [0x182], "delay": 0.00013, "start": 0.002, "end": 0.02},
+        {"kind": "drop", "ids": [0x281], "probability": 0.3},
+        {"kind": "corrupt", "ids": [0x181], "probability": 0.1},
+        {"kind": "bus_off", "start": 0.011, "end": 0.0123},
+        {"kind": "babble", "id": 0x7, "rate": 4000.0, "start": 0.015, "end": 0.017},
+    ], "faults"))
+    log: list[str] = []
+
+    def record(who: str, m: can.Message) -> None:
+        log.append(f"{who} {round(m.timestamp * 1e9)} {m.arbitration_id:x} {m.is_rx} "
+                   f"{m.is_error_frame} {m.is_remote_frame} {m.dlc} {bytes(m.data).hex()}")
+
+    gateway = Port(medium, name="gw", fifo=True, receive_own=True)
+    timers = []
+
+    def drive(node: int) -> Port:
+        port = Port(medium, name=f"d{node}")
+
+        def on_frame(m: can.Message) -> None:
+            record(f"d{node}", m)
+            if m.arbitration_id == 0x80:  # SYNC: reply now, and once more after a while
+                port.send(std(0x180 + node, bytes([node, len(log) & 0xFF])))
+                timers.append(port.schedule(medium.event_time_ns + 50_000 * node,
+                                            lambda: port.send(std(0x280 + node, b"\x01\x02"))))
+                if len(timers) % 3 == 0:
+                    timers[-1].cancel()
+
+        port.on_frame = on_frame
+        return port
+
+    drive(1)
+    drive(2)
+    for k in range(25):
+        t0 = k * 1_000_000
+        medium.advance_to(t0)
+        gateway.send(std(0x80, b""))
+        gateway.send(std(0x201, k.to_bytes(2, "little")))
+        gateway.send(can.Message(arbitration_id=0x601, is_extended_id=False,
+                                 is_remote_frame=True, dlc=8))
+        while (m := gateway.recv(0)) is not None:
+            record("gw", m)
+        medium.advance_to(t0 + 600_000)
+        while (m := gateway.recv(0)) is not None:
+            record("gw", m)
+    totals = medium.load_report()
+    log.append(repr((totals.frames, totals.busy_ns, totals.error_frames, totals.lost_frames)))
+    return hashlib.sha256("\n".join(log).encode()).hexdigest()
+
+
+def test_event_order_is_pinned() -> None:
+    assert _busy_segment_digest() == BUSY_SEGMENT_SHA256
