@@ -155,6 +155,8 @@ class StatusBit(IntFlag):
     WARNING = 1 << 7
     REMOTE = 1 << 9
     TARGET_REACHED = 1 << 10
+    INTERNAL_LIMIT_ACTIVE = 1 << 11
+    FOLLOWS_COMMAND = 1 << 12  #: cyclic synchronous modes: the drive follows the command value
 
 
 class State(IntEnum):
@@ -232,5 +234,69 @@ def is_disabling(controlword: int) -> bool:
     disable voltage (xxxx xx0x), quick stop (xxxx x01x) or shutdown (xxxx x110). 'Switch on' /
     'disable operation' (0x0007) and 'enable operation' (0x000F) are not, with or without the
     fault reset bit 7: it acts only in 'fault', so 0x008F enables operation in any other state."""
+    return decode_command(controlword) in _DISABLING
+
+
+# --- The device side of the same facts (the simulated drive, virtual_bus) ----------
+PREDEFINED_ERROR_FIELD: Final = ODVar(0x1003, 0, "<B", "pre-defined error field")
+COB_ID_SYNC: Final = ODVar(0x1005, 0, "<I", "COB-ID SYNC")
+COMMUNICATION_CYCLE_PERIOD: Final = ODVar(0x1006, 0, "<I", "communication cycle period")
+COB_ID_EMCY: Final = ODVar(0x1014, 0, "<I", "COB-ID EMCY")
+IDENTITY: Final = ODVar(0x1018, 0, "<B", "identity object")
+ERROR_CODE: Final = ODVar(0x603F, 0, "<H", "error code")
+QUICK_STOP_OPTION: Final = ODVar(0x605A, 0, "<h", "quick stop option code")
+TORQUE_DEMAND: Final = ODVar(0x6074, 0, "<h", "torque demand")
+DC_LINK_VOLTAGE: Final = ODVar(0x6079, 0, "<I", "DC link circuit voltage")
+POSITION_ENCODER_RESOLUTION: Final = ODVar(0x608F, 0, "<B", "position encoder resolution")
+GEAR_RATIO: Final = ODVar(0x6091, 0, "<B", "gear ratio")
+
+PDO_COUNT: Final = 4  #: RPDOs and TPDOs each with a COB-ID in the predefined connection set
+COB_ID_EXTENDED: Final = 1 << 29  #: COB-ID bit 29 (SYNC, EMCY, PDO): a 29-bit identifier
+SYNC_COB_ID_GENERATE: Final = 1 << 30  #: 0x1005 bit 30: this device produces the SYNC
+EMCY_COB_ID_INVALID: Final = 1 << 31  #: 0x1014 bit 31: EMCY does not exist / is not valid
+COB_ID_11BIT_MASK: Final = 0x7FF
+TRANSMISSION_TYPE_SYNC_MAX: Final = 240  #: 0 acyclic, 1–240 every n-th SYNC; 254/255 events
+TRANSMISSION_TYPE_EVENT_MIN: Final = 254  #: 254 manufacturer, 255 device profile event driven
+NO_MODE: Final = 0  #: 0x6060 value "no mode" (the power-on value of most drives)
+
+
+class ControlBit(IntFlag):
+    """Controlword (0x6040) bits of CiA 402."""
+
+    SWITCH_ON = 1 << 0
+    ENABLE_VOLTAGE = 1 << 1
+    QUICK_STOP = 1 << 2  #: active low: 0 commands a quick stop
+    ENABLE_OPERATION = 1 << 3
+    FAULT_RESET = 1 << 7
+    HALT = 1 << 8
+
+
+def decode_command(controlword: int) -> Command:
+    """The device control command a controlword carries (CiA 402 "command coding", bits 0–3).
+
+    Bit 7 (fault reset) is not looked at. 0x0007 decodes as :attr:`Command.SWITCH_ON`, which in
+    *operation enabled* is 'disable operation'; 0x000F as 'enable operation', which in
+    *ready to switch on* is 'switch on' + 'enable operation'.
+    """
     low = controlword & 0x0F
-    return not low & 0x02 or not low & 0x04 or low & 0x07 == 0x06
+    if not low & ControlBit.ENABLE_VOLTAGE:
+        return Command.DISABLE_VOLTAGE  # xxxx xx0x
+    if not low & ControlBit.QUICK_STOP:
+        return Command.QUICK_STOP  # xxxx x01x
+    if not low & ControlBit.SWITCH_ON:
+        return Command.SHUTDOWN  # xxxx x110
+    if low & ControlBit.ENABLE_OPERATION:
+        return Command.ENABLE_OPERATION  # xxxx 1111
+    return Command.SWITCH_ON  # xxxx 0111
+
+
+_DISABLING: Final = frozenset({Command.DISABLE_VOLTAGE, Command.QUICK_STOP, Command.SHUTDOWN})
+
+
+def state_bits(state: State) -> int:
+    """Statusword bits 0–3, 5, 6 of a drive in ``state`` (CiA 402 table "statusword bits for
+    the state"); 0 for :attr:`State.UNKNOWN`."""
+    for _, value, candidate in _STATE_PATTERNS:
+        if candidate is state:
+            return value
+    return 0

@@ -13,11 +13,11 @@ from test_driver_bringup import SimRig, make_rig
 from test_gateway import run
 from test_sim_drive import EMCY, Bench, emcy_codes
 
+from cia402.objects import State
 from drivers.cia402.host_heartbeat import HostHeartbeat
 from drivers.errors import BringUpError
 from drivers.events import Level
 from psmc_hil.replay.reader import read_log
-from virtual_bus.cia402_sim import State
 from virtual_bus.spec import DriveSpec
 
 MS = 1_000_000
@@ -91,7 +91,7 @@ def test_bring_up_arms_every_drive_and_says_so() -> None:
     try:
         rig.group.bring_up()
         for drive in rig.drives:
-            assert drive._consumer.node == HOST
+            assert drive.consumer_node == HOST
         assert rig.group.protection_line() == (
             "node 1: heartbeat consumer 300 ms on host node 127, 0x6007 = 3 (quick stop); "
             "node 2: heartbeat consumer 300 ms on host node 127, 0x6007 = 3 (quick stop)"

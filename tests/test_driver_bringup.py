@@ -18,6 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from cia402.objects import NmtState, State
 from drivers.cia402 import DriveGroup, DriveSettings, HealthStatus, JointConfig
 from drivers.errors import (
     BringUpError,
@@ -30,8 +31,7 @@ from drivers.errors import (
 from drivers.events import Level
 from psmc_hil.clock import SimulatedClock
 from virtual_bus.bus import VirtualBus
-from virtual_bus.cia402_sim import State
-from virtual_bus.drive import Nmt, SimDrive
+from virtual_bus.drive import SimDrive
 from virtual_bus.drive_faults import DriveFault, Overtemperature, PowerCut, PowerCutMode, Silent
 from virtual_bus.medium import Medium
 from virtual_bus.port import Port
@@ -243,7 +243,7 @@ def test_bring_up_end_to_end(rig: SimRig) -> None:
     rig.group.bring_up()
     for drive in rig.drives:
         assert drive.state is State.OPERATION_ENABLED
-        assert drive.nmt_state == Nmt.OPERATIONAL
+        assert drive.nmt_state == NmtState.OPERATIONAL
     assert can.Notifier.find_instances(rig.bus) == ()  # the notifier is gone, the bus is not
     texts = rig.events.texts(Level.INFO, "cia402.node2")
     for step in (
@@ -626,7 +626,7 @@ def test_shutdown_leaves_every_drive_disabled() -> None:
     rig.group.shutdown()
     for drive in rig.drives:
         assert drive.state in DISABLED
-        assert drive.nmt_state == Nmt.PRE_OPERATIONAL
+        assert drive.nmt_state == NmtState.PRE_OPERATIONAL
     assert rig.plant.tau == [0.0, 0.0]
     rig.group.shutdown()  # idempotent
     assert can.Notifier.find_instances(rig.bus) == ()

@@ -9,9 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cia402 import objects
+from cia402.emcy import error_code_name
 from cia402.objects import State, decode_state
 from drivers.cia402.busload import bus_load, check_bus_load, frame_bits
-from drivers.cia402.emcy import decode_emcy, error_code_name
+from drivers.cia402.emcy import decode_emcy
 from drivers.cia402.settings import DriveSettings, JointConfig, interpolation_period
 from drivers.cia402.units import JointUnits
 from drivers.errors import BusLoadError, DriveConfigError, FrameError, UnitError

@@ -19,11 +19,11 @@ import pytest
 from mcap.reader import make_reader
 
 import psmc_hil.gateway as gateway
+from cia402.objects import State
 from psmc_hil.cli import main
 from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.log.writer import McapLogger
 from psmc_hil.replay.reader import read_log
-from virtual_bus.cia402_sim import State
 from virtual_bus.port import Port
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -16,9 +16,9 @@ import canopen
 import pytest
 import yaml
 
+from cia402.objects import State
 from psmc_hil.kinematics import PAPER_CENTER, FiveBar
 from virtual_bus.bus import VirtualBus
-from virtual_bus.cia402_sim import State
 from virtual_bus.drive_faults import EncoderGlitch, PowerCut, PowerCutMode
 from virtual_bus.errors import SpecError
 from virtual_bus.faults import DropFault

@@ -23,11 +23,11 @@ from test_gateway import (
 
 import drivers.cia402.group as group_module
 import psmc_hil.gateway as gateway
+from cia402.objects import State
 from drivers.cia402.group import DriveGroup
 from psmc_hil.cli import main
 from psmc_hil.replay.reader import read_log
 from psmc_hil.stop_check import last_controlwords
-from virtual_bus.cia402_sim import State
 
 __all__ = ["captured"]  # the fixture, imported for this module's tests
 

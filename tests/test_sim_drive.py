@@ -12,9 +12,11 @@ import canopen
 import pytest
 from canopen.sdo import SdoAbortedError
 
+from cia402.emcy import EmcyCode
+from cia402.objects import Mode, NmtState, State, StatusBit
 from virtual_bus.bus import VirtualBus
-from virtual_bus.cia402_sim import Cia402StateMachine, EmcyCode, Mode, State, Sw
-from virtual_bus.drive import Nmt, SimDrive
+from virtual_bus.cia402_sim import Cia402StateMachine
+from virtual_bus.drive import SimDrive
 from virtual_bus.drive_faults import (
     DriveFault,
     EncoderGlitch,
@@ -237,21 +239,21 @@ def test_boot_up_on_start_and_after_resets(spec: DriveSpec) -> None:
     tester = Port(medium, name="tester")
     medium.advance_to(MS)
     assert [(f.arbitration_id, bytes(f.data)) for f in sniffer.queue] == [(HEARTBEAT, b"\x00")]
-    assert drive.nmt_state == Nmt.PRE_OPERATIONAL
+    assert drive.nmt_state == NmtState.PRE_OPERATIONAL
     for command in (129, 130):
         sniffer.queue.clear()
         tester.send(can.Message(arbitration_id=0, data=bytes((command, 0)), is_extended_id=False))
         medium.advance_to(medium.now_ns() + MS)
         boots = [f for f in sniffer.queue if f.arbitration_id == HEARTBEAT]
         assert [bytes(f.data) for f in boots] == [b"\x00"]
-        assert drive.nmt_state == Nmt.PRE_OPERATIONAL
+        assert drive.nmt_state == NmtState.PRE_OPERATIONAL
 
 
 def test_heartbeat_period_from_0x1017(bench: Bench) -> None:
     assert bench.sdo_write(0x1017, 0, 10, 2).data[0] == 0x60
     beats = [f for f in bench.run(100.0) if f.arbitration_id == HEARTBEAT]
     assert len(beats) == 10
-    assert all(bytes(f.data) == bytes((Nmt.PRE_OPERATIONAL,)) for f in beats)
+    assert all(bytes(f.data) == bytes((NmtState.PRE_OPERATIONAL,)) for f in beats)
     assert bench.sdo_write(0x1017, 0, 0, 2).data[0] == 0x60
     assert not [f for f in bench.run(50.0) if f.arbitration_id == HEARTBEAT]
 
@@ -349,7 +351,7 @@ def test_tpdo_content(bench: Bench, spec: DriveSpec) -> None:
     bench.enable()
     statusword, position, torque = tpdo1(bench.sync())
     assert statusword & 0x6F == 0x27
-    assert statusword & (Sw.VOLTAGE_ENABLED | Sw.REMOTE | Sw.FOLLOWS_COMMAND)
+    assert statusword & (StatusBit.VOLTAGE_ENABLED | StatusBit.REMOTE | StatusBit.FOLLOWS_COMMAND)
     assert position == round(0.3 * spec.gear_ratio * spec.counts_per_rev / (2 * math.pi))
     assert torque == 0
 
@@ -366,7 +368,7 @@ def test_rpdo_applied_at_next_sync_and_clamped(bench: Bench, spec: DriveSpec) ->
     bench.sync()
     assert bench.plant.tau[0] == pytest.approx(1.0 * full)
     statusword, _, torque = tpdo1(bench.sync())
-    assert statusword & Sw.INTERNAL_LIMIT_ACTIVE
+    assert statusword & StatusBit.INTERNAL_LIMIT_ACTIVE
     assert torque == 1000
 
 
@@ -398,7 +400,7 @@ def test_sync_timeout_faults_with_emcy(bench: Bench) -> None:
     for _ in range(25):  # commands keep coming, SYNC does not
         bench.rpdo(0x0F, 300)
         frames += bench.run(0.8)
-    assert emcy_codes(frames) == [EmcyCode.SYNC_LOSS]
+    assert emcy_codes(frames) == [EmcyCode.HEARTBEAT_ERROR]
     assert bench.drive.state is State.FAULT
     assert bench.plant.tau[0] == 0.0
 
@@ -430,7 +432,7 @@ def test_no_emcy_in_nmt_stopped(spec: DriveSpec) -> None:
     bench.run()
     bench.send(0, bytes((2, NODE)))  # NMT stop, drive not enabled: no fault of its own
     frames = bench.run(30.0)
-    assert bench.drive.error_code == EmcyCode.DRIVE_OVERTEMPERATURE  # the fault is there ...
+    assert bench.drive.error_code == EmcyCode.EXCESS_TEMPERATURE_DRIVE  # the fault is there ...
     assert emcy_codes(frames) == []  # ... but a stopped node sends no EMCY (CiA 301)
 
 
@@ -453,7 +455,7 @@ def test_power_cut_voltage_mode_keeps_state_and_resumes(spec: DriveSpec) -> None
         bench.rpdo(0x0F, 100)
         frames += bench.sync()
     during = [tpdo1([f]) for f in frames if f.arbitration_id == TPDO1]
-    assert any(not sw & Sw.VOLTAGE_ENABLED and sw & Sw.WARNING for sw, _, _ in during)
+    assert any(not sw & StatusBit.VOLTAGE_ENABLED and sw & StatusBit.WARNING for sw, _, _ in during)
     assert all(sw & 0x6F == 0x27 for sw, _, _ in during)
     zero_while_cut = [tau for t, _, tau in bench.plant.history if 30 * MS <= t < 40 * MS]
     assert zero_while_cut == [0.0]
@@ -468,7 +470,7 @@ def test_power_cut_undervoltage_faults_until_power_returns(spec: DriveSpec) -> N
     while bench.medium.now_ns() < 32 * MS:
         bench.rpdo(0x0F, 100)
         frames += bench.sync()
-    assert emcy_codes(frames) == [EmcyCode.UNDERVOLTAGE]
+    assert emcy_codes(frames) == [EmcyCode.DC_LINK_UNDER_VOLTAGE]
     bench.rpdo(0x80, 0)
     bench.sync()
     assert bench.drive.state is State.FAULT  # the supply is still down
@@ -507,8 +509,8 @@ def test_overtemperature_faults_and_blocks_reset(spec: DriveSpec) -> None:
     while bench.medium.now_ns() < 25 * MS:
         bench.rpdo(0x0F, 0)
         frames += bench.sync()
-    assert emcy_codes(frames) == [EmcyCode.DRIVE_OVERTEMPERATURE]
-    assert bench.drive.error_code == EmcyCode.DRIVE_OVERTEMPERATURE
+    assert emcy_codes(frames) == [EmcyCode.EXCESS_TEMPERATURE_DRIVE]
+    assert bench.drive.error_code == EmcyCode.EXCESS_TEMPERATURE_DRIVE
     bench.rpdo(0x00, 0)
     bench.sync()
     bench.rpdo(0x80, 0)

@@ -1,4 +1,4 @@
-"""Faults injected into simulated drives: specifications and their timeline.
+"""Faults injected into simulated drives: specifications, their timeline and their state now.
 
 Each fault is a frozen dataclass read from one YAML mapping (``rig.faults[i]`` or a hardware
 ``scenario.events[i]``) by :func:`drive_fault_from_mapping`; times are seconds from the start of
@@ -258,3 +258,37 @@ def _joint(mapping: Mapping[str, Any], path: str) -> int | None:
     if joint < 0:
         raise SpecError(f"{path}.joint", f"must be a joint index >= 0, got {joint}")
     return joint
+
+
+class FaultState:
+    """What the injected faults do to one drive now (RT-safe queries), and a broken mechanism."""
+
+    def __init__(self) -> None:
+        self.silent = False  #: cut off the bus: sends and receives nothing
+        self.overheated = False  #: the power stage is too hot (fault 0x4310 until it cools)
+        self.power_cut: PowerCutMode | None = None  #: the power stage supply is lost
+        self.voltage = True  #: the DC link is up (statusword bit 4)
+        self.blocked = False  #: the plant failed: no reset clears it
+
+    def update(self, timeline: FaultTimeline, t_ns: int) -> None:
+        """The fault windows of ``timeline`` at clock time ``t_ns``."""
+        self.silent = timeline.silent(t_ns)
+        self.overheated = timeline.overheated(t_ns)
+        self.power_cut = timeline.power_cut(t_ns)
+        self.voltage = self.power_cut is None
+
+    def reset(self) -> None:
+        """Power-on (NMT reset node): no window is open until the next update; still blocked."""
+        self.silent = False
+        self.overheated = False
+        self.power_cut = None
+        self.voltage = True
+
+    @property
+    def warning(self) -> bool:
+        """Statusword bit 7: the supply is cut without a fault (:attr:`PowerCutMode.VOLTAGE`)."""
+        return self.power_cut is PowerCutMode.VOLTAGE
+
+    def cause_present(self) -> bool:
+        """A fault cause is still there: a fault reset fails."""
+        return self.overheated or self.blocked or self.power_cut is PowerCutMode.UNDERVOLTAGE

@@ -23,7 +23,19 @@ from canopen.sdo.constants import (
     ABORT_PDO_LENGTH_EXCEEDED,
 )
 
-from virtual_bus.cia402_sim import PDO_COB_INVALID, PDO_COUNT, Obj
+from cia402 import objects
+from cia402.objects import (
+    COB_ID_11BIT_MASK,
+    COB_ID_EXTENDED,
+    PDO_COB_ID_INVALID,
+    PDO_COB_ID_MASK,
+    PDO_COMM_COB_ID,
+    PDO_COMM_TRANSMISSION_TYPE,
+    PDO_COUNT,
+    PDO_MAP_COUNT,
+    TRANSMISSION_TYPE_EVENT_MIN,
+    TRANSMISSION_TYPE_SYNC_MAX,
+)
 
 #: struct codes of the byte-aligned CANopen integer types (CiA 301 data types).
 _CODES: dict[int, str] = {
@@ -132,33 +144,35 @@ def compile_layout(
     tpdos = []
     rpdos: dict[int, RpdoLayout] = {}
     for n in range(PDO_COUNT):
-        cob = raw(Obj.TPDO_COMM_FIRST + n, 1)
-        if not cob & PDO_COB_INVALID:
-            objects, packer = _mapping(od, raw, Obj.TPDO_MAP_FIRST + n)
-            kind = raw(Obj.TPDO_COMM_FIRST + n, 2)
-            tpdos.append(TpdoLayout(cob & 0x7FF, kind, packer, values(objects)))
-        cob = raw(Obj.RPDO_COMM_FIRST + n, 1)
-        if not cob & PDO_COB_INVALID:
-            objects, unpacker = _mapping(od, raw, Obj.RPDO_MAP_FIRST + n)
-            kind = raw(Obj.RPDO_COMM_FIRST + n, 2)
-            setters = tuple(setter(index, sub) for index, sub in objects)
-            rpdos[cob & 0x7FF] = RpdoLayout(cob & 0x7FF, kind <= 240, unpacker, objects, setters)
+        cob = raw(objects.TPDO_COMM_BASE + n, PDO_COMM_COB_ID)
+        if not cob & PDO_COB_ID_INVALID:
+            mapped, packer = _mapping(od, raw, objects.TPDO_MAP_BASE + n)
+            kind = raw(objects.TPDO_COMM_BASE + n, PDO_COMM_TRANSMISSION_TYPE)
+            tpdos.append(TpdoLayout(cob & COB_ID_11BIT_MASK, kind, packer, values(mapped)))
+        cob = raw(objects.RPDO_COMM_BASE + n, PDO_COMM_COB_ID)
+        if not cob & PDO_COB_ID_INVALID:
+            mapped, unpacker = _mapping(od, raw, objects.RPDO_MAP_BASE + n)
+            kind = raw(objects.RPDO_COMM_BASE + n, PDO_COMM_TRANSMISSION_TYPE)
+            setters = tuple(setter(index, sub) for index, sub in mapped)
+            synchronous = kind <= TRANSMISSION_TYPE_SYNC_MAX
+            cob_id = cob & COB_ID_11BIT_MASK
+            rpdos[cob_id] = RpdoLayout(cob_id, synchronous, unpacker, mapped, setters)
     return PdoLayout(tuple(tpdos), rpdos)
 
 
 def _mapping(
     od: ObjectDictionary, raw: RawReader, map_index: int
 ) -> tuple[tuple[tuple[int, int], ...], struct.Struct]:
-    objects = []
+    mapped = []
     codes = []
-    for sub in range(1, raw(map_index, 0) + 1):
+    for sub in range(1, raw(map_index, PDO_MAP_COUNT) + 1):
         entry = raw(map_index, sub)
         index, subindex = entry >> 16, (entry >> 8) & 0xFF
         obj = od[index]
         var = obj if isinstance(obj, ODVariable) else obj[subindex]
-        objects.append((index, subindex))
+        mapped.append((index, subindex))
         codes.append(_CODES[var.data_type or 0])
-    return tuple(objects), struct.Struct("<" + "".join(codes))
+    return tuple(mapped), struct.Struct("<" + "".join(codes))
 
 
 def is_pdo_parameter(index: int) -> bool:
@@ -166,10 +180,10 @@ def is_pdo_parameter(index: int) -> bool:
     return any(
         first <= index < first + PDO_COUNT
         for first in (
-            Obj.RPDO_COMM_FIRST,
-            Obj.RPDO_MAP_FIRST,
-            Obj.TPDO_COMM_FIRST,
-            Obj.TPDO_MAP_FIRST,
+            objects.RPDO_COMM_BASE,
+            objects.RPDO_MAP_BASE,
+            objects.TPDO_COMM_BASE,
+            objects.TPDO_MAP_BASE,
         )
     )
 
@@ -179,9 +193,10 @@ def check_pdo_write(
 ) -> None:
     """Refuse a write to a PDO parameter that CiA 301 does not allow.
 
-    COB-ID bits 0–29 change only while the PDO is invalid (bit 31 set), 29-bit ids are not
-    supported; TPDOs take transmission types 0–240, RPDOs also 254/255. The mapping changes only
-    by the standard sequence: PDO invalid, sub-index 0 = 0, entries, sub-index 0 = n, PDO valid.
+    COB-ID bits 0–28 change only while the PDO is invalid (bit 31 set), 29-bit ids (bit 29) are
+    not supported; TPDOs take transmission types 0–240, RPDOs also 254/255. The mapping changes
+    only by the standard sequence: PDO invalid, sub-index 0 = 0, entries, sub-index 0 = n, PDO
+    valid.
 
     :param od: the drive's object dictionary.
     :param raw: current value of a parameter, ``raw(index, subindex)``.
@@ -191,29 +206,32 @@ def check_pdo_write(
     :raises SdoAbortedError: 0x06090030 (invalid value), 0x08000022 (not in this PDO state),
         0x06040041 (object not mappable), 0x06040042 (more than 64 bits mapped).
     """
-    is_tpdo = index >= Obj.TPDO_COMM_FIRST
-    comm_first = Obj.TPDO_COMM_FIRST if is_tpdo else Obj.RPDO_COMM_FIRST
-    map_first = Obj.TPDO_MAP_FIRST if is_tpdo else Obj.RPDO_MAP_FIRST
+    is_tpdo = index >= objects.TPDO_COMM_BASE
+    comm_first = objects.TPDO_COMM_BASE if is_tpdo else objects.RPDO_COMM_BASE
+    map_first = objects.TPDO_MAP_BASE if is_tpdo else objects.RPDO_MAP_BASE
     if index < map_first:  # communication parameter
-        if subindex == 1:
-            current = raw(index, 1)
-            if value & (1 << 29):
+        if subindex == PDO_COMM_COB_ID:
+            current = raw(index, PDO_COMM_COB_ID)
+            if value & COB_ID_EXTENDED:
                 raise SdoAbortedError(ABORT_INVALID_VALUE)
-            both_valid = not current & PDO_COB_INVALID and not value & PDO_COB_INVALID
-            if both_valid and (current ^ value) & 0x1FFFFFFF:
+            both_valid = not current & PDO_COB_ID_INVALID and not value & PDO_COB_ID_INVALID
+            if both_valid and (current ^ value) & PDO_COB_ID_MASK:
                 raise SdoAbortedError(ABORT_INVALID_VALUE)
-            if not value & PDO_COB_INVALID:
+            if not value & PDO_COB_ID_INVALID:
                 map_index = index - comm_first + map_first
-                _check_mapping(od, raw, map_index, raw(map_index, 0), is_tpdo)
-        elif subindex == 2 and not (value <= 240 or (not is_tpdo and value >= 254)):
+                _check_mapping(od, raw, map_index, raw(map_index, PDO_MAP_COUNT), is_tpdo)
+        elif subindex == PDO_COMM_TRANSMISSION_TYPE and not (
+            value <= TRANSMISSION_TYPE_SYNC_MAX
+            or (not is_tpdo and value >= TRANSMISSION_TYPE_EVENT_MIN)
+        ):
             raise SdoAbortedError(ABORT_INVALID_VALUE)
         return
-    if not raw(index - map_first + comm_first, 1) & PDO_COB_INVALID:
+    if not raw(index - map_first + comm_first, PDO_COMM_COB_ID) & PDO_COB_ID_INVALID:
         raise SdoAbortedError(ABORT_APPLICATION_DEVICE_STATE)
-    if subindex == 0:
+    if subindex == PDO_MAP_COUNT:
         _check_mapping(od, raw, index, value, is_tpdo)
     else:
-        if raw(index, 0) != 0:
+        if raw(index, PDO_MAP_COUNT) != 0:
             raise SdoAbortedError(ABORT_APPLICATION_DEVICE_STATE)
         if value:
             _check_entry(od, value, is_tpdo)

@@ -10,7 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from virtual_bus.cia402_sim import EmcyCode
+from cia402.emcy import EmcyCode
+from cia402.objects import COB_HEARTBEAT
 
 
 class Clock(Protocol):
@@ -70,7 +71,9 @@ class LinkWatchdog:
 
     :param sync_timeout_ns: SYNC gap that trips, ns (0 = off).
     :param command_timeout_ns: RPDO gap that trips, ns (0 = off).
-    :param on_trip: called with :attr:`EmcyCode.SYNC_LOSS` or :attr:`EmcyCode.RPDO_TIMEOUT`.
+    :param on_trip: called with :attr:`~cia402.emcy.EmcyCode.HEARTBEAT_ERROR` (SYNC: CiA 301
+        has no code of its own for a lost SYNC; the drive reports it as the life guard /
+        heartbeat error 0x8130) or :attr:`~cia402.emcy.EmcyCode.RPDO_TIMEOUT`.
     """
 
     def __init__(
@@ -126,7 +129,7 @@ class LinkWatchdog:
             return
         now = clock.now_ns()
         for armed, timeout, last, code in (
-            (self._sync_armed, self._sync_timeout, self.last_sync_ns, EmcyCode.SYNC_LOSS),
+            (self._sync_armed, self._sync_timeout, self.last_sync_ns, EmcyCode.HEARTBEAT_ERROR),
             (self._rpdo_armed, self._command_timeout, self.last_rpdo_ns, EmcyCode.RPDO_TIMEOUT),
         ):
             if armed and timeout and now - last >= timeout:
@@ -159,7 +162,7 @@ class HeartbeatConsumer:
     @property
     def cob_id(self) -> int:
         """COB-ID of the watched heartbeat, or -1 when off."""
-        return 0x700 + self.node if self.node and self._timeout_ns else -1
+        return COB_HEARTBEAT + self.node if self.node and self._timeout_ns else -1
 
     def configure(self, clock: Clock | None, entry: int) -> None:
         """(Re)configure from a 0x1016 entry; monitoring restarts with the next heartbeat."""

@@ -75,6 +75,12 @@ PLANT_SINGULAR_LIMIT = 1e-3
 _NEVER = 1 << 62  # ns: later than any simulated time
 #: Lengths of short sub-steps whose torque-lag factors are kept (the cache then starts over).
 _LAG_CACHE_SIZE = 1024
+#: The configuration terms of :meth:`FiveBarPlant._config_terms`: 17 floats, fixed length so
+#: that the compiled module keeps them unboxed.
+_Terms = tuple[
+    float, float, float, float, float, float, float, float, float,
+    float, float, float, float, float, float, float, float,
+]  # fmt: skip
 
 
 class FiveBarPlant:
@@ -260,47 +266,18 @@ class FiveBarPlant:
             return
         if self._jam is not None:
             raise self._jam
-        params = self.params
-        tc = params.coulomb_friction
-        ts = params.stiction
-        b = params.viscous_friction
         h_ns = self._h_ns
-        h_full = self._h
         period = self._refresh_period
-        decay_full, beta_full = self._lag_full
-        q0, q1, v0, v1 = self._q0, self._q1, self._v0, self._v1
-        cmd0, cmd1, ta0, ta1 = self._cmd0, self._cmd1, self._ta0, self._ta1
-        qm0, qm1, pmx, pmy, j00, j01, j10, j11, m00, m01, m11, c00, c01, c02, c10, c11, c12 = (
-            self._terms
-        )
-        (lo0, hi0), (lo1, hi1) = self._limits
-        walls = self._active_walls
-        fx_ext, fy_ext = self._active_force
-        next_event = self._next_event
-        lags = self._short_lags
         try:
             while t < t_ns:
                 k, rem = divmod(t, h_ns)
                 if rem == 0 and k % period == 0:
-                    # Evaluate at the predicted midpoint of the interval (second order),
-                    # which cannot lie beyond the stops.
-                    half = 0.5 * period * h_full
-                    self._terms = self._config_terms(
-                        min(max(q0 + half * v0, lo0), hi0),
-                        min(max(q1 + half * v1, lo1), hi1),
-                        v0,
-                        v1,
-                        t,
-                    )
-                    (qm0, qm1, pmx, pmy, j00, j01, j10, j11, m00, m01, m11,
-                     c00, c01, c02, c10, c11, c12) = self._terms  # fmt: skip
-                if t >= next_event:
+                    self._refresh_terms(t)
+                if t >= self._next_event:
                     self._update_events(t)
-                    walls = self._active_walls
-                    fx_ext, fy_ext = self._active_force
-                    next_event = self._next_event
                 # Run of sub-steps with the same constants: full ones up to the next
                 # refresh, event or target; else one sub-step cut short by the event or target.
+                next_event = self._next_event
                 limit = t_ns if t_ns < next_event else next_event
                 if rem == 0 and limit - t >= h_ns:
                     refresh_at = (k - k % period + period) * h_ns
@@ -308,107 +285,141 @@ class FiveBarPlant:
                         limit = refresh_at
                     n = (limit - t) // h_ns
                     t += n * h_ns
-                    h = h_full
-                    decay = decay_full
-                    beta = beta_full
+                    decay, beta = self._lag_full
+                    self._substeps(n, self._h, decay, beta)
                 else:
                     end = t - rem + h_ns
                     if end > limit:
                         end = limit
-                    n = 1
+                    decay, beta = self._short_lag(end - t)
                     h = (end - t) * 1e-9
-                    lag = lags.get(end - t)
-                    if lag is None:
-                        if len(lags) >= _LAG_CACHE_SIZE:
-                            lags.clear()
-                        lag = lags[end - t] = self._lag(h)
-                    decay, beta = lag
                     t = end
-                k00 = m00 + h * b
-                k11 = m11 + h * b
-                kdet = 1.0 / (k00 * k11 - m01 * m01)
-                f_stick = h * ts
-                f_slide = h * tc
-                # Actuator lag, as the gap e = applied − commanded: it decays by `decay` per
-                # sub-step, and the mean applied torque over a sub-step is cmd + beta·e.
-                e0 = ta0 - cmd0
-                e1 = ta1 - cmd1
-                for _ in range(n):
-                    # Generalised forces but friction: actuators − Coriolis/centripetal + Jᵀf.
-                    n0 = cmd0 + beta * e0 - (c00 * v0 + c01 * v1) * v0 - c02 * v1 * v1
-                    n1 = cmd1 + beta * e1 - (c10 * v0 + c11 * v1) * v0 - c12 * v1 * v1
-                    e0 *= decay
-                    e1 *= decay
-                    fx = fx_ext
-                    fy = fy_ext
-                    if walls:
-                        dq0 = q0 - qm0
-                        dq1 = q1 - qm1
-                        px = pmx + j00 * dq0 + j01 * dq1
-                        py = pmy + j10 * dq0 + j11 * dq1
-                        vx = j00 * v0 + j01 * v1
-                        vy = j10 * v0 + j11 * v1
-                        for nx, ny, offset, kw, cw in walls:
-                            depth = offset - nx * px - ny * py
-                            if depth > 0.0:
-                                fn = kw * depth - cw * (nx * vx + ny * vy)
-                                if fn > 0.0:
-                                    fx += fn * nx
-                                    fy += fn * ny
-                    if fx != 0.0 or fy != 0.0:
-                        n0 += j00 * fx + j10 * fy
-                        n1 += j01 * fx + j11 * fy
-                    # Momentum predictor p* = M v + h n, then the exact friction solve.
-                    p0 = m00 * v0 + m01 * v1 + h * n0
-                    p1 = m01 * v0 + m11 * v1 + h * n1
-                    if v0 != 0.0 and v1 != 0.0:
-                        # Fast path: both joints keep sliding the way they go.
-                        r0 = p0 - f_slide if v0 > 0.0 else p0 + f_slide
-                        r1 = p1 - f_slide if v1 > 0.0 else p1 + f_slide
-                        u0 = (k11 * r0 - m01 * r1) * kdet
-                        u1 = (k00 * r1 - m01 * r0) * kdet
-                        if u0 * v0 > 0.0 and u1 * v1 > 0.0:
-                            v0 = u0
-                            v1 = u1
-                        else:
-                            v0, v1 = _friction_solve(p0, p1, f_slide, f_slide, k00, k11, m01, kdet)
-                    else:
-                        v0, v1 = _friction_solve(
-                            p0,
-                            p1,
-                            f_stick if v0 == 0.0 else f_slide,
-                            f_stick if v1 == 0.0 else f_slide,
-                            k00,
-                            k11,
-                            m01,
-                            kdet,
-                        )
-                    q0 += h * v0
-                    q1 += h * v1
-                    # Hard stops: a joint that passed its stop rests on it (inelastic impact).
-                    if q0 < lo0:
-                        q0 = lo0
-                        v0 = 0.0
-                    elif q0 > hi0:
-                        q0 = hi0
-                        v0 = 0.0
-                    if q1 < lo1:
-                        q1 = lo1
-                        v1 = 0.0
-                    elif q1 > hi1:
-                        q1 = hi1
-                        v1 = 0.0
-                ta0 = cmd0 + e0
-                ta1 = cmd1 + e1
+                    self._substeps(1, h, decay, beta)
         except PlantError as err:
             self._jam = err
             raise
         finally:
             self._t = t
-            self._q0, self._q1, self._v0, self._v1 = q0, q1, v0, v1
-            self._ta0, self._ta1 = ta0, ta1
             if t >= self._next_event:  # a window opens or closes exactly at t
                 self._update_events(t)
+
+    def _refresh_terms(self, t: int) -> None:
+        """M(q), J(q), p(q), J̇q̇ at the predicted midpoint of the next refresh interval (second
+        order), which cannot lie beyond the stops."""
+        (lo0, hi0), (lo1, hi1) = self._limits
+        half = 0.5 * self._refresh_period * self._h
+        v0, v1 = self._v0, self._v1
+        self._terms = self._config_terms(
+            min(max(self._q0 + half * v0, lo0), hi0),
+            min(max(self._q1 + half * v1, lo1), hi1),
+            v0,
+            v1,
+            t,
+        )
+
+    def _short_lag(self, h_ns: int) -> tuple[float, float]:
+        """(decay, beta) of a sub-step of ``h_ns`` cut short, cached by its length."""
+        lags = self._short_lags
+        lag = lags.get(h_ns)
+        if lag is None:
+            if len(lags) >= _LAG_CACHE_SIZE:
+                lags.clear()
+            lag = lags[h_ns] = self._lag(h_ns * 1e-9)
+        return lag
+
+    def _substeps(self, n: int, h: float, decay: float, beta: float) -> None:
+        """``n`` sub-steps of ``h`` s with the current configuration terms, events and commands.
+
+        Backward-Euler velocity update with the exact friction solve, the actuator lag, walls
+        and external force through Jᵀ, and the hard stops (see the module docstring).
+        """
+        params = self.params
+        b = params.viscous_friction
+        q0, q1, v0, v1 = self._q0, self._q1, self._v0, self._v1
+        cmd0, cmd1 = self._cmd0, self._cmd1
+        qm0, qm1, pmx, pmy, j00, j01, j10, j11, m00, m01, m11, c00, c01, c02, c10, c11, c12 = (
+            self._terms
+        )
+        (lo0, hi0), (lo1, hi1) = self._limits
+        walls = self._active_walls
+        fx_ext, fy_ext = self._active_force
+        k00 = m00 + h * b
+        k11 = m11 + h * b
+        kdet = 1.0 / (k00 * k11 - m01 * m01)
+        f_stick = h * params.stiction
+        f_slide = h * params.coulomb_friction
+        # Actuator lag, as the gap e = applied − commanded: it decays by `decay` per
+        # sub-step, and the mean applied torque over a sub-step is cmd + beta·e.
+        e0 = self._ta0 - cmd0
+        e1 = self._ta1 - cmd1
+        for _ in range(n):
+            # Generalised forces but friction: actuators − Coriolis/centripetal + Jᵀf.
+            n0 = cmd0 + beta * e0 - (c00 * v0 + c01 * v1) * v0 - c02 * v1 * v1
+            n1 = cmd1 + beta * e1 - (c10 * v0 + c11 * v1) * v0 - c12 * v1 * v1
+            e0 *= decay
+            e1 *= decay
+            fx = fx_ext
+            fy = fy_ext
+            if walls:
+                dq0 = q0 - qm0
+                dq1 = q1 - qm1
+                px = pmx + j00 * dq0 + j01 * dq1
+                py = pmy + j10 * dq0 + j11 * dq1
+                vx = j00 * v0 + j01 * v1
+                vy = j10 * v0 + j11 * v1
+                for nx, ny, offset, kw, cw in walls:
+                    depth = offset - nx * px - ny * py
+                    if depth > 0.0:
+                        fn = kw * depth - cw * (nx * vx + ny * vy)
+                        if fn > 0.0:
+                            fx += fn * nx
+                            fy += fn * ny
+            if fx != 0.0 or fy != 0.0:
+                n0 += j00 * fx + j10 * fy
+                n1 += j01 * fx + j11 * fy
+            # Momentum predictor p* = M v + h n, then the exact friction solve.
+            p0 = m00 * v0 + m01 * v1 + h * n0
+            p1 = m01 * v0 + m11 * v1 + h * n1
+            if v0 != 0.0 and v1 != 0.0:
+                # Fast path: both joints keep sliding the way they go.
+                r0 = p0 - f_slide if v0 > 0.0 else p0 + f_slide
+                r1 = p1 - f_slide if v1 > 0.0 else p1 + f_slide
+                u0 = (k11 * r0 - m01 * r1) * kdet
+                u1 = (k00 * r1 - m01 * r0) * kdet
+                if u0 * v0 > 0.0 and u1 * v1 > 0.0:
+                    v0 = u0
+                    v1 = u1
+                else:
+                    v0, v1 = _friction_solve(p0, p1, f_slide, f_slide, k00, k11, m01, kdet)
+            else:
+                v0, v1 = _friction_solve(
+                    p0,
+                    p1,
+                    f_stick if v0 == 0.0 else f_slide,
+                    f_stick if v1 == 0.0 else f_slide,
+                    k00,
+                    k11,
+                    m01,
+                    kdet,
+                )
+            q0 += h * v0
+            q1 += h * v1
+            # Hard stops: a joint that passed its stop rests on it (inelastic impact).
+            if q0 < lo0:
+                q0 = lo0
+                v0 = 0.0
+            elif q0 > hi0:
+                q0 = hi0
+                v0 = 0.0
+            if q1 < lo1:
+                q1 = lo1
+                v1 = 0.0
+            elif q1 > hi1:
+                q1 = hi1
+                v1 = 0.0
+        self._q0, self._q1, self._v0, self._v1 = q0, q1, v0, v1
+        self._ta0 = cmd0 + e0
+        self._ta1 = cmd1 + e1
 
     # -- internals --------------------------------------------------------------------------
 
@@ -424,7 +435,7 @@ class FiveBarPlant:
 
     def _config_terms(
         self, q0: float, q1: float, v0: float, v1: float, t_ns: int
-    ) -> tuple[float, ...]:
+    ) -> _Terms:
         """M(q), J(q), p(q) and the Coriolis coefficients at q (q̇ and t only for the message).
 
         :returns: (q0, q1, px, py, J00, J01, J10, J11, M00, M01, M11, c00, c01, c02, c10, c11,

@@ -44,7 +44,7 @@ from typing import Any
 from psmc_hil.config_ranges import first_out_of_range
 from psmc_hil.eds_file import EdsError, read_eds
 from psmc_hil.package_data import SIM_DRIVE_EDS
-from virtual_bus.cia402_sim import Obj
+from virtual_bus.drive_dictionary import REQUIRED_OBJECTS
 from virtual_bus.drive_faults import DRIVE_FAULT_KINDS, DriveFault, drive_fault_from_mapping
 from virtual_bus.errors import SpecError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
@@ -192,7 +192,7 @@ class DriveSpec:
             if not eds.exists():
                 raise SpecError(f"{opath}.eds", f"no such file: {eds}")
             try:
-                read_eds(eds, [int(index) for index in Obj])
+                read_eds(eds, list(REQUIRED_OBJECTS))
             except EdsError as exc:
                 raise SpecError(f"{opath}.eds", f"{raw}: {exc}") from None
         return cls(
