@@ -300,3 +300,16 @@ def state_bits(state: State) -> int:
         if candidate is state:
             return value
     return 0
+
+#: CiA 301 data type codes of the byte-aligned integer types and their ``struct`` formats.
+INTEGER_FORMATS: Final = {
+    0x02: "<b",  # INTEGER8
+    0x03: "<h",  # INTEGER16
+    0x04: "<i",  # INTEGER32
+    0x15: "<q",  # INTEGER64
+    0x05: "<B",  # UNSIGNED8
+    0x06: "<H",  # UNSIGNED16
+    0x07: "<I",  # UNSIGNED32
+    0x1B: "<Q",  # UNSIGNED64
+}
+BOOLEAN_TYPE: Final = 0x01  #: CiA 301 BOOLEAN: one byte (0 or 1) in a PDO

@@ -10,19 +10,12 @@ from __future__ import annotations
 from typing import Final
 
 from canopen import objectdictionary as od
-from canopen.objectdictionary import datatypes
 
 from cia402 import objects
 from cia402.objects import ODVar
 
-_DATA_TYPES: Final = {
-    "<B": datatypes.UNSIGNED8,
-    "<H": datatypes.UNSIGNED16,
-    "<I": datatypes.UNSIGNED32,
-    "<b": datatypes.INTEGER8,
-    "<h": datatypes.INTEGER16,
-    "<i": datatypes.INTEGER32,
-}
+#: ``struct`` format → CiA 301 data type code (canopen's datatypes use the same codes).
+_DATA_TYPES: Final = {fmt: code for code, fmt in objects.INTEGER_FORMATS.items()}
 
 _MAPPING_SLOTS: Final = 8
 
