@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import struct
+import types
 
 import pytest
 from canopen.sdo import SdoAbortedError
@@ -17,7 +18,6 @@ from virtual_bus.drive_dictionary import DriveDictionary
 from virtual_bus.drive_emcy import EmcyProducer
 from virtual_bus.drive_faults import FaultState, FaultTimeline, PowerCut, PowerCutMode
 from virtual_bus.drive_nmt import NmtSlave
-from virtual_bus.drive_pdo import PdoLayout, RpdoLayout
 from virtual_bus.drive_pdo_exchange import PdoExchange
 from virtual_bus.drive_plant_coupling import PlantCoupling
 from virtual_bus.errors import PlantError, VirtualBusOperationError
@@ -103,32 +103,38 @@ def test_emcy_producer_history_and_when_it_stays_silent() -> None:
 
 
 def test_pdo_exchange_keeps_a_synchronous_rpdo_for_the_next_sync() -> None:
-    taken: list[int] = []
-    unpacker = struct.Struct("<h")
-    sync = RpdoLayout(0x201, True, unpacker, ((0x6071, 0),), (taken.append,))
-    event = RpdoLayout(0x301, False, unpacker, ((0x6071, 0),), (taken.append,))
-    compiled: list[int] = []
-
-    def compile_layout() -> PdoLayout:
-        compiled.append(1)
-        return PdoLayout((), {0x201: sync, 0x301: event})
-
-    pdo = PdoExchange(compile_layout, Sent())
-    assert pdo.rpdo(0x201) is sync and pdo.rpdo(0x999) is None
-    assert len(compiled) == 1  # compiled once, until a PDO parameter is written
-    assert pdo.receive(sync, bytearray(unpacker.pack(-5))) is False
+    sent = Sent()
+    dictionary = DriveDictionary(NODE, DEFAULT_EDS, sent)
+    live = types.SimpleNamespace(statusword=0x0237, position=-12, torque_actual=5)
+    taken: list[tuple[str, int]] = []
+    pdo = PdoExchange(dictionary, live, sent)
+    pdo.bind(
+        {},
+        {
+            objects.CONTROLWORD.index: lambda v: taken.append(("cw", v)),
+            objects.TARGET_TORQUE.index: lambda v: taken.append(("torque", v)),
+        },
+        {},
+    )
+    rpdo = pdo.rpdo(objects.COB_RPDO1 + NODE)
+    assert rpdo is not None and rpdo.synchronous  # the EDS: transmission type 1
+    assert pdo.rpdo(0x999) is None
+    assert pdo.receive(rpdo, bytearray(struct.pack("<Hh", 0x0F, -5))) is False
     assert taken == []
-    assert pdo.receive(event, bytearray(unpacker.pack(7))) is True
-    assert taken == [7]
+    pdo.send_tpdos()  # TPDO1 from the live attributes, in the EDS mapping's order
+    assert sent.frames == [(objects.COB_TPDO1 + NODE, struct.pack("<Hih", 0x0237, -12, 5))]
     assert pdo.apply_pending() is True
-    assert taken == [7, -5]
+    assert taken == [("cw", 0x0F), ("torque", -5)]
     assert pdo.apply_pending() is False
-    pdo.receive(sync, bytearray(unpacker.pack(1)))
+    pdo.receive(rpdo, bytearray(struct.pack("<Hh", 0x06, 1)))
     pdo.drop_pending()
     assert pdo.apply_pending() is False
+    dictionary.store(objects.RPDO_COMM_BASE, objects.PDO_COMM_TRANSMISSION_TYPE)(255)
     pdo.invalidate()
-    pdo.rpdo(0x201)
-    assert len(compiled) == 2
+    event = pdo.rpdo(objects.COB_RPDO1 + NODE)
+    assert event is not None and not event.synchronous
+    assert pdo.receive(event, bytearray(struct.pack("<Hh", 0x07, 9))) is True
+    assert taken[-2:] == [("cw", 0x07), ("torque", 9)]  # at once
 
 
 class OneJoint:

@@ -29,10 +29,8 @@ output torque only flows in *operation enabled* with mode 10 and the power stage
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
-import operator
 from collections.abc import Callable, Sequence
 from fractions import Fraction
 from typing import Any, Protocol
@@ -44,7 +42,7 @@ from canopen.sdo.constants import ABORT_INVALID_VALUE
 from cia402 import objects
 from cia402.emcy import EmcyCode, ErrorRegister
 from cia402.objects import Command, NmtState, State
-from virtual_bus.drive_application import LIVE_ATTRIBUTES, DriveApplication
+from virtual_bus.drive_application import DriveApplication
 from virtual_bus.drive_dictionary import DriveDictionary, Reader, Writer
 from virtual_bus.drive_emcy import EmcyProducer
 from virtual_bus.drive_faults import (
@@ -55,7 +53,7 @@ from virtual_bus.drive_faults import (
     fault_applies,
 )
 from virtual_bus.drive_nmt import NmtSlave
-from virtual_bus.drive_pdo import PdoLayout, RpdoLayout, compile_layout
+from virtual_bus.drive_pdo import RpdoLayout
 from virtual_bus.drive_pdo_exchange import PdoExchange
 from virtual_bus.drive_plant_coupling import JointPlant, PlantCoupling
 from virtual_bus.drive_timers import HeartbeatConsumer, LinkWatchdog
@@ -115,7 +113,7 @@ class SimDrive:
         self._faults = FaultState()
         self._app = DriveApplication(self._faults, self._emcy, self._state_changed)
         self._coupling = PlantCoupling(spec, plant, self._plant_failed)
-        self._pdo = PdoExchange(self._compile_layout, self._transmit)
+        self._pdo = PdoExchange(self._dictionary, self._app, self._transmit)
         self._watchdog = LinkWatchdog(
             round(spec.sync_timeout * _NS_PER_S),
             round(spec.command_timeout * _NS_PER_S),
@@ -123,8 +121,9 @@ class SimDrive:
         )
         self._consumer = HeartbeatConsumer(self._host_heartbeat_lost)
         self._consumer_cob = -1
-        self._readers, self._setters, self._writers = self._object_handlers()
-        self._dictionary.bind(self._readers, self._writers, self._pdo.invalidate)
+        readers, setters, writers = self._object_handlers()
+        self._pdo.bind(readers, setters, writers)
+        self._dictionary.bind(readers, writers, self._pdo.invalidate)
         self._dc_link_mv = self._dictionary.default(objects.DC_LINK_VOLTAGE.index)
         self._reset_application()
         self.on_first_sync: Callable[[int], None] | None = None
@@ -391,43 +390,6 @@ class SimDrive:
             **{index: _ignoring_subindex(setter) for index, setter in setters.items()},
         }
         return readers, setters, writers
-
-    def _compile_layout(self) -> PdoLayout:
-        return compile_layout(
-            self._dictionary.od, self._dictionary.raw, self._tpdo_values, self._value_setter
-        )
-
-    def _tpdo_values(self, mapped: tuple[tuple[int, int], ...]) -> Callable[[], tuple[int, ...]]:
-        """A getter of the objects' current values, in order, for packing them into a TPDO.
-
-        A mapping of live objects only (the usual one) reads them with one ``attrgetter``.
-        """
-        names = [LIVE_ATTRIBUTES[index] for index, _ in mapped if index in LIVE_ATTRIBUTES]
-        if len(names) > 1 and len(names) == len(mapped):
-            return functools.partial(operator.attrgetter(*names), self._app)
-        getters = tuple(self._value_getter(index, sub) for index, sub in mapped)
-        return lambda: tuple([get() for get in getters])
-
-    def _value_getter(self, index: int, subindex: int) -> Callable[[], int]:
-        """A getter of the object's current value, for packing it into a TPDO."""
-        attribute = LIVE_ATTRIBUTES.get(index)
-        if attribute is not None:  # position: the SYNC sample, not a fresh one
-            return functools.partial(getattr, self._app, attribute)
-        reader = self._readers.get(index)
-        if reader is not None:
-            return lambda: int(reader(subindex) or 0)
-        raw = self._dictionary.raw
-        return lambda: raw(index, subindex)
-
-    def _value_setter(self, index: int, subindex: int) -> Callable[[int], None]:
-        """A setter for a value received in an RPDO (same checks as an SDO write)."""
-        setter = self._setters.get(index)
-        if setter is not None:
-            return setter
-        writer = self._writers.get(index)
-        if writer is not None:
-            return lambda value: writer(subindex, value)
-        return self._dictionary.store(index, subindex)
 
     # -- writers of communication and scaling objects ------------------------------------------
 

@@ -25,8 +25,10 @@ from canopen.sdo.constants import (
 
 from cia402 import objects
 from cia402.objects import (
+    BOOLEAN_TYPE,
     COB_ID_11BIT_MASK,
     COB_ID_EXTENDED,
+    INTEGER_FORMATS,
     PDO_COB_ID_INVALID,
     PDO_COB_ID_MASK,
     PDO_COMM_COB_ID,
@@ -37,17 +39,10 @@ from cia402.objects import (
     TRANSMISSION_TYPE_SYNC_MAX,
 )
 
-#: struct codes of the byte-aligned CANopen integer types (CiA 301 data types).
+#: struct codes of the CANopen types a PDO can carry (CiA 301 data types).
 _CODES: dict[int, str] = {
-    0x01: "B",  # BOOLEAN, one byte in a PDO
-    0x02: "b",
-    0x03: "h",
-    0x04: "i",
-    0x05: "B",
-    0x06: "H",
-    0x07: "I",
-    0x15: "q",
-    0x1B: "Q",
+    BOOLEAN_TYPE: "B",  # one byte in a PDO
+    **{code: fmt[1:] for code, fmt in INTEGER_FORMATS.items()},
 }
 
 
