@@ -33,8 +33,6 @@ from drivers.events import EventSink, Level
 _NS_PER_S: Final = 1_000_000_000
 _INT16_LIMIT: Final = (1 << 15) - 1
 _FAULT_BIT: Final = int(StatusBit.FAULT)
-_TPDO1_LENGTH: Final = codec.TPDO1_LENGTH
-_unpack_tpdo1: Final = codec.TPDO1.unpack_from
 _VOLTAGE_BIT: Final = int(StatusBit.VOLTAGE_ENABLED)
 
 
@@ -236,11 +234,11 @@ class Cia402Drive:
     # --- receive ------------------------------------------------------------------
     def on_tpdo1(self, data: bytes | bytearray, t_ns: int) -> None:
         """Take one TPDO1: feedback, then fault and state checks. RT-safe."""
-        # codec.decode_tpdo1 inline (its length check, then the precompiled struct).
-        if len(data) != _TPDO1_LENGTH:
+        try:
+            statusword, position, torque = codec.decode_tpdo1(data)
+        except FrameError:
             self.counters.bad_length += 1
             return
-        statusword, position, torque = _unpack_tpdo1(data)
         self.counters.tpdo1 += 1
         fb = self.feedback
         i = self.index
