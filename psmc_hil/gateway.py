@@ -36,7 +36,9 @@ from psmc_hil import __version__, native
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config_model import Config
 from psmc_hil.control import Psmc
+from psmc_hil.cycle import PsmcCycle
 from psmc_hil.errors import BusOpenError, HilError
+from psmc_hil.frame_reader import BusFrames, LockstepFrames
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.tap import TappedBus
@@ -506,20 +508,21 @@ def _loop(
     progress = (
         _Progress(config.scenario.t0, config.scenario.duration) if options.progress else None
     )
-    loop = ControlLoop(
-        settings,
-        clock,
-        bus,
-        group,
+    names = [j.name for j in config.joints]
+    watchdogs = Watchdogs(limits)
+    cycle = PsmcCycle(
+        law,
         kinematics,
         trajectory,
-        law,
-        Watchdogs(limits),
-        logger,
-        [j.name for j in config.joints],
-        CycleRecord(2, len(config.joints)),
-        stop,
-        progress,
+        watchdogs,
+        names,
+        CycleRecord(2, len(names)),
+        config.scenario.t0,
+        config.loop.period,
+    )
+    frames = LockstepFrames(bus, clock) if clock.kind == "simulated" else BusFrames(bus)
+    loop = ControlLoop(
+        settings, clock, bus, frames, group, cycle, watchdogs, logger, stop, progress
     )
     with no_gc(), _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:

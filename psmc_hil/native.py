@@ -38,6 +38,8 @@ NATIVE_MODULES: tuple[str, ...] = (
     "drivers.cia402.group",
     "drivers.cia402.units",
     "psmc_hil.clock",
+    "psmc_hil.cycle",
+    "psmc_hil.frame_reader",
     "psmc_hil.kinematics",
     "psmc_hil.log.cdr",
     "psmc_hil.log.mcapfile",

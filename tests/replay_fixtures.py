@@ -16,10 +16,12 @@ import yaml
 
 from psmc_hil.config import load_config
 from psmc_hil.control import JointTorqueBox, Psmc, PsmcParams
+from psmc_hil.cycle import PsmcCycle
 from psmc_hil.kinematics import FiveBar
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag, LogLevel
 from psmc_hil.log.writer import McapLogger
+from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 
 REPO = Path(__file__).resolve().parent.parent
 T_NS = 1_000_000
@@ -180,13 +182,33 @@ def _rpdo(cob_id: int, controlword: int, torque: int) -> can.Message:
     return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
 
 
+@dataclass
+class _Feedback:
+    """One cycle's feedback for :class:`PsmcCycle` (the drivers' ``FeedbackSnapshot`` fields)."""
+
+    q: tuple[float, ...]
+    fresh: tuple[bool, ...] = (True, True)
+    complete: bool = True
+    voltage: bool = True
+    statusword: tuple[int, ...] = (0x0237, 0x0237)
+    position_raw: tuple[int, ...] = (0, 0)
+    torque_actual_raw: tuple[int, ...] = (0, 0)
+
+
+class _Circle:
+    """p_d(t): a 10 mm circle at 1 Hz around (0, 0.46) m."""
+
+    def position(self, t: float) -> tuple[float, float]:
+        return (0.01 * math.sin(2 * math.pi * t), 0.46 + 0.01 * math.cos(2 * math.pi * t))
+
+
 def write_law_log(
     path: Path, cycles: int = 1200, idle: tuple[int, int] = (400, 600), tamper: int | None = None
 ) -> None:
-    """A log whose outputs come from the real law on ``configs/virtual.yaml`` (setting D with
-    the joint-torque limit), as the loop computes them: reset at the start and after the
-    drives-not-enabled stretch ``idle`` (outputs zero, state held). ``tamper``: the cycle whose
-    logged f[0] is changed by 1e-6 N, for the failing case.
+    """A log whose outputs come from the gateway's own update step (``PsmcCycle``) on
+    ``configs/virtual.yaml`` (setting D with the joint-torque limit): the drives are not
+    enabled during ``idle`` (outputs zero, state held, the law restarts after it).
+    ``tamper``: the cycle whose logged f[0] is changed by 1e-6 N, for the failing case.
     """
     config = load_config(REPO / "configs" / "virtual.yaml")
     c = config.controller
@@ -202,46 +224,17 @@ def write_law_log(
         "psmc_hil.run": {"version": "test", "clock": "simulated", "channel": CHANNEL},
     }
     rec = CycleRecord(2, 2)
-    state = law.reset()
-    need_reset = True
-    p_prev = None
-    p_d_prev = (0.0, 0.46)
+    limits = WatchdogLimits(
+        feedback_missing_cycles=3, max_joint_step=(1.0, 1.0), overrun_streak=3,
+        singularity_min=1e-6,
+    )
+    cycle = PsmcCycle(law, kin, _Circle(), Watchdogs(limits), ("left", "right"), rec, 0.0, 1e-3)
     with McapLogger(path, n=2, m=2, channel_name=CHANNEL, metadata=metadata) as log:
         for k in range(cycles):
             t = k * 1e-3
             q = (q0[0] + 0.02 * math.sin(3.0 * t), q0[1] - 0.015 * math.sin(2.0 * t + 0.3))
-            p, J = kin.forward_and_jacobian(q)
-            v = (
-                (0.0, 0.0)
-                if p_prev is None
-                else tuple((a - b) / 1e-3 for a, b in zip(p, p_prev, strict=True))
-            )
-            p_d = (0.01 * math.sin(2 * math.pi * t), 0.46 + 0.01 * math.cos(2 * math.pi * t))
-            v_d = tuple((a - b) / 1e-3 for a, b in zip(p_d, p_d_prev, strict=True))
-            flags = 0
-            if idle[0] <= k < idle[1]:
-                need_reset = True
-                rec.f_star = rec.f = (0.0, 0.0)
-                rec.tau_star = rec.tau = (0.0, 0.0)
-                rec.kappa = 1.0
-                flags |= CycleFlag.DRIVES_NOT_ENABLED
-            else:
-                if need_reset:
-                    state = law.reset()
-                    need_reset = False
-                out = law.step(state, p, v, p_d, v_d, J)
-                state = out.state
-                rec.f_star, rec.f, rec.kappa = out.f_star, out.f, out.kappa
-                rec.tau_star, rec.tau = out.tau_star, out.tau
-                if k == tamper:
-                    rec.f = (out.f[0] + 1e-6, out.f[1])
-                if out.kappa < 1.0:
-                    flags |= CycleFlag.SATURATED
-            rec.cycle = k
-            rec.t = t
-            rec.q = q
-            rec.p, rec.v, rec.p_d, rec.v_d = p, v, p_d, v_d
-            rec.a, rec.da = state.a, state.da
-            rec.flags = int(flags)
+            trip = cycle.update(k, _Feedback(q), not idle[0] <= k < idle[1], BASE_NS + k * T_NS)
+            assert trip is None, trip
+            if k == tamper:
+                rec.f = (rec.f[0] + 1e-6, rec.f[1])
             log.state(rec, BASE_NS + k * T_NS)
-            p_prev, p_d_prev = p, p_d

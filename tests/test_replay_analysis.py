@@ -316,7 +316,7 @@ def test_verify_is_bit_exact_on_a_lockstep_log(law_log: LogData) -> None:
     result = verify(law_log, tolerance=0.0)
     assert result.ok
     assert result.max_deviation == 0.0
-    assert (result.checked, result.skipped, result.resets, result.extra_resets) == (1000, 200, 2, 0)
+    assert (result.checked, result.skipped, result.resets) == (1000, 200, 2)
     assert set(result.deviations) == {"f_star", "f", "kappa", "tau_star", "tau", "a", "da"}
     assert result.describe().startswith("verify: bit-exact: max deviation 0 ")
 
@@ -340,13 +340,13 @@ def test_verify_counts_a_nan_output_as_a_deviation(law_log: LogData) -> None:
     assert not result.ok
 
 
-def test_verify_detects_an_unflagged_reset(law_log: LogData) -> None:
-    # Without the flags of the idle stretch the first cycle after it only matches from reset.
+def test_verify_without_the_idle_flags_deviates(law_log: LogData) -> None:
+    # The flags say in which cycles the law did not run: without them the idle stretch (zero
+    # outputs) and the restart after it match no continued law step.
     states = law_log.states.copy()
     states["flags"][:] = 0
     result = verify(dataclasses.replace(law_log, states=states), tolerance=0.0)
-    assert result.extra_resets == 1
-    # The idle cycles themselves (zero outputs) do not match any law step.
+    assert (result.checked, result.skipped, result.resets) == (1200, 0, 1)
     assert not result.ok
 
 

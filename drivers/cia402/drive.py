@@ -55,7 +55,8 @@ class Reason:
     HEARTBEAT_LOSS: Final = "heartbeat_loss"  #: no heartbeat within ``heartbeat_timeout_s``
     NMT_STATE: Final = "nmt_state"  #: a heartbeat reports a state other than operational
     LEFT_ENABLED: Final = "drive_disabled"  #: left 'operation enabled' without a fault
-    BUS_ERROR: Final = "bus_error"  #: an RPDO1 could not be sent
+    BUS_ERROR: Final = "bus_error"  #: an RPDO1 could not be sent, or error frames piled up
+    BUS_OFF: Final = "bus_off"  #: the CAN controller reports bus-off (an error frame)
     REQUESTED: Final = "safe_stop"  #: :meth:`DriveGroup.safe_stop` was called
 
 
@@ -155,6 +156,55 @@ class Feedback:
         for i in range(len(fresh)):
             fresh[i] = False
         self.fresh_count = 0
+
+
+class FeedbackSnapshot:
+    """One cycle's feedback of every drive on one bus, as :meth:`DriveGroup.read` returns it.
+
+    The group refills one object every cycle. ``q`` is a copy; the other lists are the
+    group's live lists (valid until the next frame is dispatched: copy them to keep them).
+
+    :ivar q: joint angles at the output axes, rad.
+    :ivar fresh: whether each drive's TPDO1 arrived this cycle.
+    :ivar complete: every drive's TPDO1 arrived this cycle.
+    :ivar statusword: 0x6041 per drive.
+    :ivar position_raw: 0x6064 per drive, increments.
+    :ivar torque_actual_raw: 0x6077 per drive, ‰ of rated torque.
+    :ivar voltage: every drive's power stage has voltage (statusword bit 4).
+    :ivar health: the group's verdict for this cycle.
+    """
+
+    __slots__ = (
+        "complete",
+        "fresh",
+        "health",
+        "position_raw",
+        "q",
+        "statusword",
+        "torque_actual_raw",
+        "voltage",
+    )
+
+    def __init__(self, feedback: Feedback) -> None:
+        self.q: tuple[float, ...] = tuple(feedback.q)
+        self.fresh: list[bool] = feedback.fresh
+        self.complete = False
+        self.statusword: list[int] = feedback.statusword
+        self.position_raw: list[int] = feedback.position_raw
+        self.torque_actual_raw: list[int] = feedback.torque_actual_raw
+        self.voltage = False
+        self.health: Health = HEALTH_OK
+
+    def refill(self, feedback: Feedback, health: Health) -> None:
+        """Take this cycle's values from ``feedback``. RT-safe."""
+        self.q = tuple(feedback.q)
+        self.complete = feedback.fresh_count == len(feedback.fresh)
+        voltage = True
+        for statusword in feedback.statusword:
+            if not statusword & _VOLTAGE_BIT:
+                voltage = False
+        self.voltage = voltage
+        self.health = health
 
 
 class Phase(IntEnum):

@@ -25,6 +25,7 @@ from drivers.cia402.drive import (
     Cia402Drive,
     Counters,
     Feedback,
+    FeedbackSnapshot,
     Health,
     HealthStatus,
     Reason,
@@ -46,14 +47,20 @@ from drivers.events import EventSink, Level
 _NAME: Final = "cia402.group"
 
 
+#: SocketCAN error-frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF).
+_CAN_ERR_BUSOFF: Final = 0x40
+#: Error frames tolerated within one second before the bus counts as failing.
+_ERROR_FRAMES_PER_S: Final = 50
+_NS_PER_S: Final = 1_000_000_000
+
 _new_message: Final = functools.partial(can.Message.__new__, can.Message)
 
 
-def _rpdo_message(stamp: float, cob_id: int, data: bytearray) -> can.Message:
-    """``can.Message(timestamp=stamp, arbitration_id=cob_id, data=data, is_extended_id=False)``
-    with every slot set directly (the constructor's keyword handling costs twice as much)."""
+def _rpdo_message(cob_id: int, data: bytearray) -> can.Message:
+    """``can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)`` with every slot
+    set directly (the constructor's keyword handling costs twice as much)."""
     msg = _new_message()
-    msg.timestamp = stamp
+    msg.timestamp = 0.0
     msg.arbitration_id = cob_id
     msg.is_extended_id = False
     msg.is_remote_frame = False
@@ -66,6 +73,45 @@ def _rpdo_message(stamp: float, cob_id: int, data: bytearray) -> can.Message:
     msg.bitrate_switch = False
     msg.error_state_indicator = False
     return msg
+
+
+class CommandResult:
+    """What :meth:`DriveGroup.write_torques` did this cycle (one object per group, refilled).
+
+    :ivar clamped: the final torque clamp fired on some joint.
+    :ivar torque_cmd_raw: the target torques 0x6071 sent, ‰ per drive (the group's live list).
+    """
+
+    __slots__ = ("clamped", "torque_cmd_raw")
+
+    def __init__(self, torque_cmd_raw: list[int]) -> None:
+        self.clamped = False
+        self.torque_cmd_raw = torque_cmd_raw
+
+
+class ErrorFrames:
+    """CAN error frames of one bus: bus-off at once, else too many within one second."""
+
+    __slots__ = ("_times",)
+
+    def __init__(self) -> None:
+        self._times: list[int] = []
+
+    def on_error_frame(self, error_class: int, t_ns: int) -> Health | None:
+        """Take one error frame (its id is the error class); a STOP health when it ends the run."""
+        if error_class & _CAN_ERR_BUSOFF:
+            return Health(
+                HealthStatus.STOP, Reason.BUS_OFF, None, "the CAN controller reports bus-off"
+            )
+        window = self._times
+        window.append(t_ns)
+        while window and window[0] < t_ns - _NS_PER_S:
+            window.pop(0)
+        if len(window) > _ERROR_FRAMES_PER_S:
+            return Health(
+                HealthStatus.STOP, Reason.BUS_ERROR, None, f"{len(window)} error frames within 1 s"
+            )
+        return None
 
 
 class DriveGroup:
@@ -132,6 +178,10 @@ class DriveGroup:
             arbitration_id=objects.COB_SYNC, data=b"", is_extended_id=False
         )
         self._feedback = Feedback(len(self.joints))
+        self._snapshot = FeedbackSnapshot(self._feedback)
+        self._command = CommandResult(self._feedback.torque_cmd_raw)
+        self._error_frames = ErrorFrames()
+        self._rpdo_messages: list[can.Message] = []
         self._counters = Counters()
         self._drives: list[Cia402Drive] = []
         self._dispatch: dict[int, Callable[[bytearray, int], None]] = {}
@@ -264,6 +314,11 @@ class DriveGroup:
                 self._on_drive_stop,
             )
             self._drives.append(drive)
+            # One Message per drive over the drive's RPDO1 buffer, sent every cycle: the
+            # buses copy or encode a frame before send() returns (python-can's interfaces
+            # build their own frame, virtual_bus.Medium.submit copies, the log tap encodes
+            # it at once), so nothing keeps the object past the send.
+            self._rpdo_messages.append(_rpdo_message(drive.rpdo1_cob, drive.rpdo1_data))
         self._build_dispatch()
         self._brought_up = True
         self._event(Level.INFO, "all drives in 'operation enabled'")
@@ -330,7 +385,7 @@ class DriveGroup:
         """Mark every drive's feedback as not yet received this cycle. RT-safe."""
         self._feedback.begin_cycle()
 
-    def on_frame(self, msg: can.Message, t_ns: int) -> None:
+    def on_frame(self, msg: can.Message, t_ns: int) -> Health | None:
         """Dispatch one received frame: TPDO1/2, heartbeat, EMCY; count the rest. RT-safe.
 
         A frame with an unexpected length is counted as ``bad_length``, one with an id
@@ -339,19 +394,31 @@ class DriveGroup:
 
         :param msg: the frame as read from the bus.
         :param t_ns: its time on the loop's clock, ns.
+        :return: a STOP health when the frame ends the run at once (an error frame
+            reporting bus-off, or more than 50 error frames within 1 s), else None.
         """
         if msg.is_error_frame:
             self._counters.error_frames += 1
-            return
+            return self._error_frames.on_error_frame(msg.arbitration_id, t_ns)
         handler = None
         if not (msg.is_extended_id or msg.is_remote_frame):
             handler = self._dispatch.get(msg.arbitration_id)
         if handler is None:
             self._counters.unknown_id += 1
-            return
+            return None
         handler(msg.data, t_ns)
+        return None
 
-    def write_torques(self, tau: Sequence[float], t_ns: int) -> None:
+    def read(self, t_ns: int) -> FeedbackSnapshot:
+        """This cycle's feedback and the group's health (:meth:`health`) at ``t_ns``. RT-safe.
+
+        The same object every cycle, refilled (see :class:`FeedbackSnapshot`).
+        """
+        snapshot = self._snapshot
+        snapshot.refill(self._feedback, self.health(t_ns))
+        return snapshot
+
+    def write_torques(self, tau: Sequence[float], t_ns: int) -> CommandResult:
         """Send this cycle's RPDO1 to every drive. RT-safe.
 
         Each torque is clamped at its joint's limit (counted, ERROR event when it
@@ -361,6 +428,7 @@ class DriveGroup:
 
         :param tau: output-axis torques, N·m, one per joint.
         :param t_ns: this cycle's time, ns.
+        :return: what was sent (the same object every cycle, refilled).
         :raises CommandError: when ``tau`` has the wrong length.
         :raises DriveStateError: before :meth:`bring_up`.
         """
@@ -371,9 +439,12 @@ class DriveGroup:
             raise DriveStateError("write_torques() before bring_up()")
         stamp = t_ns * 1e-9
         send = self.bus.send
+        messages = self._rpdo_messages
+        clamps = self._counters.clamps
         for i, drive in enumerate(drives):
-            # A fresh Message per frame: buses and the logging tap may keep the object.
-            msg = _rpdo_message(stamp, drive.rpdo1_cob, bytearray(drive.encode(tau[i], t_ns)))
+            drive.encode(tau[i], t_ns)  # into the buffer under messages[i]
+            msg = messages[i]
+            msg.timestamp = stamp
             try:
                 send(msg)
             except can.CanError as exc:
@@ -387,6 +458,9 @@ class DriveGroup:
                         f"node {drive.node_id}: RPDO1 not sent: {exc}",
                     )
                 )
+        command = self._command
+        command.clamped = self._counters.clamps != clamps
+        return command
 
     def health(self, t_ns: int) -> Health:
         """The group's health now: STOP wins, then RECOVERING, else OK. RT-safe.

@@ -25,7 +25,7 @@ JSON layout (``SCHEMA``)::
               "spans": [[start, end], ...] (experiment time, s),
               "messages_missing": {topic: count}},
      "verify": {"ok", "max_deviation", "tolerance", "checked", "skipped", "resets",
-                "extra_resets", "deviations": {output: {"max_abs", "cycle"}}}}
+                "deviations": {output: {"max_abs", "cycle"}}}}
                                          (with --verify; a NaN/inf deviation is null)
 
 ``--compare`` prints ``{"schema": ..., "logs": [one object per log]}``.
@@ -97,7 +97,6 @@ def summary_to_dict(item: LabelledSummary) -> dict[str, Any]:
                 "checked": v.checked,
                 "skipped": v.skipped,
                 "resets": v.resets,
-                "extra_resets": v.extra_resets,
                 "deviations": {
                     name: {"max_abs": d.max_abs, "cycle": d.cycle}
                     for name, d in v.deviations.items()

@@ -8,13 +8,12 @@ Jacobian recomputed from the logged q, steps the law from the state the
 gateway had, and compares f*, f, κ, τ*, τ and the new state a(k), ∇a(k) with
 the logged values.
 
-Which state the gateway stepped from follows the loop's rules, read off the
-log: the law starts from reset (a = ∇a = 0, proxy on the measured position);
-a cycle in which the law did not run (drives not enabled: DRIVES_NOT_ENABLED
-with zero outputs, κ = 1 and the state held) makes the next run start from
-reset again; otherwise cycle k starts from the logged a(k−1), ∇a(k−1). A cycle
-that does not match from the continued state but matches from reset is
-counted as an extra reset (a restart the flags do not show).
+The law is stepped through the gateway's own :class:`~psmc_hil.cycle.LawRun`, so
+the rule for when it restarts from reset (a = ∇a = 0, proxy on the measured
+position) is the loop's: at the first cycle the law runs, and at the first it
+runs after one in which it did not. Which cycles the law did not run in is read
+off the log (drives not enabled: DRIVES_NOT_ENABLED with zero outputs, κ = 1
+and the state held); otherwise cycle k continues from the logged a(k−1), ∇a(k−1).
 
 A lockstep run replays bit-exactly (deviation 0.0): the law is pure and the
 log holds every input. ``psmc-hil replay --verify`` exits 1 when the largest
@@ -62,7 +61,6 @@ class VerifyResult:
     :param checked: cycles re-run.
     :param skipped: cycles in which the law did not run (drives not enabled).
     :param resets: restarts from a = ∇a = 0 (the first run and after each skip).
-    :param extra_resets: restarts found only by matching (not implied by the flags).
     :param deviations: per output name.
     :param tolerance: the tolerance applied.
     """
@@ -70,7 +68,6 @@ class VerifyResult:
     checked: int
     skipped: int
     resets: int
-    extra_resets: int
     deviations: dict[str, Deviation] = field(default_factory=dict)
     tolerance: float = DEFAULT_TOLERANCE
 
@@ -95,7 +92,6 @@ class VerifyResult:
             f"verify: {verdict}: max deviation {self.max_deviation:.3g} "
             f"(tolerance {self.tolerance:g}) over {self.checked} cycles; "
             f"{self.skipped} without the law, {self.resets} resets"
-            + (f" ({self.extra_resets} not shown by the flags)" if self.extra_resets else "")
         ]
         for name, dev in self.deviations.items():
             where = f" at cycle {dev.cycle}" if dev.cycle is not None and dev.max_abs > 0 else ""
@@ -156,51 +152,39 @@ def verify(
     :raises ConfigError: the logged configuration does not validate.
     """
     from psmc_hil.control import PsmcState
+    from psmc_hil.cycle import LawRun
 
     s = log.states
     if len(s) == 0:
         raise VerifyError("the log has no cycle states to verify")
     p = np.asarray(s["p"], dtype=np.float64)
     built = rebuild(log.metadata, p.shape[1] if p.ndim == 2 else 1)
-    law = built.law
+    run = LawRun(built.law)
     # Plain lists of floats: the law runs on Python floats, and indexing lists is cheap.
     columns = {name: _rows(s[name]) for name in ("q", "p", "v", "p_d", "v_d")}
     logged = {name: _rows(s[name]) for name in OUTPUTS}
     flags = np.asarray(s["flags"], dtype=np.int64).tolist()
     cycles = np.asarray(s["cycle"], dtype=np.int64).tolist()
     worst = {name: Deviation(0.0, None) for name in OUTPUTS}
-    checked = skipped = resets = extra = 0
-    need_reset = True
+    checked = skipped = resets = 0
     total = len(flags)
     for k in range(total):
         if progress is not None and k % _PROGRESS_EVERY == 0:
             progress(k, total)
         if _law_idle(k, flags, logged):
             skipped += 1
-            need_reset = True
+            run.idle()
             continue
+        if k > 0:  # the state the gateway had: robust to cycles missing from the log
+            run.resume(PsmcState(a=logged["a"][k - 1], da=logged["da"][k - 1]))
         p_k, v_k, p_d_k, v_d_k = (columns[name][k] for name in ("p", "v", "p_d", "v_d"))
-        jac = built.jacobian(columns["q"][k])
-        if need_reset or k == 0:
-            out = law.step(law.reset(), p_k, v_k, p_d_k, v_d_k, jac)
-            resets += 1
-            deviation = _deviations(out, logged, k)
-        else:
-            state = PsmcState(a=logged["a"][k - 1], da=logged["da"][k - 1])
-            out = law.step(state, p_k, v_k, p_d_k, v_d_k, jac)
-            deviation = _deviations(out, logged, k)
-            if max(deviation.values()) > tolerance:
-                again = _deviations(law.step(law.reset(), p_k, v_k, p_d_k, v_d_k, jac), logged, k)
-                if max(again.values()) <= tolerance:
-                    deviation = again
-                    resets += 1
-                    extra += 1
-        need_reset = False
+        out = run.step(p_k, v_k, p_d_k, v_d_k, built.jacobian(columns["q"][k]))
+        resets += run.reset_now
         checked += 1
-        for name, value in deviation.items():
+        for name, value in _deviations(out, logged, k).items():
             if value > worst[name].max_abs:
                 worst[name] = Deviation(value, int(cycles[k]))
-    return VerifyResult(checked, skipped, resets, extra, worst, tolerance)
+    return VerifyResult(checked, skipped, resets, worst, tolerance)
 
 
 def _rows(column: Any) -> list[tuple[float, ...]]:
