@@ -22,7 +22,6 @@ build its layout.
 
 from __future__ import annotations
 
-import operator
 import struct
 from dataclasses import dataclass
 from typing import Any, Final, NamedTuple
@@ -290,16 +289,6 @@ class CycleStateEncoder:
         self._flen = len(self._fid) + 1
         self._record = self.layout.record_struct().pack
         self._length = self.layout.record_size - 9
-        names = [name for name, _typ, _kind, _unit in CYCLE_STATE_FIELDS]
-        #: the record's fields in wire order, in one call
-        self._values = operator.attrgetter(*names)
-        #: per field: 0 for a scalar, else its sequence length (n or m)
-        self._counts = tuple(
-            0 if kind == "1" else n if kind == "n" else m
-            for _name, _typ, kind, _unit in CYCLE_STATE_FIELDS
-        )
-        #: where ``flags`` lands among the packed arguments (after the 11 of the prefix)
-        self._flags_at = 11 + sum(1 + c for c in self._counts[: names.index("flags")])
 
     def record(
         self, channel_id: int, sequence: int, t_ns: int, rec: CycleRecord, extra_flags: int = 0
@@ -312,36 +301,79 @@ class CycleStateEncoder:
         :raises CdrError: a field of ``rec`` does not have n or m entries, or a value is out
             of its type's range.
         """
+        # CYCLE_STATE_FIELDS in wire order, spelled out: a loop over the list made the encode
+        # two to three times slower (compiled); tests/test_cycle_state_fields.py ties the two.
+        n, m = self.n, self.m
+        if not (
+            len(rec.q) == m
+            and len(rec.p) == n
+            and len(rec.v) == n
+            and len(rec.p_d) == n
+            and len(rec.v_d) == n
+            and len(rec.f_star) == n
+            and len(rec.f) == n
+            and len(rec.tau_star) == m
+            and len(rec.tau) == m
+            and len(rec.a) == n
+            and len(rec.da) == n
+            and len(rec.statusword) == m
+            and len(rec.position_raw) == m
+            and len(rec.torque_actual_raw) == m
+            and len(rec.torque_cmd_raw) == m
+        ):
+            raise CdrError("CycleRecord does not fit the layout: " + "; ".join(rec.shape_errors()))
         sec, nanosec = divmod(t_ns, _NS)
-        args: list[Any] = [
-            OPCODE_MESSAGE,
-            self._length,
-            channel_id,
-            sequence,
-            t_ns,
-            t_ns,
-            ENCAPSULATION_U32,
-            sec,
-            nanosec,
-            self._flen,
-            self._fid,
-        ]
-        # The fields in wire order (CYCLE_STATE_FIELDS); a sequence goes as its length, then
-        # its elements.
-        for value, count in zip(self._values(rec), self._counts, strict=True):
-            if not count:
-                args.append(value)
-            elif len(value) == count:
-                args.append(count)
-                args.extend(value)
-            else:
-                raise CdrError(
-                    "CycleRecord does not fit the layout: " + "; ".join(rec.shape_errors())
-                )
-        if extra_flags:
-            args[self._flags_at] |= extra_flags
         try:
-            return self._record(*args)
+            return self._record(
+                OPCODE_MESSAGE,
+                self._length,
+                channel_id,
+                sequence,
+                t_ns,
+                t_ns,
+                ENCAPSULATION_U32,
+                sec,
+                nanosec,
+                self._flen,
+                self._fid,
+                rec.cycle,
+                rec.t,
+                m,
+                *rec.q,
+                n,
+                *rec.p,
+                n,
+                *rec.v,
+                n,
+                *rec.p_d,
+                n,
+                *rec.v_d,
+                n,
+                *rec.f_star,
+                n,
+                *rec.f,
+                m,
+                *rec.tau_star,
+                m,
+                *rec.tau,
+                rec.kappa,
+                n,
+                *rec.a,
+                n,
+                *rec.da,
+                m,
+                *rec.statusword,
+                m,
+                *rec.position_raw,
+                m,
+                *rec.torque_actual_raw,
+                m,
+                *rec.torque_cmd_raw,
+                rec.lateness_ns,
+                rec.compute_ns,
+                rec.feedback_ns,
+                rec.flags | extra_flags,
+            )
         except struct.error as exc:
             raise CdrError(f"CycleRecord value out of range: {exc}") from None
 
