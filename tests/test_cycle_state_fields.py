@@ -2,20 +2,33 @@
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from psmc_hil.log import cdr
+from psmc_hil.log import cdr, records
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CYCLE_STATE_FIELDS
 
 NAMES = [name for name, _typ, _kind, _unit in CYCLE_STATE_FIELDS]
 
 
+def _record_slots() -> list[str]:
+    """CycleRecord.__slots__ as written in its source (a compiled class has no __slots__)."""
+    tree = ast.parse(Path(records.__file__).parent.joinpath("records.py").read_text("utf-8"))
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "CycleRecord")
+    for node in cls.body:
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "__slots__":
+            return list(ast.literal_eval(node.value))
+    raise AssertionError("CycleRecord has no __slots__")
+
+
 def test_the_record_s_slots_are_the_schema_s_fields() -> None:
     # mypyc needs the slots spelled out; n and m are the record's shape, not fields.
-    assert set(CycleRecord.__slots__) == {*NAMES, "n", "m"}
-    assert len(CycleRecord.__slots__) == len(NAMES) + 2
+    slots = _record_slots()
+    assert sorted(slots) == sorted([*NAMES, "n", "m"])
 
 
 def test_a_new_record_has_every_field_in_its_schema_size() -> None:
