@@ -301,6 +301,8 @@ class CycleStateEncoder:
         :raises CdrError: a field of ``rec`` does not have n or m entries, or a value is out
             of its type's range.
         """
+        # CYCLE_STATE_FIELDS in wire order, spelled out: a loop over the list made the encode
+        # two to three times slower (compiled); tests/test_cycle_state_fields.py ties the two.
         n, m = self.n, self.m
         if not (
             len(rec.q) == m
