@@ -1,12 +1,13 @@
-"""Build: compile the hot path (psmc_hil/native.py NATIVE_MODULES) with mypyc.
+"""Build: compile the hot path (psmc_native.py NATIVE_MODULES) with mypyc.
 
-Also the package list: the three packages, and the top-level ``configs/`` (one copy in the
+Also the package list: the four packages, the top-level module ``psmc_native`` (which of them
+run compiled, imported first by each package), and the top-level ``configs/`` (one copy in the
 repository, where the README's ``configs/...`` paths point) carried in the wheel as the package
 data ``psmc_hil/configs/`` (:mod:`psmc_hil.package_data` finds either). Everything else is in
 pyproject.toml. The compiled modules are the same sources, type-checked
 and translated to C; ``PSMC_HIL_PURE=1`` at build time (or no C compiler) installs pure
 Python. ``native_build.json`` records each compiled source's SHA-256, so that
-``psmc_hil.native`` can tell a stale extension from a current one.
+``psmc_native`` can tell a stale extension from a current one.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from setuptools import Extension, find_packages, setup
 from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
-NATIVE = runpy.run_path(str(ROOT / "psmc_hil" / "native.py"), run_name="psmc_hil_native_build")
+NATIVE = runpy.run_path(str(ROOT / "psmc_native.py"), run_name="psmc_native_build")
 #: Each compiled source's SHA-256, taken just before mypyc reads it: a source edited while the
 #: build runs then differs from its record, and runs from source with a warning (a digest taken
 #: after compiling recorded the edited file for the old code).
@@ -52,7 +53,7 @@ class BuildExtWithManifest(build_ext):
         target = base / "psmc_hil" / NATIVE["MANIFEST_NAME"]
         if not all(Path(self.get_ext_fullpath(ext.name)).is_file() for ext in self.extensions):
             # The extensions are optional: a failed compile (no Python headers, say) leaves a
-            # pure-Python install, which psmc_hil.native recognises by the missing manifest.
+            # pure-Python install, which psmc_native recognises by the missing manifest.
             target.unlink(missing_ok=True)
             print("psmc-hil: compiling the hot path failed: installed pure Python (slower)")
             return
@@ -100,6 +101,7 @@ setup(
         "psmc_hil.configs",
     ],
     package_dir={"psmc_hil.configs": "configs"},
+    py_modules=["psmc_native"],
     ext_modules=_extensions(),
     cmdclass={"build_ext": BuildExtWithManifest},
 )

@@ -1,5 +1,5 @@
 """Host-side drive protocols (CANopen CiA 402)."""
 
-import psmc_hil.native
+import psmc_native
 
-psmc_hil.native.select()  # first: compiled or source for the hot path
+psmc_native.select()  # first: compiled or source for the hot path

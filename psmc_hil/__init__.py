@@ -7,9 +7,9 @@ pandas tables. Imported on first use, so ``import psmc_hil`` stays light.
 import logging
 from typing import Any
 
-import psmc_hil.native
+import psmc_native
 
-psmc_hil.native.select()  # first: compiled or source for the hot path
+psmc_native.select()  # first: compiled or source for the hot path
 
 __version__ = "0.1.0"
 __all__ = ["Log", "RunResult", "__version__", "open_log", "run"]

@@ -28,6 +28,7 @@ import can
 from psmc_hil.config import load_config
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
+from psmc_hil.exit_codes import EXIT_SAFE_STOP
 from psmc_hil.options import RunOptions
 from psmc_hil.overrides import normalise
 
@@ -36,9 +37,6 @@ if TYPE_CHECKING:
 
     from psmc_hil.replay.logdata import LogData
 
-#: Exit codes of a run (as the CLI's).
-EXIT_OK = 0
-EXIT_SAFE_STOP = 3
 
 
 @dataclass(frozen=True)

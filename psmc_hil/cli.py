@@ -44,16 +44,12 @@ from psmc_hil.cli_logging import console_logging
 from psmc_hil.config import load_config
 from psmc_hil.config_model import Config
 from psmc_hil.errors import ConfigError, HilError
+from psmc_hil.exit_codes import EXIT_INTERRUPTED, EXIT_OK, EXIT_SAFE_STOP, EXIT_USAGE
 from psmc_hil.options import RunOptions
 from psmc_hil.overrides import add_override_argument, parse_assignments
 from psmc_hil.package_data import configs_dir, find_config
 from psmc_hil.plausibility import print_warnings, warnings_suffix
 from psmc_hil.sweep import add_sweep_command
-
-EXIT_OK = 0
-EXIT_USAGE = 2
-EXIT_SAFE_STOP = 3
-EXIT_INTERRUPTED = 130
 
 _log = logging.getLogger("psmc_hil.cli")
 

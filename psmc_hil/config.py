@@ -24,6 +24,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+import can
+
 from psmc_hil.config_model import (
     DOF,
     GATEWAY_EVENT_KINDS,
@@ -68,7 +70,7 @@ from psmc_hil.config_schema import (
     read_document,
 )
 from psmc_hil.errors import HilError
-from virtual_bus.channel import is_broker_channel
+from psmc_hil.rig_seam import RigSpec, problem_location, virtual_rig
 
 # --------------------------------------------------------------------------- loading
 
@@ -170,7 +172,8 @@ def build_config(
     top = Section(document, "", document.value, _TOP_KEYS)
     bus = _bus(top)
     if force_virtual:
-        channel = VIRTUAL_RIG_CHANNEL if is_broker_channel(bus.channel) else bus.channel
+        broker = virtual_rig().is_broker_channel(bus.channel)
+        channel = VIRTUAL_RIG_CHANNEL if broker else bus.channel
         bus = dataclasses.replace(
             bus, interface=VIRTUAL_INTERFACE, channel=channel, options=MappingProxyType({})
         )
@@ -656,11 +659,9 @@ def _sample_times(config: Config) -> list[float]:
     return sorted(times)
 
 
-def _rig_spec(document: Document, config: Config) -> Any:
-    """Validate the rig (``virtual_bus.spec``) on the resolved mapping; SpecError → ConfigError."""
-    from virtual_bus.errors import SpecError, VirtualBusError
-    from virtual_bus.spec import RigSpec
-
+def _rig_spec(document: Document, config: Config) -> RigSpec:
+    """Validate the rig (:mod:`psmc_hil.rig_seam`) on the resolved mapping; its errors located
+    at their key."""
     if config.robot.kinematics != "five_bar":
         raise document.error(
             "robot.kinematics",
@@ -668,11 +669,10 @@ def _rig_spec(document: Document, config: Config) -> Any:
         )
     directory = document.locate("rig").directory
     try:
-        return RigSpec.from_config_mapping(_rig_mapping(config), base_dir=directory)
-    except SpecError as exc:
-        raise document.error(exc.path, exc.problem) from None
-    except (VirtualBusError, HilError, ValueError) as exc:
-        raise document.error("rig", str(exc)) from None
+        return virtual_rig().read_spec(_rig_mapping(config), base_dir=directory)
+    except (can.CanError, HilError, ValueError) as exc:
+        located = problem_location(exc)
+        raise document.error(*(located or ("rig", str(exc)))) from None
 
 
 def _rig_mapping(config: Config) -> dict[str, Any]:
@@ -688,7 +688,9 @@ def _rig_mapping(config: Config) -> dict[str, Any]:
     return mapping
 
 
-def _with_absolute_eds(section: Mapping[str, Any] | None, rig: Any) -> Mapping[str, Any] | None:
+def _with_absolute_eds(
+    section: Mapping[str, Any] | None, rig: RigSpec
+) -> Mapping[str, Any] | None:
     """``rig.drives[i].eds`` made absolute (as the RigSpec resolved it), so the resolved YAML
     means the same file wherever it is read."""
     if section is None or not isinstance(section.get("drives"), list):

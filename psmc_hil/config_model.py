@@ -21,7 +21,7 @@ import yaml
 
 from psmc_hil.config_schema import Document, Where, display_name
 from psmc_hil.overrides import apply_overrides
-from virtual_bus.channel import is_broker_channel
+from psmc_hil.rig_seam import RigSpec, virtual_rig
 
 VIRTUAL_INTERFACE = "virtual_bus"
 """The python-can interface name of the virtual rig's bus."""
@@ -68,7 +68,7 @@ def is_virtual_rig_bus(bus: BusConfig) -> bool:
     """``virtual_bus`` on an in-process medium: the project's own rig. ``virtual_bus`` on a
     broker's socket (a channel with ``/`` or ending in ``.sock``) is a bus like any other: the
     gateway runs in real time against whatever is attached to that broker."""
-    return bus.interface == VIRTUAL_INTERFACE and not is_broker_channel(bus.channel)
+    return bus.interface == VIRTUAL_INTERFACE and not virtual_rig().is_broker_channel(bus.channel)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -405,7 +405,7 @@ class LogConfig:
 class Config:
     """A validated configuration. Build it with :func:`load_config` or :func:`parse_config`.
 
-    :param rig: the ``virtual_bus.spec.RigSpec`` of the virtual rig; ``None`` when the file
+    :param rig: the virtual rig's spec (:mod:`psmc_hil.rig_seam`); ``None`` when the file
         has no ``rig:`` section and ``bus.interface`` is not ``virtual_bus``.
     :param rig_section: the ``rig:`` mapping as written (for :meth:`resolved_yaml`), or ``None``.
     :param source_path: the file it was loaded from (not compared: two files configuring the
@@ -423,7 +423,7 @@ class Config:
     scenario: ScenarioConfig
     drives: DrivesConfig
     watchdogs: WatchdogsConfig
-    rig: Any = None
+    rig: RigSpec | None = None
     rig_section: Mapping[str, Any] | None = field(default=None, repr=False)
     log: LogConfig
     source_path: Path = field(compare=False)

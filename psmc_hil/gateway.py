@@ -32,11 +32,16 @@ from typing import Any, Literal
 
 import can
 
-from psmc_hil import __version__, native
+import psmc_native as native
+from drivers.cia402.group import DriveGroup
+from drivers.cia402.settings import DriveSettings, JointConfig
+from drivers.errors import DriveError
+from psmc_hil import __version__
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config_model import Config
 from psmc_hil.control import Psmc
 from psmc_hil.errors import BusOpenError, HilError
+from psmc_hil.exit_codes import EXIT_OK, EXIT_SAFE_STOP
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.tap import TappedBus
@@ -45,15 +50,15 @@ from psmc_hil.log_target import log_target
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.process_settings import no_gc, switch_interval
+from psmc_hil.rig_seam import LockstepMedium, LockstepRig, virtual_rig
 from psmc_hil.rtos import apply_realtime, set_timer_slack
 from psmc_hil.scenario import Jump, JumpingTrajectory
 from psmc_hil.sdo_abort_keys import explain_bringup_error
 from psmc_hil.stop import StopRequest
 from psmc_hil.timing import LoopTiming
+from psmc_hil.virtual_rig import RealtimeRig
 from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 
-EXIT_OK = 0
-EXIT_SAFE_STOP = 3
 _EVENT_SOURCE = "gateway"
 #: Simulated time the lockstep rig runs on after the gateway's shutdown, ns.
 _SETTLE_AFTER_NS = 200_000_000
@@ -82,10 +87,8 @@ def build_trajectory(config: Config) -> JumpingTrajectory:
     return JumpingTrajectory(config.trajectory.build(), jumps)
 
 
-def drive_settings(config: Config) -> Any:
+def drive_settings(config: Config) -> DriveSettings:
     """``drivers.cia402.DriveSettings`` from the ``drives:``, ``loop:`` and ``bus:`` sections."""
-    from drivers.cia402.settings import DriveSettings
-
     d = config.drives
     return DriveSettings(
         period_s=config.loop.period,
@@ -110,10 +113,8 @@ def drive_settings(config: Config) -> Any:
     )
 
 
-def joint_configs(config: Config) -> list[Any]:
+def joint_configs(config: Config) -> list[JointConfig]:
     """``drivers.cia402.JointConfig`` per joint."""
-    from drivers.cia402.settings import JointConfig
-
     return [
         JointConfig(
             name=j.name,
@@ -223,29 +224,24 @@ class _Rig:
     bus: can.BusABC
     clock: Clock
     stamp_offset_ns: int
-    medium: Any = None
-    rig: Any = None
+    medium: LockstepMedium | None = None
+    rig: LockstepRig | None = None
     close: Callable[[], None] = lambda: None
 
 
 def _lockstep_rig(config: Config, start: tuple[float, float]) -> _Rig:
-    from virtual_bus.bus import VirtualBus
-    from virtual_bus.rig import Rig, create_medium
-
-    medium = create_medium(
-        config.rig, seed=config.scenario.seed, name=config.bus.channel, bitrate=config.bus.bitrate
+    """The in-process virtual rig (through :mod:`psmc_hil.rig_seam`) on a simulated clock."""
+    if config.rig is None:
+        raise HilError("the configuration has no virtual rig")
+    rig = virtual_rig().open_lockstep(
+        config.rig,
+        seed=config.scenario.seed,
+        channel=config.bus.channel,
+        bitrate=config.bus.bitrate,
+        start=start,
+        settle_ns=_SETTLE_AFTER_NS,
     )
-    rig = Rig.build(medium, config.rig, start=start)
-    bus = VirtualBus(channel=config.bus.channel, medium=medium)
-
-    def close() -> None:
-        # On a real bus time goes on after the gateway lets go; give the simulated drives the
-        # same: their own watchdogs act on what the shutdown could not reach (a silent node).
-        medium.advance_to(medium.now_ns() + _SETTLE_AFTER_NS)
-        rig.close()
-        medium.close()
-
-    return _Rig(bus, SimulatedClock(medium), 0, medium, rig, close)
+    return _Rig(rig.bus, SimulatedClock(rig.medium), 0, rig.medium, rig, rig.close)
 
 
 def _realtime_clock(config: Config) -> RealTimeClock:
@@ -255,9 +251,9 @@ def _realtime_clock(config: Config) -> RealTimeClock:
 
 
 def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
-    from psmc_hil.virtual_rig import RealtimeRig
-
-    processes = RealtimeRig(config.resolved_yaml(), [j.node_id for j in config.joints], start)
+    processes = RealtimeRig(
+        virtual_rig().command(), config.resolved_yaml(), [j.node_id for j in config.joints], start
+    )
     bus: can.BusABC | None = None
     try:
         processes.start_broker()
@@ -326,9 +322,6 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     :raises HilError: the bus (:class:`BusOpenError`) or the rig cannot be opened, the log
         cannot be created (nothing has moved yet; the CLI prints the line).
     """
-    from drivers.cia402.group import DriveGroup
-    from drivers.errors import DriveError
-
     started = datetime.now(UTC)
     out = log_target(config, started, options.out, force=options.force)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -337,45 +330,21 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     law = config.build_law()
     lockstep = config.is_virtual and not options.realtime
     first = trajectory.position(config.scenario.t0)
-    start = (first[0], first[1])
-    if lockstep:
-        rig = _lockstep_rig(config, start)
-    elif config.is_virtual:
-        rig = _realtime_virtual_rig(config, start)
-    else:
-        rig = _hardware_rig(config)
+    rig = _open_rig(config, lockstep, (first[0], first[1]))
     clock = rig.clock
     offset = rig.stamp_offset_ns
 
     def stamp() -> int:
         return clock.now_ns() + offset
 
-    try:
-        logger = McapLogger(
-            out,
-            n=2,
-            m=len(config.joints),
-            channel_name=config.bus.channel,
-            mode="lockstep" if lockstep else "realtime",
-            queue_size=config.log.queue_size,
-            flush_interval_s=config.log.flush_interval,
-            # lockstep: log times from the real start (the data keep the simulated stamps)
-            log_time_offset_ns=round(started.timestamp() * 1e6) * 1000 if lockstep else 0,
-            metadata={
-                "psmc_hil.config": {"yaml": config.resolved_yaml()},
-                "psmc_hil.run": _run_metadata(config, options, clock, started),
-            },
-        )
-    except HilError:
-        rig.close()
-        raise
+    logger = _open_log(out, config, options, rig, started, lockstep)
     REPORT_LOG.info("psmc-hil: logging to %s", out)
     events = _Events(logger, stamp)
     frame_log = logger if options.log_frames else _NoFrames(logger)
     bus = TappedBus(rig.bus, frame_log, stamp, rx_stamp="frame" if lockstep else "now")
     code = EXIT_SAFE_STOP
     result: LoopResult | None = None
-    group: Any = None
+    group: DriveGroup | None = None
     request = stop if stop is not None else StopRequest()
     signals = contextlib.ExitStack()  # armed from the loop until the log is closed
     at_stop = 0  # requests (signals) received before the stop began
@@ -414,20 +383,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         signals.close()
         failed += _teardown_step("bus shutdown", bus.shutdown, None)
         failed += _teardown_step("rig close", rig.close, None)
-    if failed:
-        code = EXIT_SAFE_STOP
-    unconfirmed = [o.node_id for o in group.stop_outcomes if not o.confirmed] if group else []
-    if unconfirmed and code == EXIT_OK:  # never exit 0 with a drive not confirmed disabled
-        code = EXIT_SAFE_STOP
-        _LOG.error(
-            "psmc-hil: safe stop: node(s) %s not confirmed disabled at the end of the run",
-            ", ".join(map(str, unconfirmed)),
-        )
-    if logger.failed and code == EXIT_OK:  # never exit 0 with a log that lost data
-        code = EXIT_SAFE_STOP
-        _LOG.error(
-            "psmc-hil: log_failed: the log lost data it was given: %s", "; ".join(stats.errors)
-        )
+    code = _final_code(EXIT_SAFE_STOP if failed else code, group, logger.failed, stats)
     _report(out, result, stats, rig)
     if group is not None:  # the run's last lines: what the stop confirmed, per node
         for outcome in group.stop_outcomes:
@@ -435,6 +391,60 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
                 _LOG.error("psmc-hil: safe stop: %s", outcome.text)
             else:
                 REPORT_LOG.info("psmc-hil: shutdown: %s", outcome.text)
+    return code
+
+
+def _open_rig(config: Config, lockstep: bool, start: tuple[float, float]) -> _Rig:
+    """The run's bus and clock: the lockstep or real-time virtual rig, or the configured bus."""
+    if lockstep:
+        return _lockstep_rig(config, start)
+    if config.is_virtual:
+        return _realtime_virtual_rig(config, start)
+    return _hardware_rig(config)
+
+
+def _open_log(
+    out: Path, config: Config, options: RunOptions, rig: _Rig, started: datetime, lockstep: bool
+) -> McapLogger:
+    """The run's MCAP log; ``rig`` closed if it cannot be created.
+
+    :raises HilError: the log cannot be created.
+    """
+    try:
+        return McapLogger(
+            out,
+            n=2,
+            m=len(config.joints),
+            channel_name=config.bus.channel,
+            mode="lockstep" if lockstep else "realtime",
+            queue_size=config.log.queue_size,
+            flush_interval_s=config.log.flush_interval,
+            # lockstep: log times from the real start (the data keep the simulated stamps)
+            log_time_offset_ns=round(started.timestamp() * 1e6) * 1000 if lockstep else 0,
+            metadata={
+                "psmc_hil.config": {"yaml": config.resolved_yaml()},
+                "psmc_hil.run": _run_metadata(config, options, rig.clock, started),
+            },
+        )
+    except HilError:
+        rig.close()
+        raise
+
+
+def _final_code(code: int, group: DriveGroup | None, log_failed: bool, stats: LogStats) -> int:
+    """``code``, but never 0 with a drive not confirmed disabled or a log that lost data."""
+    unconfirmed = [o.node_id for o in group.stop_outcomes if not o.confirmed] if group else []
+    if unconfirmed and code == EXIT_OK:
+        code = EXIT_SAFE_STOP
+        _LOG.error(
+            "psmc-hil: safe stop: node(s) %s not confirmed disabled at the end of the run",
+            ", ".join(map(str, unconfirmed)),
+        )
+    if log_failed and code == EXIT_OK:
+        code = EXIT_SAFE_STOP
+        _LOG.error(
+            "psmc-hil: log_failed: the log lost data it was given: %s", "; ".join(stats.errors)
+        )
     return code
 
 
@@ -532,7 +542,7 @@ def _loop(
 
 
 def _finish(
-    result: LoopResult, group: Any, events: _Events, t0: float, stop: StopRequest | None
+    result: LoopResult, group: DriveGroup, events: _Events, t0: float, stop: StopRequest | None
 ) -> int:
     if result.trip is not None:
         # First: with a kernel SYNC the drives still run. The time the drivers' event names

@@ -20,6 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import can
+
 from psmc_hil.config_model import Config, JointConfig
 from psmc_hil.config_schema import Document, child_path
 
@@ -184,19 +186,21 @@ def _gain_warnings(document: Document, config: Config) -> list[str]:
         linear_growth,
     )
     from psmc_hil.kinematics import FiveBar
-    from virtual_bus.errors import VirtualBusError
-    from virtual_bus.plant import FiveBarPlant
+    from psmc_hil.rig_seam import virtual_rig
 
-    plant = config.rig.plant
+    rig = config.rig
+    if rig is None:
+        return []
+    plant = rig.plant
     try:
         kinematics = FiveBar(plant.geometry)
-        start = config.rig.start or config.trajectory.build().position(config.scenario.t0)
+        start = rig.start or config.trajectory.build().position(config.scenario.t0)
         q = kinematics.inverse(start)
         _, J = kinematics.forward_and_jacobian(q)
-        body = FiveBarPlant(plant, q)
-        light, _ = cartesian_masses(J, body.joint_inertia, body.tip_mass)
+        joint_inertia, tip_mass = virtual_rig().joint_masses(rig, q)
+        light, _ = cartesian_masses(J, joint_inertia, tip_mass)
         reach = largest_singular_value(J)
-    except (HilError, VirtualBusError, ValueError, ArithmeticError):
+    except (HilError, can.CanError, ValueError, ArithmeticError):
         return []  # a start pose the plant cannot take is the rig's own error
     if not (light > 0.0 and reach > 0.0):
         return []

@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from psmc_hil.errors import ConfigError
+from psmc_hil.exit_codes import EXIT_OK, EXIT_USAGE
 
-EXIT_OK = 0
+#: Points of the sweep are missing (the other codes: :mod:`psmc_hil.exit_codes`).
 EXIT_INCOMPLETE = 1
-EXIT_USAGE = 2
 
 
 def add_sweep_command(commands: Any) -> None:

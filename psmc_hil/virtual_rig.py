@@ -1,6 +1,7 @@
 """The virtual rig in real time: the simulated drives and the plant in their own process.
 
-``psmc-hil run --virtual --realtime`` starts ``python -m virtual_bus serve --drives FILE``: one
+``psmc-hil run --virtual --realtime`` starts the rig's own CLI (``python -m virtual_bus``, the
+command of :meth:`psmc_hil.rig_seam.RigProvider.command`) as ``serve --drives FILE``: one
 child process, the broker, which hosts the simulated drives and the plant on its own medium
 (in-process ports). A SYNC then crosses one socket hop to reach the drives and their TPDOs
 one hop back, as on hardware, where the drives sit on the bus itself. The broker runs under
@@ -11,7 +12,7 @@ gateway's process the others (:func:`split_cpus`), as real drives compute on the
 processors.
 
 ``drives_in_broker=False`` keeps the older layout, for comparison (``tools/bench_realtime.py
---drives-process``): ``python -m virtual_bus serve`` plus ``python -m virtual_bus drives`` as a
+--drives-process``): ``serve`` plus ``drives`` as a
 client of it, two hops each way. Either way the gateway waits until the rig is up and stops
 the children (SIGTERM, then SIGKILL) when the run ends.
 """
@@ -27,17 +28,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 
 import can
 import yaml
 
+from cia402.objects import COB_HEARTBEAT
 from psmc_hil.errors import HilError
 
 #: How long the broker and the drives get to come up, s (wall clock).
 _START_TIMEOUT_S = 15.0
-_NMT_BOOTUP_BASE = 0x700
 #: SCHED_FIFO priority of the broker hosting the simulated drives: above every normal task
 #: (the gateway's log writer, other jobs), so a frame's end and the drives' reply to SYNC are
 #: processed when they are due; below the gateway's own loop when that asks for SCHED_FIFO
@@ -85,6 +87,7 @@ class RigStartError(HilError, RuntimeError):
 class RealtimeRig:
     """Broker + simulated drives as child processes, for one run (a context manager).
 
+    :param command: the argv prefix of the rig's CLI (``[python, "-m", "virtual_bus"]``).
     :param resolved_yaml: the gateway's resolved configuration (every default and override
         filled in); the drives process builds its rig from it.
     :param node_ids: the drives to wait for.
@@ -100,6 +103,7 @@ class RealtimeRig:
 
     def __init__(
         self,
+        command: Sequence[str],
         resolved_yaml: str,
         node_ids: list[int],
         start: tuple[float, float],
@@ -109,6 +113,7 @@ class RealtimeRig:
         spin: float | None = RIG_SPIN_S,
         pin_cpus: bool = True,
     ) -> None:
+        self._command = list(command)
         self._nodes = node_ids
         self._start = start
         self._hosted = drives_in_broker
@@ -138,7 +143,7 @@ class RealtimeRig:
 
     def _spawn(self, *args: str) -> subprocess.Popen[bytes]:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "virtual_bus", *args],
+            [*self._command, *args],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
@@ -221,7 +226,7 @@ class RealtimeRig:
             "drives", "--config", str(self._config), "--socket", self.socket,
             *self._start_args(),
         )
-        waiting = {_NMT_BOOTUP_BASE + n for n in self._nodes}
+        waiting = {COB_HEARTBEAT + n for n in self._nodes}  # each one's boot-up
         deadline = time.monotonic() + _START_TIMEOUT_S
         while waiting:
             if drives.poll() is not None or time.monotonic() > deadline:

@@ -1,4 +1,4 @@
-"""The compiled hot path (psmc_hil/native.py): same results as the sources, never stale code.
+"""The compiled hot path (psmc_native.py): same results as the sources, never stale code.
 
 Each check runs in a fresh interpreter, because the choice between compiled and source is made
 once per process. Where the install is pure Python (no C compiler at build time, or
@@ -18,12 +18,12 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-import psmc_hil.native as native
+import psmc_native as native
 
 ROOT = Path(__file__).resolve().parent.parent
 
 PROBE = (
-    "import sys, psmc_hil.native as n, virtual_bus.plant as p; "
+    "import sys, psmc_native as n, virtual_bus.plant as p; "
     "print(n.COMPILED, p.__file__.endswith('.py'), n.WHY_INTERPRETED, sep='|')"
 )
 
@@ -36,10 +36,12 @@ def environment(extra: dict[str, str]) -> dict[str, str]:
 
 
 def copy_packages(tmp: Path) -> Path:
-    """A copy of the three packages (with any compiled files in them) under ``tmp``."""
+    """A copy of the packages (with any compiled files in them) and ``psmc_native`` under
+    ``tmp``."""
     copy = tmp / "tree"
     for package in ("psmc_hil", "drivers", "virtual_bus", "cia402"):
         shutil.copytree(ROOT / package, copy / package)
+    shutil.copy2(ROOT / "psmc_native.py", copy / "psmc_native.py")
     return copy
 
 
@@ -64,7 +66,7 @@ def test_this_process_runs_what_native_says() -> None:
 
 def test_every_native_module_is_loaded_the_chosen_way() -> None:
     code = (
-        "import importlib, psmc_hil.native as n; "
+        "import importlib, psmc_native as n; "
         "print(sorted({importlib.import_module(m).__file__.endswith('.py') "
         "for m in n.NATIVE_MODULES}))"
     )

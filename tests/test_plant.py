@@ -333,7 +333,6 @@ def test_plant_imports_only_kinematics_and_errors_of_psmc_hil() -> None:
         "psmc_hil",
         "psmc_hil.errors",
         "psmc_hil.kinematics",
-        "psmc_hil.native",
     }
 
 

@@ -1,5 +1,5 @@
 """Virtual CAN bus, simulated CiA 402 drives and the manipulator plant."""
 
-import psmc_hil.native
+import psmc_native
 
-psmc_hil.native.select()  # first: compiled or source for the hot path
+psmc_native.select()  # first: compiled or source for the hot path

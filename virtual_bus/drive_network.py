@@ -2,7 +2,7 @@
 
 ``canopen.LocalNode`` sends its SDO responses and EMCY through its network; this one hands
 them to the drive's port instead of a python-can bus. Kept apart from :mod:`virtual_bus.drive`
-because that module is compiled (psmc_hil/native.py) and a compiled class cannot derive from
+because that module is compiled (psmc_native.py) and a compiled class cannot derive from
 ``canopen.Network`` (a ``MutableMapping``).
 """
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Final
 
+from cia402.frames import DATA_BYTE_BITS, EXTENDED_FRAME_BITS, STANDARD_FRAME_BITS
+
 # Bits after the CRC sequence: CRC delimiter 1, ACK slot 1, ACK delimiter 1, EOF 7, IFS 3.
 _TRAILER_BITS: Final = 13
 # An error flag (6) plus the error delimiter (8), after the frame that was destroyed.
@@ -201,13 +203,14 @@ class ExactTiming:
 
 
 def worst_frame_bits(is_extended: bool, is_remote: bool, nbytes: int) -> int:
-    """Worst-case bit length: 55 + 10n (standard) or 80 + 10n (extended), IFS included.
+    """Worst-case bit length: 55 + 10n (standard) or 80 + 10n (extended), IFS included
+    (:mod:`cia402.frames`; written out here, the per-frame path of ``worst`` timing).
 
     :param nbytes: data bytes on the wire (0 for a remote frame).
     :return: bit times.
     """
     n = 0 if is_remote else nbytes
-    return (80 if is_extended else 55) + 10 * n
+    return (EXTENDED_FRAME_BITS if is_extended else STANDARD_FRAME_BITS) + DATA_BYTE_BITS * n
 
 
 def arbitration_key(arbitration_id: int, is_extended: bool, is_remote: bool) -> int:

@@ -1,8 +1,7 @@
 """Worst-case CAN bus load of a drive configuration.
 
-A CAN 2.0A frame with n data bytes takes at most 55 + 10·n bit times on the bus:
-47 bits of frame overhead plus 8·n data bits, worst-case bit stuffing, and the
-3-bit interframe space (DESIGN.md, CAN defaults). With the defaults, SYNC plus
+A CAN 2.0A frame with n data bytes takes at most 55 + 10·n bit times on the bus
+(:mod:`cia402.frames`). With the defaults, SYNC plus
 two drives (TPDO1 8 bytes, RPDO1 4 bytes each) take 515 bit times of every 1 ms
 period at 1 Mbit/s.
 """
@@ -12,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Final
 
+from cia402.frames import MAX_DATA_LENGTH, worst_frame_bits
 from drivers.cia402 import codec
 from drivers.errors import BusLoadError, DriveConfigError
 
@@ -25,9 +25,9 @@ def frame_bits(data_length: int) -> int:
     :param data_length: data bytes, 0–8.
     :raises DriveConfigError: when ``data_length`` is outside 0–8.
     """
-    if not 0 <= data_length <= 8:
+    if not 0 <= data_length <= MAX_DATA_LENGTH:
         raise DriveConfigError(f"a CAN frame carries 0–8 data bytes, got {data_length}")
-    return 55 + 10 * data_length
+    return worst_frame_bits(data_length)
 
 
 @dataclass(frozen=True)

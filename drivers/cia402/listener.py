@@ -1,7 +1,7 @@
 """The listener that keeps python-can's Notifier quiet when the bus fails under it.
 
 Kept apart from :mod:`drivers.cia402.group` because that module is compiled
-(psmc_hil/native.py) and a compiled class cannot derive from ``can.Listener``.
+(psmc_native.py) and a compiled class cannot derive from ``can.Listener``.
 """
 
 from __future__ import annotations

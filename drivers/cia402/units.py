@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from typing import Final
 
+from cia402 import units
 from drivers.errors import DriveConfigError, UnitError
 
 _INT32_SPAN: Final = 1 << 32
@@ -91,8 +92,10 @@ class JointUnits:
         self.offset = offset
         self.rated_torque_mNm = rated_torque_mNm
         self.efficiency = efficiency
-        self._rad_per_count = sign * 2.0 * math.pi / (counts_per_rev * gear_ratio)
-        self._permille_per_Nm = sign * 1e6 / (gear_ratio * efficiency * rated_torque_mNm)
+        self._rad_per_count = units.rad_per_count(counts_per_rev, gear_ratio, sign)
+        self._permille_per_Nm = units.permille_per_nm(
+            gear_ratio, efficiency, rated_torque_mNm, sign
+        )
         self._last_raw: int | None = None
         self._turns = 0
 

@@ -38,7 +38,7 @@ time ``t`` in s):
   None while it is still moving.
 - *bus load*: each frame occupies the bus for its worst-case bit time, 55 + 10n
   bits for an 11-bit id (80 + 10n for a 29-bit id) with n data bytes (stuffing
-  and interframe space included); divided by the bit rate and the time:
+  and interframe space included, :mod:`cia402.frames`); divided by the bit rate and the time:
   mean over the logged span, and peak: the busiest of the ⌊span / ``bus_window``⌋
   equal windows that tile the span (each at least ``bus_window`` long, less than
   twice), so the peak is never below the mean.
@@ -55,6 +55,12 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from cia402.frames import (
+    DATA_BYTE_BITS,
+    EXTENDED_FRAME_BITS,
+    MAX_DATA_LENGTH,
+    STANDARD_FRAME_BITS,
+)
 from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.replay.units import DriveConstants, UnitsError, decode_joints, drive_constants
 
@@ -299,8 +305,11 @@ def frame_bits(
     dlc: npt.NDArray[np.integer[Any]], extended: npt.NDArray[np.bool_]
 ) -> npt.NDArray[np.int64]:
     """Worst-case bit time of each frame: 55 + 10n (11-bit id) or 80 + 10n (29-bit id)."""
-    n = np.minimum(np.asarray(dlc, dtype=np.int64), 8)
-    return np.where(np.asarray(extended, dtype=bool), 80, 55) + 10 * n
+    n = np.minimum(np.asarray(dlc, dtype=np.int64), MAX_DATA_LENGTH)
+    head = np.where(
+        np.asarray(extended, dtype=bool), EXTENDED_FRAME_BITS, STANDARD_FRAME_BITS
+    )
+    return head + DATA_BYTE_BITS * n
 
 
 def bus_load(frames_rx: Any, frames_tx: Any, bitrate: int, window: float) -> BusLoad:

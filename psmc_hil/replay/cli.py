@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from psmc_hil.errors import HilError
+from psmc_hil.exit_codes import EXIT_OK, EXIT_USAGE
 from psmc_hil.replay.analysis import AnalysisOptions, summarize
 from psmc_hil.replay.export import TEXT_FORMATS, WRITERS, KeepOpen, export_frames
 from psmc_hil.replay.outputs import PLOT_SUFFIXES, output_problem
@@ -39,10 +40,8 @@ from psmc_hil.replay.table import LabelledSummary, render_table, to_json
 from psmc_hil.replay.verify import DEFAULT_TOLERANCE, verify
 
 PROG = "psmc-hil replay"
-#: Exit codes.
-EXIT_OK = 0
+#: ``--verify`` found a deviation (the other codes: :mod:`psmc_hil.exit_codes`).
 EXIT_DEVIATION = 1
-EXIT_USAGE = 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,9 +7,10 @@ the raw TPDO1/RPDO1 frames replay without the configuration files:
 
 - TPDO1 (COB-ID 0x180 + node, 8 bytes): statusword u16, position actual i32
   (motor encoder increments), torque actual i16 (‰ of the rated motor torque);
-- RPDO1 (COB-ID 0x200 + node, 4 bytes): controlword u16, target torque i16 (‰).
+- RPDO1 (COB-ID 0x200 + node, 4 bytes): controlword u16, target torque i16 (‰)
 
-Conversions (the inverse of what ``drivers.cia402.units.JointUnits`` encodes):
+(layouts and COB-IDs from :mod:`cia402.objects`). Conversions (the inverse of what
+``drivers.cia402.units.JointUnits`` encodes, with the factors of :mod:`cia402.units`):
 
 - joint angle at the output axis [rad]:
   ``q = sign · 2π · increments / (counts_per_rev · gear_ratio) + offset``,
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from cia402 import objects, units
 from psmc_hil.errors import HilError
 
 #: Frames as the reader gives them: a structured array or a mapping of arrays.
@@ -40,14 +42,18 @@ Frames = Any
 
 #: Metadata record that holds the drives' constants.
 DRIVES_RECORD = "psmc_hil.drives"
-#: COB-ID bases of the cyclic PDOs (CiA 301 predefined connection set).
-TPDO1_BASE = 0x180
-RPDO1_BASE = 0x200
 
 _KEY = re.compile(r"^node(\d+)\.(\w+)$")
 _REQUIRED = ("rated_torque_mNm", "gear_ratio", "counts_per_rev")
-_TPDO1_DTYPE = np.dtype([("statusword", "<u2"), ("position", "<i4"), ("torque", "<i2")])
-_RPDO1_DTYPE = np.dtype([("controlword", "<u2"), ("torque", "<i2")])
+
+
+def _pdo_dtype(names: tuple[str, ...], entries: tuple[objects.ODVar, ...]) -> np.dtype[Any]:
+    """The PDO's mapped objects as named numpy fields (their ``struct`` formats)."""
+    return np.dtype([(name, entry.fmt) for name, entry in zip(names, entries, strict=True)])
+
+
+_TPDO1_DTYPE = _pdo_dtype(("statusword", "position", "torque"), objects.TPDO1_ENTRIES)
+_RPDO1_DTYPE = _pdo_dtype(("controlword", "torque"), objects.RPDO1_ENTRIES)
 
 
 class UnitsError(HilError, ValueError):
@@ -80,12 +86,14 @@ class DriveConstants:
     @property
     def rad_per_count(self) -> float:
         """Output-axis angle of one increment [rad], sign included."""
-        return self.sign * 2.0 * math.pi / (self.counts_per_rev * self.gear_ratio)
+        return units.rad_per_count(self.counts_per_rev, self.gear_ratio, self.sign)
 
     @property
     def permille_per_nm(self) -> float:
         """‰ of rated motor torque per N·m at the output axis, sign included."""
-        return self.sign * 1e6 / (self.gear_ratio * self.efficiency * self.rated_torque_mNm)
+        return units.permille_per_nm(
+            self.gear_ratio, self.efficiency, self.rated_torque_mNm, self.sign
+        )
 
     def angle(self, increments: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Output-axis joint angles [rad] from a time series of raw positions.
@@ -212,8 +220,8 @@ def decode_joints(
     """
     result = []
     for c in constants:
-        t_fb, fb = _pdo(frames_rx, TPDO1_BASE + c.node_id, 8)
-        t_cmd, cmd = _pdo(frames_tx, RPDO1_BASE + c.node_id, 4)
+        t_fb, fb = _pdo(frames_rx, objects.COB_TPDO1 + c.node_id, 8)
+        t_cmd, cmd = _pdo(frames_tx, objects.COB_RPDO1 + c.node_id, 4)
         tp = fb.view(_TPDO1_DTYPE).reshape(-1)
         rp = np.ascontiguousarray(cmd[:, :4]).view(_RPDO1_DTYPE).reshape(-1)
         result.append(

@@ -1,10 +1,15 @@
 """Which modules run compiled, and the switch that runs them from their sources instead.
 
+A top-level module of its own, standard library only and importing nothing of the project:
+each package's ``__init__`` (``psmc_hil``, ``drivers``, ``virtual_bus``) imports it first, so
+the selection runs before any compiled module is imported however the project is entered
+(the CLI, ``python -m virtual_bus``, pytest, ``import drivers.cia402.codec`` alone, a
+forkserver worker), and no package imports another just to start.
+
 ``setup.py`` compiles :data:`NATIVE_MODULES` with mypyc (one extension group; the sources stay
 the only implementation) and records each source's SHA-256 in ``native_build.json``. The
 compiled modules call each other directly, so they run all compiled or all from source;
-:func:`select` decides once per process, before any of them is imported (each package's
-``__init__`` calls it):
+:func:`select` decides once per process, before any of them is imported:
 
 - compiled when every module has its extension file and every source still has the recorded
   hash;
@@ -12,8 +17,8 @@ compiled modules call each other directly, so they run all compiled or all from 
   was compiled (a pure-Python install), or when a source changed since it was compiled (then
   with a warning: a stale extension would silently run old code).
 
-Standard library only: ``setup.py`` reads :data:`NATIVE_MODULES` from this file without
-importing the package.
+``setup.py`` reads :data:`NATIVE_MODULES` from this file without importing it. The manifest
+stays package data of ``psmc_hil`` (``psmc_hil/native_build.json``).
 """
 
 from __future__ import annotations
@@ -65,7 +70,7 @@ INTERPRETED_ENV = "PSMC_HIL_INTERPRETED"
 #: Written by ``setup.py`` next to this file: module name → SHA-256 of the compiled source.
 MANIFEST_NAME = "native_build.json"
 
-_ROOT = Path(__file__).resolve().parent.parent
+_ROOT = Path(__file__).resolve().parent
 
 
 def source_path(module: str, root: Path = _ROOT) -> Path:
@@ -130,7 +135,7 @@ WHY_INTERPRETED = "not selected yet"
 
 
 def select() -> None:
-    """Decide compiled or source for this process, once (the packages' ``__init__`` call it).
+    """Decide compiled or source for this process, once (each package's ``__init__`` calls it).
 
     From source: a finder ahead of the extension files loads every native module's ``.py``.
     """
