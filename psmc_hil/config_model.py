@@ -15,13 +15,16 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import yaml
 
 from psmc_hil.config_schema import Document, Where, display_name
 from psmc_hil.overrides import apply_overrides
 from psmc_hil.rig_seam import RigSpec, virtual_rig
+
+if TYPE_CHECKING:  # the core is imported when a law is built
+    from psmc_hil.control import Psmc
 
 VIRTUAL_INTERFACE = "virtual_bus"
 """The python-can interface name of the virtual rig's bus."""
@@ -464,7 +467,7 @@ class Config:
             self.to_mapping(), sort_keys=False, allow_unicode=True, default_flow_style=None
         )
 
-    def build_law(self, n: int = 2) -> Any:
+    def build_law(self, n: int = 2) -> Psmc:
         """The ``psmc_hil.control.Psmc`` law of this configuration, n Cartesian dimensions,
         with the allowable set of ``controller.limits``: the norm ball of eq. 29c, the joint
         torque box of eq. 30, both (their intersection, eq. 31), or none.

@@ -38,7 +38,7 @@ from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.errors import DriveError
 from psmc_hil import __version__
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
-from psmc_hil.config_model import Config
+from psmc_hil.config_model import VIRTUAL_INTERFACE, Config
 from psmc_hil.control import Psmc
 from psmc_hil.errors import BusOpenError, HilError
 from psmc_hil.exit_codes import EXIT_OK, EXIT_SAFE_STOP
@@ -263,7 +263,7 @@ def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
             processes.socket,
             processes.socket,
         )
-        bus = can.Bus(interface="virtual_bus", channel=processes.socket)
+        bus = can.Bus(interface=VIRTUAL_INTERFACE, channel=processes.socket)
         processes.start_drives(bus)
     except BaseException:
         if bus is not None:

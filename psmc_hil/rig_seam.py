@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, cast
 
 from psmc_hil.clock import SimulatedMedium
-from psmc_hil.errors import HilError
+from psmc_hil.errors import ConfigError
 
 if TYPE_CHECKING:  # annotations only: reading a configuration stays light
     import can
@@ -140,21 +140,22 @@ class RigProvider(Protocol):
         ...
 
 
-class RigUnavailableError(HilError, RuntimeError):
-    """No virtual rig is installed (the entry point is missing)."""
+class RigUnavailableError(ConfigError):
+    """The configuration asks for the virtual rig, and none is installed (no entry point)."""
 
 
 @functools.cache
 def virtual_rig() -> RigProvider:
     """The installed virtual rig (loaded once).
 
-    :raises RigUnavailableError: no entry point ``virtual`` in group ``psmc_hil.rigs``.
+    :raises RigUnavailableError: no entry point ``virtual`` in group ``psmc_hil.rigs`` (the
+        CLI's exit 2).
     """
     found = entry_points(group=RIGS_GROUP, name=VIRTUAL_RIG)
     if not found:
         raise RigUnavailableError(
-            f"the virtual rig is not installed (no entry point {VIRTUAL_RIG!r} in group "
-            f"{RIGS_GROUP!r}): reinstall psmc-hil (pip install .)"
+            f"psmc-hil: error: the virtual rig is not installed (no entry point "
+            f"{VIRTUAL_RIG!r} in group {RIGS_GROUP!r}): reinstall psmc-hil (pip install .)"
         )
     return cast(RigProvider, next(iter(found)).load())
 

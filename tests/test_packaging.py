@@ -28,8 +28,8 @@ SHIPPED = [
     "drives/psmc-sim-drive.eds",
 ]
 _SOURCES = (
-    "psmc_hil", "drivers", "virtual_bus", "cia402", "configs", "setup.py", "pyproject.toml",
-    "README.md",
+    "psmc_hil", "drivers", "virtual_bus", "cia402", "psmc_native.py", "configs", "setup.py",
+    "pyproject.toml", "README.md",
 )
 
 
