@@ -17,6 +17,8 @@ dependency as much as a call). Layers, lowest first::
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -222,3 +224,34 @@ def test_the_core_and_the_foundation_are_leaves(tmp_path: Path) -> None:
         "psmc_hil.config_schema (foundation) → psmc_hil.config (shell)",
         "psmc_hil.kinematics (core) → psmc_hil.config_schema (foundation)",
     ]
+
+
+@pytest.mark.parametrize(
+    ("module", "allowed"),
+    [
+        ("cia402.objects", {"cia402"}),
+        ("drivers.cia402.codec", {"cia402", "drivers", "psmc_native"}),
+        ("virtual_bus.spec", {"cia402", "psmc_hil", "psmc_native", "virtual_bus"}),
+    ],
+)
+def test_a_package_starts_alone_with_the_native_selection_made(
+    module: str, allowed: set[str]
+) -> None:
+    """Importing one module loads no other package than it needs, and (where it has compiled
+    modules) the compiled-or-source choice is made before they load."""
+    tops = "|".join((*PACKAGES, *TOP_MODULES))
+    code = (
+        f"import re, sys, {module}; "
+        f"print(sorted({{m.split('.')[0] for m in sys.modules if re.fullmatch('({tops})', "
+        "m.split('.')[0])})); "
+        "n = sys.modules.get('psmc_native'); "
+        "print(n is None or n.WHY_INTERPRETED != 'not selected yet')"
+    )
+    done = subprocess.run(
+        [sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True,
+        check=True, cwd=ROOT,
+    )
+    packages, selected = done.stdout.split("\n")[:2]
+    loaded = set(ast.literal_eval(packages))
+    assert module.split(".")[0] in loaded and loaded <= allowed
+    assert selected == "True"
