@@ -81,10 +81,10 @@ def main() -> None:
                         help="the drives in their own process, not hosted in the broker")
     args = parser.parse_args()
     if args.drives_process:
-        import psmc_hil.virtual_rig as virtual_rig
+        import psmc_hil.gateway as gateway
 
-        virtual_rig.RealtimeRig = functools.partial(  # type: ignore[misc]
-            virtual_rig.RealtimeRig, drives_in_broker=False)
+        gateway.RealtimeRig = functools.partial(  # type: ignore[misc]
+            gateway.RealtimeRig, drives_in_broker=False)
     config = load_config(args.config, virtual=True).with_overrides(duration=args.seconds)
     margin = round(config.loop.sleep_margin * 1e9)
     print(f"bare loop, {args.seconds:g} s ...", file=sys.stderr)
