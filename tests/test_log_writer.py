@@ -167,15 +167,15 @@ def test_every_compression_reads_back(tmp_path: Path, compression: str) -> None:
 
 
 def test_realtime_drops_are_counted_flagged_and_reported(tmp_path: Path) -> None:
-    gate = threading.Event()  # the writer is "slow": it writes nothing until the gate opens
     path = tmp_path / "rt.mcap"
-    logger = McapLogger(
-        str(path), n=2, m=2, channel_name="vcan0", mode="realtime", queue_size=10, writer_gate=gate
+    logger = McapLogger(  # the writer is "slow": it takes nothing until released
+        str(path), n=2, m=2, channel_name="vcan0", mode="realtime", queue_size=10, hold_writer=True
     )
+    assert logger.writer_pid is not None  # the writer's own process
     for k in range(25):
         logger.state(_state(k), k * 1_000_000)
     assert logger.dropped == 15
-    gate.set()
+    logger.release_writer()
     deadline = time.monotonic() + 30
     while logger.pending and time.monotonic() < deadline:
         time.sleep(0.005)

@@ -169,6 +169,11 @@ class ChunkedMcapFile:
         #: log time of the last message added, ns.
         self.last_log_time = 0
 
+    @property
+    def message_counts(self) -> dict[int, int]:
+        """Messages in the chunks written so far, per channel id."""
+        return self._counts
+
     def _emit(self, data: bytes) -> None:
         self._stream.write(data)
         self._stream.flush()
