@@ -76,13 +76,18 @@ def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
         killed_at = time.time_ns()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
+        # the orphaned log writer finishes the file by itself (psmc_hil.log.writer_process)
+        deadline = time.monotonic() + 30
+        while read_log(out).report.truncated and time.monotonic() < deadline:
+            time.sleep(0.1)
     finally:
         if proc.poll() is None:
             proc.kill()
         if _group_alive(proc.pid):  # the broker and the drives, if they outlived the gateway
             os.killpg(proc.pid, signal.SIGKILL)
     log = read_log(out)
-    assert log.report.truncated, "the killed run left a complete file"
+    assert not log.report.truncated, "the orphaned writer did not finish the file"
+    assert "ended without closing the log" in log.events[-1].msg
     stamps = log.states["stamp_ns"]
     assert len(stamps) > 500, f"only {len(stamps)} cycle states read back"
     lost = (killed_at - int(stamps[-1])) / 1e9

@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag, LogLevel
 from psmc_hil.log.writer import LogWriteError, McapLogger, choose_compression
 from psmc_hil.replay.reader import read_log
+from recording_sink import RecordingSpec, calls
 
 META = {
     "psmc_hil.run": {"version": "0.1.0", "clock": "simulated"},
@@ -281,7 +281,7 @@ _CHILD = textwrap.dedent(
                         flush_interval_s=0.25)
     rec = CycleRecord(2, 2)
     sync = can.Message(arbitration_id=0x80, data=b"", is_extended_id=False)
-    print("ready", flush=True)
+    print("ready", logger.writer_pid, flush=True)
     k = 0
     next_t = time.monotonic_ns()
     while True:
@@ -299,25 +299,128 @@ _CHILD = textwrap.dedent(
 )
 
 
-def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path) -> None:
+def _gone(pid: int) -> bool:
+    """The process has ended (a zombie counts: it runs no more)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+def _wait_gone(pid: int, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while not _gone(pid):
+        assert time.monotonic() < deadline, f"process {pid} still runs"
+        time.sleep(0.01)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+@pytest.mark.parametrize("killed", ["gateway", "gateway and writer"])
+def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path, killed: str) -> None:
+    """kill -9 of the gateway alone: the orphaned writer writes what it was given, says so in
+    an ERROR event, finishes the file and ends by itself. Of both: the open chunks are lost,
+    at most 0.5 s."""
     path = tmp_path / "killed.mcap"
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, text=True
     )
     try:
-        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        assert child.stdout is not None
+        word, pid = child.stdout.readline().split()
+        writer = int(pid)
+        assert word == "ready"
         start = time.monotonic_ns()
         time.sleep(1.5)
         killed_at = time.monotonic_ns()
+        if killed != "gateway":
+            os.kill(writer, signal.SIGKILL)
         child.send_signal(signal.SIGKILL)
     finally:
         child.wait(10)
+    _wait_gone(writer, 30)
     data = read_log(path)
-    assert data.report.truncated
+    assert data.report.truncated == (killed != "gateway")
     stamps = data.states["stamp_ns"]
     assert len(stamps) > 0 and stamps[0] <= start + 500_000_000
     assert data.states["cycle"].tolist() == list(range(len(stamps)))  # nothing missing inside
     assert killed_at - int(stamps[-1]) <= 500_000_000
+    if killed == "gateway":
+        last = data.events[-1]
+        assert last.level == LogLevel.ERROR and last.name == "logger"
+        assert "ended without closing the log" in last.msg
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_a_killed_writer_process_fails_the_log_within_the_bound(tmp_path: Path, mode: str) -> None:
+    path = tmp_path / "w.mcap"
+    logger = McapLogger(str(path), n=2, m=2, channel_name="vcan0", mode=mode)  # type: ignore[arg-type]
+    for k in range(600):
+        logger.state(_state(k), k * 1_000_000)
+    pid = logger.writer_pid
+    assert pid is not None and not logger.failed
+    os.kill(pid, signal.SIGKILL)
+    _wait_gone(pid, 30)
+    k = 600
+    while not logger.failed:
+        logger.state(_state(k), k * 1_000_000)
+        k += 1
+        assert k <= 600 + 251, "no log_failed within flush_interval of log time"
+    stats = logger.close()
+    assert any("log writer killed by signal 9" in e for e in stats.errors), stats.errors
+    assert stats.dropped_total > 0
+    assert sum(stats.written.values()) + stats.dropped_total == k
+    data = read_log(path)  # what its complete chunks held
+    assert data.report.truncated
+    assert data.states["cycle"].tolist() == list(range(len(data.states)))
+    assert len(data.states) == stats.written["/psmc/state"]
+
+
+def test_sinks_get_every_channel_and_every_written_message(tmp_path: Path) -> None:
+    """Each sink runs in the writer's process: every channel first, then every message with the
+    file's data and log time; a sink that raises is closed and dropped, the log goes on."""
+    good, bad = tmp_path / "good.pickle", tmp_path / "bad.pickle"
+    path = tmp_path / "s.mcap"
+    offset = 1_000_000_000
+    logger = _write_run(
+        str(path),
+        300,
+        log_time_offset_ns=offset,
+        sinks=[RecordingSpec(str(good)), RecordingSpec(str(bad), fail_after=5)],
+    )
+    assert logger.writer_pid is not None
+    stats = logger.close()
+    assert stats.dropped_total == 0 and stats.errors == ()
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        in_file: dict[int, list[tuple[int, bytes]]] = {}
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            in_file.setdefault(channel.id, []).append((message.log_time, message.data))
+    recorded = calls(good)
+    channels = [c for c in recorded if c[0] == "channel"]
+    assert recorded[: len(channels)] == channels and recorded[-1] == ("close",)
+    expected_channels = []
+    for channel_id, channel in sorted(summary.channels.items()):
+        schema = summary.schemas[channel.schema_id]
+        expected_channels.append(
+            ("channel", channel_id, channel.topic, channel.message_encoding, schema.name,
+             schema.encoding, schema.data)
+        )
+    assert channels == expected_channels
+    sent: dict[int, list[tuple[int, bytes]]] = {}
+    for _, channel_id, log_time, data in recorded[len(channels) : -1]:
+        sent.setdefault(channel_id, []).append((log_time, data))
+    assert sent == in_file
+    assert stats.written == {t: len(in_file[c]) for c, t in ((1, "/can/rx"), (2, "/can/tx"),
+                                                            (3, "/psmc/state"), (4, "/events"))}
+    broken = calls(bad)
+    assert [c[0] for c in broken] == ["channel"] * 4 + ["message"] * 5 + ["close"]
+    warnings = [e for e in read_log(path).events if e.level == LogLevel.WARN]
+    assert len(warnings) == 1 and "sink RecordingSpec failed" not in warnings[0].msg
+    assert "failed and was dropped: RuntimeError: sink broke" in warnings[0].msg
 
 
 def test_message_indexes_point_at_their_messages(tmp_path: Path) -> None:

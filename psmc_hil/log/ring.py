@@ -87,13 +87,26 @@ class RingMap:
         self._mm.close()
 
 
+def _file_size_limit() -> int | None:
+    try:
+        import resource
+    except ImportError:  # not Unix
+        return None
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    return None if soft == resource.RLIM_INFINITY else soft
+
+
 def create(capacity: int) -> tuple[str, int]:
-    """A new zeroed ring file of ``capacity`` data bytes (a multiple of 16, rounded up);
+    """A new zeroed ring file of ``capacity`` data bytes (a multiple of 16, rounded up; less
+    under an ``RLIMIT_FSIZE`` that would refuse it, which bounds every file, this one too);
     returns its path and its capacity. The caller removes it (:func:`unlink`).
 
     :raises OSError: the file cannot be created or sized.
     """
-    capacity = (max(capacity, 4 * _ENTRY_SIZE) + 15) & ~15
+    limit = _file_size_limit()
+    if limit is not None:
+        capacity = min(capacity, limit - _HEADER_BYTES)
+    capacity = max(capacity, 4 * _ENTRY_SIZE) & ~15
     path = os.path.join(_shm_dir(), f"psmc-hil-log-{os.getpid()}-{secrets.token_hex(6)}")
     fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
     try:
@@ -147,19 +160,19 @@ class RingProducer:
 
         :raises ValueError: the entry could never fit (larger than the ring).
         """
-        words = self.words
-        if self._count - words[_TAIL_COUNT] >= self._max:
-            return False
         n = len(data)
         need = _padded(n)
         cap = self._cap
+        if need > cap:
+            raise ValueError(f"a log entry of {n} bytes does not fit a ring of {cap}")
+        words = self.words
+        if self._count - words[_TAIL_COUNT] >= self._max:
+            return False
         head = self._head
         used = head - words[_TAIL]
         pos = head % cap
         gap = cap - pos
         if gap < need:
-            if need > cap:
-                raise ValueError(f"a log entry of {n} bytes does not fit a ring of {cap}")
             if used + gap + need > cap:
                 return False
             _ENTRY.pack_into(self._data, pos, 0, KIND_WRAP, 0, 0)

@@ -1,0 +1,88 @@
+"""psmc_hil.log.ring: the shared-memory SPSC ring keeps entries whole and in order across
+wrap-arounds, refuses what does not fit without writing, and detects a head it cannot trust."""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Iterator
+
+import pytest
+
+from psmc_hil.log import ring
+
+
+@pytest.fixture
+def mapped() -> Iterator[ring.RingMap]:
+    path, capacity = ring.create(4096)
+    mapping = ring.open_ring(path, capacity)
+    ring.unlink(path)
+    yield mapping
+    mapping.close()
+
+
+def test_entries_come_out_whole_and_in_order_across_many_wraps(mapped: ring.RingMap) -> None:
+    producer = ring.RingProducer(mapped, 1000)
+    consumer = ring.RingConsumer(mapped)
+    rng = random.Random(7)
+    sent: list[tuple[int, int, int, bytes]] = []
+    got: list[tuple[int, int, int, bytes]] = []
+    for i in range(5000):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 300)))
+        entry = (i % 3, i % 7, i * 1_000_003, data)
+        while not producer.try_put(*entry):
+            taken = consumer.take()
+            assert taken is not None  # full only while something is in it
+            got.append(taken)
+            consumer.release()
+        sent.append(entry)
+    while (taken := consumer.take()) is not None:
+        got.append(taken)
+    consumer.release()
+    assert got == sent
+    assert producer.pending == 0 and consumer.empty
+
+
+def test_a_full_ring_refuses_without_writing_until_space_is_released(
+    mapped: ring.RingMap,
+) -> None:
+    producer = ring.RingProducer(mapped, 3)
+    consumer = ring.RingConsumer(mapped)
+    assert all(producer.try_put(0, 1, k, b"abc") for k in range(3))
+    assert not producer.try_put(0, 1, 3, b"abc")  # the entry count
+    assert consumer.take() == (0, 1, 0, b"abc")
+    assert not producer.try_put(0, 1, 3, b"abc")  # taken is not released yet
+    consumer.release()
+    assert producer.try_put(0, 1, 3, b"abc")
+    with pytest.raises(ValueError, match="does not fit"):
+        producer.try_put(0, 2, 5, bytes(mapped.capacity))
+    assert [consumer.take() for _ in range(3)] == [(0, 1, k, b"abc") for k in (1, 2, 3)]
+
+
+def test_a_ring_full_of_bytes_refuses_the_entry_that_does_not_fit(mapped: ring.RingMap) -> None:
+    producer = ring.RingProducer(mapped, 100)
+    block = bytes(mapped.capacity // 4 - 16)  # with its 16-byte head: a quarter each
+    assert all(producer.try_put(0, 1, k, block) for k in range(4))
+    assert not producer.try_put(0, 1, 4, b"")
+    consumer = ring.RingConsumer(mapped)
+    assert consumer.take() == (0, 1, 0, block)
+    consumer.release()
+    assert producer.try_put(0, 1, 4, block)  # wraps to the start
+
+
+def test_leftovers_are_what_the_consumer_did_not_release(mapped: ring.RingMap) -> None:
+    producer = ring.RingProducer(mapped, 100)
+    for k in range(5):
+        assert producer.try_put(k % 2, k, 0, b"x" * k)
+    consumer = ring.RingConsumer(mapped)
+    consumer.take()
+    consumer.take()
+    consumer.release()
+    assert producer.leftovers() == [(0, 2), (1, 3), (0, 4)]
+
+
+def test_a_head_the_producer_cannot_have_written_is_detected(mapped: ring.RingMap) -> None:
+    producer = ring.RingProducer(mapped, 100)
+    assert producer.try_put(0, 1, 0, b"hello")
+    mapped.data[0:4] = (10_000).to_bytes(4, "little")  # a length past the published head
+    with pytest.raises(ring.RingCorrupt):
+        ring.RingConsumer(mapped).take()
