@@ -18,6 +18,7 @@ import can
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from recording_sink import RecordingSpec, calls
 
 from psmc_hil.errors import ParameterError
 from psmc_hil.log import schemas
@@ -26,7 +27,6 @@ from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag, LogLevel
 from psmc_hil.log.writer import LogWriteError, McapLogger, choose_compression
 from psmc_hil.replay.reader import read_log
-from recording_sink import RecordingSpec, calls
 
 META = {
     "psmc_hil.run": {"version": "0.1.0", "clock": "simulated"},
@@ -105,11 +105,14 @@ def test_chunks_close_by_log_time(tmp_path: Path) -> None:
     assert max(spans) < 250_000_000
 
 
-def test_lockstep_logs_are_byte_identical(tmp_path: Path) -> None:
-    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+def test_lockstep_logs_are_byte_identical_from_a_thread_or_a_process(tmp_path: Path) -> None:
+    a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     _write_run(str(a), 1500, queue_size=64).close()
     _write_run(str(b), 1500, queue_size=64).close()
-    assert a.read_bytes() == b.read_bytes()
+    logger = _write_run(str(c), 1500, queue_size=64, writer="process")
+    assert logger.writer_pid is not None
+    logger.close()
+    assert a.read_bytes() == b.read_bytes() == c.read_bytes()
 
 
 @pytest.mark.parametrize("compression", ["none", "lz4"])
@@ -355,7 +358,9 @@ def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path, killed: str) -
 @pytest.mark.parametrize("mode", ["realtime", "lockstep"])
 def test_a_killed_writer_process_fails_the_log_within_the_bound(tmp_path: Path, mode: str) -> None:
     path = tmp_path / "w.mcap"
-    logger = McapLogger(str(path), n=2, m=2, channel_name="vcan0", mode=mode)  # type: ignore[arg-type]
+    logger = McapLogger(
+        str(path), n=2, m=2, channel_name="vcan0", mode=mode, writer="process"  # type: ignore[arg-type]
+    )
     for k in range(600):
         logger.state(_state(k), k * 1_000_000)
     pid = logger.writer_pid
@@ -377,8 +382,9 @@ def test_a_killed_writer_process_fails_the_log_within_the_bound(tmp_path: Path, 
     assert len(data.states) == stats.written["/psmc/state"]
 
 
-def test_sinks_get_every_channel_and_every_written_message(tmp_path: Path) -> None:
-    """Each sink runs in the writer's process: every channel first, then every message with the
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_sinks_get_every_channel_and_every_written_message(tmp_path: Path, writer: str) -> None:
+    """Each sink runs where the writer runs: every channel first, then every message with the
     file's data and log time; a sink that raises is closed and dropped, the log goes on."""
     good, bad = tmp_path / "good.pickle", tmp_path / "bad.pickle"
     path = tmp_path / "s.mcap"
@@ -388,8 +394,9 @@ def test_sinks_get_every_channel_and_every_written_message(tmp_path: Path) -> No
         300,
         log_time_offset_ns=offset,
         sinks=[RecordingSpec(str(good)), RecordingSpec(str(bad), fail_after=5)],
+        writer=writer,
     )
-    assert logger.writer_pid is not None
+    assert (logger.writer_pid is not None) == (writer == "process")
     stats = logger.close()
     assert stats.dropped_total == 0 and stats.errors == ()
     with path.open("rb") as f:

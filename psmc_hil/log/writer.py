@@ -1,5 +1,5 @@
 """The MCAP logging tap: the loop's side packs records into a shared-memory ring; the file is
-written by another process.
+written by another process (real time) or thread (lockstep).
 
 DESIGN.md "MCAP log": topics ``/can/rx``, ``/can/tx``, ``/psmc/state``, ``/events``;
 metadata ``psmc_hil.config``, ``psmc_hil.drives``, ``psmc_hil.run``.
@@ -16,21 +16,29 @@ call waits for room, so a lockstep log never loses anything and is byte-identica
 identical input. The ring holds ``queue_size`` messages and ``queue_size`` × 256 bytes
 (at least 1 MiB, at most 64 MiB).
 
-Disk side: ``psmc_hil.log.writer_process.DiskWriter`` in a process of its own
-(``psmc_hil.log.writer_host``; a forkserver's fork), so neither its GIL nor its work can
-hold the loop up: it drains the ring, owns the file (a ``psmc_hil.log.mcapfile``
-``ChunkedMcapFile``: chunks per channel, closed every ``flush_interval_s`` of log time or
-``chunk_size`` bytes, each flushed to the OS at once; in ``realtime`` mode the open chunks
-are also written after ``flush_interval_s`` of wall time without any message) and feeds the
-sinks (``psmc_hil.log.sinks``). It runs in a thread of this process only for a stream (which
-cannot cross to another process) and in a daemonic process (which may have no children).
-The start costs a fork of the forkserver per logger, plus once per gateway process the
-forkserver's own start (figures in docs/contracts.md "Log writer process").
+Disk side: ``psmc_hil.log.writer_process.DiskWriter`` drains the ring, owns the file (a
+``psmc_hil.log.mcapfile.ChunkedMcapFile``: chunks per channel, closed every
+``flush_interval_s`` of log time or ``chunk_size`` bytes, each flushed to the OS at once; in
+``realtime`` mode the open chunks are also written after ``flush_interval_s`` of wall time
+without any message) and feeds the sinks (``psmc_hil.log.sinks``). Where it runs
+(``psmc_hil.log.writer_host``; the code is the same):
 
-A ``kill -9`` of the gateway: the writer sees its pipe close, writes what the ring holds
+- ``realtime``: in a process of its own (a fork of a forkserver), so neither its GIL nor its
+  work can hold the loop up;
+- ``lockstep``: in a thread of this process. The loop waits for the writer there anyway (the
+  deterministic barrier below), nothing is timed, and a process per run is not affordable:
+  measured on this 2-core machine under load, the first writer process of a gateway process
+  costs 0.9–1.4 s (the forkserver's start and imports), each further one 33–50 ms to open
+  and 7–12 ms to close, against 0.6–6 ms and 1–2 ms for the thread; with ~1000 lockstep runs
+  in the test suite and ~70 CLI runs, that is minutes (``writer="process"`` forces the
+  process, e.g. to compare: the logs are byte-identical);
+- a stream (it cannot cross to another process) and a daemonic process (it may have no
+  children, e.g. a Dask worker): a thread.
+
+A ``kill -9`` of a real-time gateway: the writer sees its pipe close, writes what the ring holds
 plus an ERROR event saying so, and finishes the file (nothing lost). A ``kill -9`` of both
-(or of the writer) loses the open chunks and the ring: at most ``flush_interval_s`` plus the
-writer's lag (a few ms) of log time.
+(or of the writer, or of a lockstep gateway) loses the open chunks and the ring: at most
+``flush_interval_s`` plus the writer's lag (a few ms) of log time.
 
 A write error (full disk, I/O error) stops the writing: the file is cut back to the end of
 its last complete record (readable by the salvaging reader), :attr:`McapLogger.failed`
@@ -164,8 +172,8 @@ class McapLogger:
         wall-clock time while the data stay byte-identical; ``psmc_hil.log.mcapfile``).
     :param sinks: opened where the file is written; each gets every channel and every
         written message (``psmc_hil.log.sinks``).
-    :param writer: ``"auto"`` (a process, except for a stream or in a daemonic process),
-        ``"process"`` or ``"thread"`` (module docstring).
+    :param writer: ``"auto"`` (real time: a process; lockstep, a stream or a daemonic
+        process: a thread), ``"process"`` or ``"thread"`` (module docstring).
     :param hold_writer: for tests: the writer takes nothing from the ring until
         :meth:`release_writer`.
     :raises LogWriteError: the file cannot be created or its start written, or the writer
@@ -244,7 +252,9 @@ class McapLogger:
             self._ring = shm_ring.RingProducer(self._map, queue_size)
             self._words: Any = self._ring.words
             self._words[W_HOLD] = int(hold_writer)
-            if writer == "process" or (writer == "auto" and is_path and can_fork_writer()):
+            if writer == "process" or (
+                writer == "auto" and self._realtime and is_path and can_fork_writer()
+            ):
                 self._host: ProcessHost | ThreadHost = ProcessHost(settings, ring_path, capacity)
             else:
                 stream = None if is_path else path

@@ -43,7 +43,7 @@ def can_fork_writer() -> bool:
     )
 
 
-class _Popen(popen_forkserver.Popen):  # type: ignore[misc]
+class _Popen(popen_forkserver.Popen):
     """The forkserver's launch without the main module (module docstring)."""
 
     def _launch(self, process_obj: Any) -> None:
@@ -57,10 +57,12 @@ class _Popen(popen_forkserver.Popen):  # type: ignore[misc]
             reduction.dump(process_obj, buf)
         finally:
             set_spawning_popen(None)
-        self.sentinel, w = forkserver.connect_to_new_process(self._fds)
+        self.sentinel, w = forkserver.connect_to_new_process(self._fds)  # type: ignore[attr-defined]
         # the child's sentinel of its parent: a duplicate of the data pipe's write end
         parent_w = os.dup(w)
-        self.finalizer = util.Finalize(self, util.close_fds, (parent_w, self.sentinel))
+        self.finalizer = util.Finalize(
+            self, util.close_fds, (parent_w, self.sentinel)  # type: ignore[attr-defined]
+        )
         with open(w, "wb", closefd=True) as f:
             f.write(buf.getbuffer())
         self.pid = forkserver.read_signed(self.sentinel)
@@ -93,8 +95,10 @@ class ProcessHost:
         )
         try:
             self._process.start()
-        except OSError as exc:
-            raise LogWriteError(f"cannot start the log writer process: {exc}") from None
+        except Exception as exc:  # OSError, or a sink spec that does not pickle
+            raise LogWriteError(
+                f"cannot start the log writer process: {type(exc).__name__}: {exc}"
+            ) from None
         finally:
             child.close()
         _hosts.add(self)

@@ -224,8 +224,11 @@ class DiskWriter:
             if words[W_HOLD] and not words[W_CLOSE]:
                 time.sleep(POLL_S)
                 continue
-            if self._drain(_BATCH):
+            handled = self._drain(_BATCH)
+            if handled:
                 idle_since = time.monotonic()
+                if handled == _BATCH:
+                    time.sleep(0)  # a thread host: hand the GIL to the loop's thread
                 continue
             if words[W_CLOSE]:
                 break
@@ -278,13 +281,19 @@ class DiskWriter:
             if kind == KIND_MESSAGE:
                 self._message(channel_id, t_ns, data)
             elif not self._failed:
-                name, metadata = json.loads(data)
-                self._guarded(lambda: self._file.add_metadata(name, metadata))
+                self._metadata(data)
         if handled:
             self._publish()
             if ring.empty:
                 self._report_drops()
         return handled
+
+    def _metadata(self, blob: bytes) -> None:
+        name, data = json.loads(blob)
+        try:
+            self._file.add_metadata(name, data)
+        except Exception as exc:
+            self._fail(exc)
 
     def _message(self, channel_id: int, t_ns: int, record: bytes) -> None:
         if self._failed or channel_id not in self._handled:
