@@ -42,6 +42,7 @@ NATIVE_MODULES: tuple[str, ...] = (
     "psmc_hil.log.cdr",
     "psmc_hil.log.mcapfile",
     "psmc_hil.log.records",
+    "psmc_hil.log.ring",
     "psmc_hil.log.writer",
     "psmc_hil.loop",
     "psmc_hil.scenario",

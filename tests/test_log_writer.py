@@ -267,6 +267,22 @@ def test_bad_arguments_raise_clear_errors(tmp_path: Path) -> None:
             logger.frame("up", can.Message(), 0)  # type: ignore[arg-type]
 
 
+def test_the_writer_process_reports_start_errors_and_leaves_no_ring_file(tmp_path: Path) -> None:
+    def rings() -> list[str]:
+        return [n for n in os.listdir("/dev/shm") if n.startswith(f"psmc-hil-log-{os.getpid()}-")]
+
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm")
+    with pytest.raises(LogWriteError, match="cannot create log"):
+        McapLogger(
+            str(tmp_path / "missing" / "x.mcap"), n=2, m=2, channel_name="c", mode="realtime"
+        )
+    logger = McapLogger(str(tmp_path / "x.mcap"), n=2, m=2, channel_name="c", mode="realtime")
+    assert logger.writer_pid is not None and rings() == []  # removed once both sides mapped it
+    logger.close()
+    assert rings() == []
+
+
 def test_after_close_calls_are_counted_not_raised(tmp_path: Path) -> None:
     logger = _write_run(str(tmp_path / "x.mcap"), 3)
     stats = logger.close()
@@ -307,7 +323,7 @@ def _gone(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat", encoding="ascii") as f:
             return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):  # gone before or while reading
         return True
 
 
