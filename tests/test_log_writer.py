@@ -384,7 +384,8 @@ def test_a_killed_writer_process_fails_the_log_within_the_bound(tmp_path: Path, 
     os.kill(pid, signal.SIGKILL)
     _wait_gone(pid, 30)
     k = 600
-    while not logger.failed:
+    while not logger.failed:  # paced like a 1 kHz loop: log time no faster than wall time
+        time.sleep(0.001)
         logger.state(_state(k), k * 1_000_000)
         k += 1
         assert k <= 600 + 251, "no log_failed within flush_interval of log time"
