@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ import can
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from recording_sink import RecordingSpec, calls
 
 from psmc_hil.errors import ParameterError
 from psmc_hil.log import schemas
@@ -105,11 +105,14 @@ def test_chunks_close_by_log_time(tmp_path: Path) -> None:
     assert max(spans) < 250_000_000
 
 
-def test_lockstep_logs_are_byte_identical(tmp_path: Path) -> None:
-    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+def test_lockstep_logs_are_byte_identical_from_a_thread_or_a_process(tmp_path: Path) -> None:
+    a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     _write_run(str(a), 1500, queue_size=64).close()
     _write_run(str(b), 1500, queue_size=64).close()
-    assert a.read_bytes() == b.read_bytes()
+    logger = _write_run(str(c), 1500, queue_size=64, writer="process")
+    assert logger.writer_pid is not None
+    logger.close()
+    assert a.read_bytes() == b.read_bytes() == c.read_bytes()
 
 
 @pytest.mark.parametrize("compression", ["none", "lz4"])
@@ -167,15 +170,15 @@ def test_every_compression_reads_back(tmp_path: Path, compression: str) -> None:
 
 
 def test_realtime_drops_are_counted_flagged_and_reported(tmp_path: Path) -> None:
-    gate = threading.Event()  # the writer is "slow": it writes nothing until the gate opens
     path = tmp_path / "rt.mcap"
-    logger = McapLogger(
-        str(path), n=2, m=2, channel_name="vcan0", mode="realtime", queue_size=10, writer_gate=gate
+    logger = McapLogger(  # the writer is "slow": it takes nothing until released
+        str(path), n=2, m=2, channel_name="vcan0", mode="realtime", queue_size=10, hold_writer=True
     )
+    assert logger.writer_pid is not None  # the writer's own process
     for k in range(25):
         logger.state(_state(k), k * 1_000_000)
     assert logger.dropped == 15
-    gate.set()
+    logger.release_writer()
     deadline = time.monotonic() + 30
     while logger.pending and time.monotonic() < deadline:
         time.sleep(0.005)
@@ -264,6 +267,22 @@ def test_bad_arguments_raise_clear_errors(tmp_path: Path) -> None:
             logger.frame("up", can.Message(), 0)  # type: ignore[arg-type]
 
 
+def test_the_writer_process_reports_start_errors_and_leaves_no_ring_file(tmp_path: Path) -> None:
+    def rings() -> list[str]:
+        return [n for n in os.listdir("/dev/shm") if n.startswith(f"psmc-hil-log-{os.getpid()}-")]
+
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm")
+    with pytest.raises(LogWriteError, match="cannot create log"):
+        McapLogger(
+            str(tmp_path / "missing" / "x.mcap"), n=2, m=2, channel_name="c", mode="realtime"
+        )
+    logger = McapLogger(str(tmp_path / "x.mcap"), n=2, m=2, channel_name="c", mode="realtime")
+    assert logger.writer_pid is not None and rings() == []  # removed once both sides mapped it
+    logger.close()
+    assert rings() == []
+
+
 def test_after_close_calls_are_counted_not_raised(tmp_path: Path) -> None:
     logger = _write_run(str(tmp_path / "x.mcap"), 3)
     stats = logger.close()
@@ -281,7 +300,7 @@ _CHILD = textwrap.dedent(
                         flush_interval_s=0.25)
     rec = CycleRecord(2, 2)
     sync = can.Message(arbitration_id=0x80, data=b"", is_extended_id=False)
-    print("ready", flush=True)
+    print("ready", logger.writer_pid, flush=True)
     k = 0
     next_t = time.monotonic_ns()
     while True:
@@ -299,25 +318,133 @@ _CHILD = textwrap.dedent(
 )
 
 
-def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path) -> None:
+def _gone(pid: int) -> bool:
+    """The process has ended (a zombie counts: it runs no more)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except (FileNotFoundError, ProcessLookupError):  # gone before or while reading
+        return True
+
+
+def _wait_gone(pid: int, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while not _gone(pid):
+        assert time.monotonic() < deadline, f"process {pid} still runs"
+        time.sleep(0.01)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+@pytest.mark.parametrize("killed", ["gateway", "gateway and writer"])
+def test_kill_minus_9_loses_at_most_half_a_second(tmp_path: Path, killed: str) -> None:
+    """kill -9 of the gateway alone: the orphaned writer writes what it was given, says so in
+    an ERROR event, finishes the file and ends by itself. Of both: the open chunks are lost,
+    at most 0.5 s."""
     path = tmp_path / "killed.mcap"
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, text=True
     )
     try:
-        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        assert child.stdout is not None
+        word, pid = child.stdout.readline().split()
+        writer = int(pid)
+        assert word == "ready"
         start = time.monotonic_ns()
         time.sleep(1.5)
         killed_at = time.monotonic_ns()
+        if killed != "gateway":
+            os.kill(writer, signal.SIGKILL)
         child.send_signal(signal.SIGKILL)
     finally:
         child.wait(10)
+    _wait_gone(writer, 30)
     data = read_log(path)
-    assert data.report.truncated
+    assert data.report.truncated == (killed != "gateway")
     stamps = data.states["stamp_ns"]
     assert len(stamps) > 0 and stamps[0] <= start + 500_000_000
     assert data.states["cycle"].tolist() == list(range(len(stamps)))  # nothing missing inside
     assert killed_at - int(stamps[-1]) <= 500_000_000
+    if killed == "gateway":
+        last = data.events[-1]
+        assert last.level == LogLevel.ERROR and last.name == "logger"
+        assert "ended without closing the log" in last.msg
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_a_killed_writer_process_fails_the_log_within_the_bound(tmp_path: Path, mode: str) -> None:
+    path = tmp_path / "w.mcap"
+    logger = McapLogger(
+        str(path), n=2, m=2, channel_name="vcan0", mode=mode, writer="process"  # type: ignore[arg-type]
+    )
+    for k in range(600):
+        logger.state(_state(k), k * 1_000_000)
+    pid = logger.writer_pid
+    assert pid is not None and not logger.failed
+    os.kill(pid, signal.SIGKILL)
+    _wait_gone(pid, 30)
+    k = 600
+    while not logger.failed:  # paced like a 1 kHz loop: log time no faster than wall time
+        time.sleep(0.001)
+        logger.state(_state(k), k * 1_000_000)
+        k += 1
+        assert k <= 600 + 251, "no log_failed within flush_interval of log time"
+    stats = logger.close()
+    assert any("log writer killed by signal 9" in e for e in stats.errors), stats.errors
+    assert stats.dropped_total > 0
+    assert sum(stats.written.values()) + stats.dropped_total == k
+    data = read_log(path)  # what its complete chunks held
+    assert data.report.truncated
+    assert data.states["cycle"].tolist() == list(range(len(data.states)))
+    assert len(data.states) == stats.written["/psmc/state"]
+
+
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_sinks_get_every_channel_and_every_written_message(tmp_path: Path, writer: str) -> None:
+    """Each sink runs where the writer runs: every channel first, then every message with the
+    file's data and log time; a sink that raises is closed and dropped, the log goes on."""
+    good, bad = tmp_path / "good.pickle", tmp_path / "bad.pickle"
+    path = tmp_path / "s.mcap"
+    offset = 1_000_000_000
+    logger = _write_run(
+        str(path),
+        300,
+        log_time_offset_ns=offset,
+        sinks=[RecordingSpec(str(good)), RecordingSpec(str(bad), fail_after=5)],
+        writer=writer,
+    )
+    assert (logger.writer_pid is not None) == (writer == "process")
+    stats = logger.close()
+    assert stats.dropped_total == 0 and stats.errors == ()
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        in_file: dict[int, list[tuple[int, bytes]]] = {}
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            in_file.setdefault(channel.id, []).append((message.log_time, message.data))
+    recorded = calls(good)
+    channels = [c for c in recorded if c[0] == "channel"]
+    assert recorded[: len(channels)] == channels and recorded[-1] == ("close",)
+    expected_channels = []
+    for channel_id, channel in sorted(summary.channels.items()):
+        schema = summary.schemas[channel.schema_id]
+        expected_channels.append(
+            ("channel", channel_id, channel.topic, channel.message_encoding, schema.name,
+             schema.encoding, schema.data)
+        )
+    assert channels == expected_channels
+    sent: dict[int, list[tuple[int, bytes]]] = {}
+    for _, channel_id, log_time, data in recorded[len(channels) : -1]:
+        sent.setdefault(channel_id, []).append((log_time, data))
+    assert sent == in_file
+    assert stats.written == {t: len(in_file[c]) for c, t in ((1, "/can/rx"), (2, "/can/tx"),
+                                                            (3, "/psmc/state"), (4, "/events"))}
+    broken = calls(bad)
+    assert [c[0] for c in broken] == ["channel"] * 4 + ["message"] * 5 + ["close"]
+    warnings = [e for e in read_log(path).events if e.level == LogLevel.WARN]
+    assert len(warnings) == 1 and "sink RecordingSpec failed" not in warnings[0].msg
+    assert "failed and was dropped: RuntimeError: sink broke" in warnings[0].msg
 
 
 def test_message_indexes_point_at_their_messages(tmp_path: Path) -> None:
