@@ -108,7 +108,7 @@ exit codes:
   2    usage error, or a log or output that cannot be used (one line)"""
 
 #: Destinations of the run options (for "given where they do not belong").
-_RUN_DESTS = ("config", "realtime", "duration", "out", "force", "seed", "set")
+_RUN_DESTS = ("config", "realtime", "duration", "out", "force", "seed", "set", "live", "pace")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -206,6 +206,15 @@ def add_run_arguments(parser: argparse.ArgumentParser, *, config_required: bool)
         "--seed", type=int, default=argparse.SUPPRESS, metavar="N", help="override scenario.seed"
     )
     add_override_argument(parser)
+    parser.add_argument(
+        "--live", default=argparse.SUPPRESS, metavar="[HOST:]PORT",
+        help="serve the run to Foxglove over WebSocket (host 127.0.0.1 unless named; port 0: "
+        "any free one, printed); needs the live extra",
+    )
+    parser.add_argument(
+        "--pace", type=float, default=argparse.SUPPRESS, metavar="FACTOR",
+        help="lockstep: simulated time runs at FACTOR x wall time (default 1 with --live)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -313,6 +322,8 @@ def _run(args: argparse.Namespace, path: Path, *, virtual: bool) -> int:
         seed=seed,
         progress=sys.stdout.isatty(),
         force=bool(getattr(args, "force", False)),
+        live=getattr(args, "live", None),
+        pace=getattr(args, "pace", None),
     )
     from psmc_hil.cli_signals import SignalStop
     from psmc_hil.gateway import run_gateway

@@ -18,7 +18,6 @@ of the loop are shared by concurrent runs (:mod:`psmc_hil.process_settings`).
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import logging
 import socket
@@ -37,6 +36,8 @@ from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config_model import Config
 from psmc_hil.control import Psmc
 from psmc_hil.errors import BusOpenError, HilError
+from psmc_hil.live.echo import EventEcho
+from psmc_hil.live.view import live_view
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.tap import TappedBus
@@ -57,8 +58,6 @@ EXIT_SAFE_STOP = 3
 _EVENT_SOURCE = "gateway"
 #: Simulated time the lockstep rig runs on after the gateway's shutdown, ns.
 _SETTLE_AFTER_NS = 200_000_000
-#: Event lines held back for stderr while the loop runs (the log keeps them all).
-_HELD_LINES = 200
 #: GIL switch interval while the real-time loop runs, s.
 _SWITCH_INTERVAL_S = 2e-4
 _LOG = logging.getLogger("psmc_hil.gateway")
@@ -132,42 +131,26 @@ def joint_configs(config: Config) -> list[Any]:
 class _Events:
     """The drivers' and the gateway's event sink: stamps, logs to MCAP, and to ``logging``.
 
-    Inside the loop the ``logging`` records are held back (the sink must not block the cycle
-    on a slow handler) and emitted when the loop is done; the MCAP log gets every event at once.
+    The MCAP log gets every event at once; the ``logging`` records go through an
+    :class:`~psmc_hil.live.echo.EventEcho`, so they reach the handlers (the CLI's stderr) as
+    they happen, from the echo's thread: a slow handler never blocks the loop or the safe
+    stop. :meth:`close`, the run's last step, waits until they are out.
     """
 
     def __init__(self, logger: McapLogger, now_ns: Callable[[], int]) -> None:
         self._logger = logger
         self._now_ns = now_ns
-        self._held: collections.deque[tuple[int, str]] | None = None
-        self._held_dropped = 0
+        self._echo = EventEcho(_EVENTS_LOG)
 
     def event(self, level: int, name: str, text: str) -> None:
         self._logger.event(level, name, text, self._now_ns())
         py_level = _LOGGING_LEVELS.get(LogLevel(level), logging.INFO)
-        if not _EVENTS_LOG.isEnabledFor(py_level):
-            return
-        line = f"psmc-hil: {LogLevel(level).name.lower()}: {name}: {text}"
-        if self._held is None:
-            _EVENTS_LOG.log(py_level, line)
-        elif len(self._held) < _HELD_LINES:
-            self._held.append((py_level, line))
-        else:
-            self._held_dropped += 1
+        if _EVENTS_LOG.isEnabledFor(py_level):
+            self._echo.put(py_level, f"psmc-hil: {LogLevel(level).name.lower()}: {name}: {text}")
 
-    @contextlib.contextmanager
-    def held_echo(self) -> Iterator[None]:
-        """Hold the ``logging`` records back while the loop runs; emit them afterwards."""
-        self._held = collections.deque()
-        try:
-            yield
-        finally:
-            held, self._held = self._held, None
-            for py_level, line in held:
-                _EVENTS_LOG.log(py_level, line)
-            if self._held_dropped:
-                _EVENTS_LOG.warning("psmc-hil: %d more events in the log", self._held_dropped)
-                self._held_dropped = 0
+    def close(self) -> None:
+        """Wait until every event line has been handed to ``logging``."""
+        self._echo.close()
 
 
 @contextlib.contextmanager
@@ -336,6 +319,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     trajectory = build_trajectory(config)
     law = config.build_law()
     lockstep = config.is_virtual and not options.realtime
+    live = live_view(options, lockstep)  # checked before anything moves
     first = trajectory.position(config.scenario.t0)
     start = (first[0], first[1])
     if lockstep:
@@ -344,7 +328,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         rig = _realtime_virtual_rig(config, start)
     else:
         rig = _hardware_rig(config)
-    clock = rig.clock
+    clock = rig.clock = live.paced(rig.clock)
     offset = rig.stamp_offset_ns
 
     def stamp() -> int:
@@ -365,6 +349,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
                 "psmc_hil.config": {"yaml": config.resolved_yaml()},
                 "psmc_hil.run": _run_metadata(config, options, clock, started),
             },
+            sinks=live.sinks,
         )
     except HilError:
         rig.close()
@@ -393,10 +378,9 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
             ):
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         signals.enter_context(request.armed())
-        with events.held_echo():
-            result = _loop(
-                config, options, rig, bus, group, kinematics, trajectory, law, logger, request
-            )
+        result = _loop(
+            config, options, rig, bus, group, kinematics, trajectory, law, logger, request
+        )
         at_stop = len(request.received)
         code = _finish(result, group, events, config.scenario.t0, stop)
     except DriveError as exc:
@@ -414,6 +398,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         signals.close()
         failed += _teardown_step("bus shutdown", bus.shutdown, None)
         failed += _teardown_step("rig close", rig.close, None)
+        events.close()
     if failed:
         code = EXIT_SAFE_STOP
     unconfirmed = [o.node_id for o in group.stop_outcomes if not o.confirmed] if group else []

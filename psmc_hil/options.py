@@ -24,6 +24,10 @@ class RunOptions:
     :param force: write the log over an existing file (:mod:`psmc_hil.log_target`).
     :param log_frames: log every CAN frame (``/can/rx``, ``/can/tx``); ``False``: the cycle
         states and events only (``psmc-hil sweep --no-frames``; the log's bus load is then 0).
+    :param live: serve the run to Foxglove at ``[HOST:]PORT`` (:mod:`psmc_hil.live`);
+        ``None``: no live view.
+    :param pace: lockstep: simulated seconds per wall-clock second (default 1.0 with
+        ``live``); ``None``: as fast as it runs.
     """
 
     virtual: bool = False
@@ -34,3 +38,5 @@ class RunOptions:
     progress: bool = False
     force: bool = False
     log_frames: bool = True
+    live: str | None = None
+    pace: float | None = None

@@ -38,7 +38,7 @@ import collections
 import os
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import IO, Any, Final, Literal
@@ -59,6 +59,8 @@ from psmc_hil.log.cdr import (
 from psmc_hil.log.mcapfile import ChunkedMcapFile, Compression, choose_compression
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag, LogLevel
+from psmc_hil.log.sink_feed import ChannelInfo, SinkFeed
+from psmc_hil.log.sinks import SinkSpec
 
 Mode = Literal["lockstep", "realtime"]
 
@@ -133,6 +135,8 @@ class McapLogger:
     :param log_time_offset_ns: added to every message's MCAP log and publish time, not to
         the stamps in the message data (lockstep: the run's real start, so viewers show
         wall-clock time while the data stay byte-identical; ``psmc_hil.log.mcapfile``).
+    :param sinks: where the writer also hands every message it writes (the live view;
+        :mod:`psmc_hil.log.sinks`), opened by the writer thread.
     :raises LogWriteError: the file cannot be created or its start written.
     :raises ParameterError: a bad argument (sizes, mode, compression, metadata types).
     :raises CdrError: channel_name contains NUL.
@@ -153,6 +157,7 @@ class McapLogger:
         compression: Compression = "auto",
         writer_gate: threading.Event | None = None,
         log_time_offset_ns: int = 0,
+        sinks: Sequence[SinkSpec] = (),
     ) -> None:
         if mode not in ("lockstep", "realtime"):
             raise ParameterError(f"logger mode must be lockstep or realtime, got {mode!r}")
@@ -202,6 +207,9 @@ class McapLogger:
             log_time_offset_ns=log_time_offset_ns,
         )
         self._idle_s = flush_interval_s
+        self._sink_specs = tuple(sinks)
+        self._log_time_offset_ns = log_time_offset_ns
+        self._feed: SinkFeed | None = None
         self._barrier_interval_ns = int(flush_interval_s * 1e9)
         self._next_barrier_ns: int | None = None
         self._in_batch = False
@@ -371,6 +379,8 @@ class McapLogger:
     # ------------------------------------------------------------------ writer thread
 
     def _run(self) -> None:
+        if self._sink_specs:
+            self._feed = SinkFeed(self._sink_specs, _channel_infos(), self._note_error)
         idle_since = time.monotonic()
         reported = 0
         queue = self._queue
@@ -392,6 +402,8 @@ class McapLogger:
                     if kind == _ITEM_MESSAGE:
                         self._file.add_message(channel_id, t_ns, payload)
                         self._written[channel_id] += 1
+                        if self._feed:
+                            self._fed(channel_id, t_ns, payload)
                     else:
                         self._file.add_metadata(*payload)
                 except Exception as exc:  # the loop must never see the writer die
@@ -423,6 +435,14 @@ class McapLogger:
                 self._report_drops(reported)
             self._guarded(self._file.finish)
         self._file.close_stream()
+        if self._feed is not None:
+            self._feed.close()
+
+    def _fed(self, channel_id: int, t_ns: int, record: bytes) -> None:
+        """Hand a written record to the sinks: its data, at its log time in the file."""
+        if self._feed is not None:
+            data = record[RECORD_PREFIX_SIZE:]
+            self._feed.message(channel_id, t_ns + self._log_time_offset_ns, data)
 
     def _report_drops(self, reported: int) -> int:
         """Write a WARN event about the drops since the last report; returns the new total."""
@@ -435,6 +455,7 @@ class McapLogger:
         record = _event_record(seq, t_ns, LogLevel.WARN, "logger", text)
         if self._guarded(lambda: self._file.add_message(CHANNEL_EVENTS, t_ns, record)):
             self._written[CHANNEL_EVENTS] += 1
+            self._fed(CHANNEL_EVENTS, t_ns, record)
         return total
 
     def _guarded(self, action: Any) -> bool:
@@ -493,6 +514,21 @@ class McapLogger:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _channel_infos() -> list[ChannelInfo]:
+    """The log's channels as the sinks are told of them."""
+    return [
+        (
+            channel_id,
+            topic,
+            schemas.MESSAGE_ENCODING,
+            schema,
+            schemas.SCHEMA_ENCODING,
+            schemas.SCHEMAS[schema].encode(),
+        )
+        for channel_id, (topic, schema) in _CHANNELS.items()
+    ]
 
 
 def _event_record(seq: int, t_ns: int, level: int, name: str, text: str) -> bytes:
