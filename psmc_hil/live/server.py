@@ -4,17 +4,20 @@ The server (foxglove-sdk, the ``live`` extra) advertises the log's channels with
 topics, schemas (``ros2msg``) and encodings (``cdr``) as the MCAP file and publishes each
 message with its MCAP log time. Opened by the log's writer, in its thread or process; never
 blocks it: ``Channel.log`` hands the bytes to the SDK's own threads, which keep a bounded
-backlog per client (the oldest message is dropped for a slow client, a stalled one is
-disconnected), so what a client does reaches neither the writer nor the loop.
+backlog per client (the oldest message is dropped for a slow client), so what a client does
+reaches neither the writer nor the loop; closing waits for a stalled client 1 s at most.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any
 
 #: Messages the server buffers per client before it drops the oldest.
 BACKLOG = 4096
+#: How long closing waits for the server to stop, s.
+STOP_WAIT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -82,8 +85,15 @@ class FoxgloveServerSink:
         self._channels[channel_id].log(data, log_time=log_time_ns)
 
     def close(self) -> None:
-        """Unadvertise the channels and stop the server."""
+        """Unadvertise the channels and stop the server, waiting :data:`STOP_WAIT_S` at most.
+
+        The SDK's stop waits until every client has taken its close frame, so a stalled client
+        would hold it forever: it runs in a thread of its own, left behind (a daemon: the
+        process's exit ends it) if it takes longer.
+        """
         for channel in self._channels.values():
             channel.close()
         self._channels.clear()
-        self._server.stop()
+        stopping = threading.Thread(target=self._server.stop, name="live-stop", daemon=True)
+        stopping.start()
+        stopping.join(STOP_WAIT_S)
