@@ -57,18 +57,19 @@ class SinkFeed:
             try:
                 sink.close()
             except Exception as exc:  # any: the log is being finished
-                self._note_error(f"sink {sink!r} did not close: {_describe(exc)}")
+                self._note_error(f"sink {type(sink).__name__} did not close: {_describe(exc)}")
 
     def _call(self, sink: RecordSink, method: Callable[..., None], *args: object) -> bool:
         try:
             method(*args)
         except Exception as exc:  # any: drop the sink, keep the log
-            self._note_error(f"sink {sink!r} dropped: {_describe(exc)}")
+            name = type(sink).__name__
+            self._note_error(f"sink {name} dropped: {_describe(exc)}")
             self._sinks.remove(sink)
             try:
                 sink.close()
             except Exception as close_exc:
-                self._note_error(f"sink {sink!r} did not close: {_describe(close_exc)}")
+                self._note_error(f"sink {name} did not close: {_describe(close_exc)}")
             return False
         return True
 
