@@ -26,6 +26,7 @@ SHIPPED = [
     "paper/C.yaml",
     "paper/D.yaml",
     "drives/psmc-sim-drive.eds",
+    "foxglove/psmc-hil-layout.json",
 ]
 _SOURCES = (
     "psmc_hil", "drivers", "virtual_bus", "cia402", "configs", "setup.py", "pyproject.toml",
