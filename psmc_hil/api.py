@@ -72,6 +72,8 @@ def run(
     out: str | os.PathLike[str] | None = None,
     log_frames: bool = True,
     force: bool = False,
+    live: str | None = None,
+    pace: float | None = None,
 ) -> RunResult:
     """Run one experiment, as ``psmc-hil run`` does, and summarise its log.
 
@@ -86,6 +88,10 @@ def run(
     :param out: the MCAP file; default the configuration's ``log.path``.
     :param log_frames: log every CAN frame; ``False``: cycle states and events only.
     :param force: write the log over an existing file (``--force``; never over an input).
+    :param live: serve the run to Foxglove at ``"[HOST:]PORT"`` (``--live``; the ``live``
+        extra); the address is reported on ``psmc_hil.report``.
+    :param pace: lockstep: simulated seconds per wall-clock second (``--pace``; 1.0 with
+        ``live``).
     :raises ConfigError: the configuration or an override is invalid (the CLI's exit 2).
     :raises HilError: the bus, the rig or the log cannot be opened (the CLI's exit 2).
     """
@@ -110,6 +116,8 @@ def run(
         seed=seed,
         log_frames=log_frames,
         force=force,
+        live=live,
+        pace=pace,
     )
     try:
         code = run_gateway(loaded, options, StopRequest())

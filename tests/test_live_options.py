@@ -135,3 +135,11 @@ def test_a_slow_simulation_is_not_caught_up_in_a_burst() -> None:
     for k in range(3, 13):
         clock.sleep_until(k * 1_000_000)
     assert sum(wall.slept) == pytest.approx(0.010, abs=1e-6)  # paced again, 1 ms per ms
+
+
+def test_the_python_api_takes_live_and_pace(tmp_path: Path) -> None:
+    import psmc_hil
+
+    with pytest.raises(LiveOptionError, match="--pace"):
+        psmc_hil.run(VIRTUAL, pace=-2.0, out=tmp_path / "x.mcap")
+    assert not (tmp_path / "x.mcap").exists()
