@@ -4,8 +4,10 @@ every topic, against the same run without ``--live`` (issue 13: ratio of the p99
 Alternates the two kinds of run (``psmc-hil run --virtual --realtime``, each in its own
 process) ``--repeat`` times; the client (tests/live_client.py, the Foxglove WebSocket protocol)
 reads everything as it comes. Prints per run the lateness p50/p99 (µs, from the log's
-``/psmc/state``), the cycles logged and the exit code, then the medians of the p99 over the
-runs that ended whole (exit 0) and their ratio.
+``/psmc/state``), the cycles logged and the exit code, then the medians of the p99 and their
+ratio over the runs that ended whole (exit 0), and over the runs that logged at least
+``--min-cycles`` cycles before a safe stop (on this machine most real-time runs trip early:
+issue 13).
 
 Usage: ``python tools/bench_live.py [--repeat 3] [--duration 10]
 [--config configs/virtual-realtime.yaml]``
@@ -69,8 +71,10 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--config", default=str(ROOT / "configs" / "virtual-realtime.yaml"))
+    parser.add_argument("--min-cycles", type=int, default=1000)
     args = parser.parse_args()
     p99: dict[bool, list[float]] = {False: [], True: []}
+    long_p99: dict[bool, list[float]] = {False: [], True: []}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeat):
             for live in (False, True):
@@ -81,12 +85,19 @@ def main() -> None:
                       f"{q50:7.1f} us  p99 {q99:7.1f} us" + (f"  client got {got}" if live else ""))
                 if code == 0:
                     p99[live].append(float(q99))
-    if p99[False] and p99[True]:
-        plain, live_ = statistics.median(p99[False]), statistics.median(p99[True])
-        print(f"median lateness p99: plain {plain:.1f} us ({len(p99[False])} whole runs), "
-              f"live {live_:.1f} us ({len(p99[True])} whole runs); ratio {live_ / plain:.2f}")
-    else:
-        print("not enough whole runs for a ratio")
+                if late.size >= args.min_cycles:
+                    long_p99[live].append(float(q99))
+    _ratio("whole runs", p99)
+    _ratio(f"runs of >= {args.min_cycles} cycles", long_p99)
+
+
+def _ratio(what: str, p99: dict[bool, list[float]]) -> None:
+    if not (p99[False] and p99[True]):
+        print(f"{what}: not enough for a ratio")
+        return
+    plain, live = statistics.median(p99[False]), statistics.median(p99[True])
+    print(f"{what}: median lateness p99 plain {plain:.1f} us ({len(p99[False])}), "
+          f"live {live:.1f} us ({len(p99[True])}); ratio live / plain {live / plain:.2f}")
 
 
 if __name__ == "__main__":
