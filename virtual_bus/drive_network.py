@@ -1,8 +1,8 @@
 """The simulated drive's transport seam: a :class:`canopen.Network` with no bus.
 
-``canopen.LocalNode`` sends its SDO responses and EMCY through its network; this one hands
-them to the drive's port instead of a python-can bus. Kept apart from :mod:`virtual_bus.drive`
-because that module is compiled (psmc_hil/native.py) and a compiled class cannot derive from
+``canopen.LocalNode`` sends its SDO responses through its network; this one hands them to the
+drive's port instead of a python-can bus (:mod:`virtual_bus.drive_dictionary` builds it). A
+module of its own because a class compiled by mypyc (psmc_hil/native.py) cannot derive from
 ``canopen.Network`` (a ``MutableMapping``).
 """
 
