@@ -313,3 +313,22 @@ INTEGER_FORMATS: Final = {
     0x1B: "<Q",  # UNSIGNED64
 }
 BOOLEAN_TYPE: Final = 0x01  #: CiA 301 BOOLEAN: one byte (0 or 1) in a PDO
+
+
+def mapping_entry_fields(entry: int) -> tuple[int, int, int]:
+    """``(index, subindex, bits)`` of a 32-bit PDO mapping entry (:attr:`ODVar.mapping_entry`)."""
+    return entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+
+
+def consumer_heartbeat_entry(node: int, time_ms: int) -> int:
+    """A 0x1016 entry (CiA 301): watch node ``node``'s heartbeat with ``time_ms`` (0 = off).
+
+    :param node: node id, 1–127 (the caller's to check).
+    :param time_ms: consumer heartbeat time, 0–65535 ms (the caller's to check).
+    """
+    return node << 16 | time_ms
+
+
+def consumer_heartbeat_fields(entry: int) -> tuple[int, int]:
+    """``(node, time_ms)`` of a 0x1016 entry: bits 16–22 the node id, bits 0–15 the time."""
+    return entry >> 16 & 0x7F, entry & 0xFFFF

@@ -76,3 +76,14 @@ def test_the_simulated_drives_default_pdos_are_the_hosts_layout() -> None:
         assert [raw(mapping.index, sub) for sub in range(1, len(entries) + 1)] == [
             var.mapping_entry for var in entries
         ]
+
+
+def test_entry_layouts_round_trip() -> None:
+    """The 0x1016 entry the host writes is the one the simulated drive reads, and a PDO mapping
+    entry splits back into the object it names."""
+    entry = objects.consumer_heartbeat_entry(127, 300)
+    assert entry == 0x007F012C
+    assert objects.consumer_heartbeat_fields(entry) == (127, 300)
+    for var in (*objects.TPDO1_ENTRIES, *objects.RPDO1_ENTRIES, objects.INTERPOLATION_PERIOD_INDEX):
+        fields = (var.index, var.subindex, var.bits)
+        assert objects.mapping_entry_fields(var.mapping_entry) == fields

@@ -37,6 +37,7 @@ from cia402.objects import (
     PDO_MAP_COUNT,
     TRANSMISSION_TYPE_EVENT_MIN,
     TRANSMISSION_TYPE_SYNC_MAX,
+    mapping_entry_fields,
 )
 
 #: struct codes of the CANopen types a PDO can carry (CiA 301 data types).
@@ -162,7 +163,7 @@ def _mapping(
     codes = []
     for sub in range(1, raw(map_index, PDO_MAP_COUNT) + 1):
         entry = raw(map_index, sub)
-        index, subindex = entry >> 16, (entry >> 8) & 0xFF
+        index, subindex, _ = mapping_entry_fields(entry)
         obj = od[index]
         var = obj if isinstance(obj, ODVariable) else obj[subindex]
         mapped.append((index, subindex))
@@ -241,7 +242,7 @@ def _check_mapping(
 
 
 def _check_entry(od: ObjectDictionary, entry: int, is_tpdo: bool) -> int:
-    index, subindex, length = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+    index, subindex, length = mapping_entry_fields(entry)
     try:
         obj = od[index]
         var = obj if isinstance(obj, ODVariable) else obj[subindex]

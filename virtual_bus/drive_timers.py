@@ -11,7 +11,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from cia402.emcy import EmcyCode
-from cia402.objects import COB_HEARTBEAT
+from cia402.objects import COB_HEARTBEAT, consumer_heartbeat_fields
 
 
 class Clock(Protocol):
@@ -170,8 +170,8 @@ class HeartbeatConsumer:
             self._timer.cancel()
             self._timer = None
         self._clock = clock
-        self.node = entry >> 16 & 0x7F
-        self._timeout_ns = (entry & 0xFFFF) * 1_000_000
+        self.node, time_ms = consumer_heartbeat_fields(entry)
+        self._timeout_ns = time_ms * 1_000_000
         self._watching = False
 
     def beat(self) -> None:

@@ -56,7 +56,7 @@ def arm(steps: NodeSteps) -> str:
     settings = steps.settings
     host = settings.host_node_id
     ms = settings.consumer_heartbeat_ms
-    entry = host << 16 | ms
+    entry = objects.consumer_heartbeat_entry(host, ms)
     option = settings.abort_connection_option
     steps.info(f"consumer heartbeat: host node {host}, {ms} ms (0x1016:01 = 0x{entry:08X})")
     consumer_gap = _write_verified(
