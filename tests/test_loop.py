@@ -1,0 +1,116 @@
+"""The loop itself (psmc_hil.loop.ControlLoop) on the lockstep virtual bus with simulated
+drives: timing stamps, watchdog order, stop requests and the log's failure as a trip."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from test_driver_bringup import PERIOD_NS, SimRig, make_rig
+
+from psmc_hil.clock import SimulatedClock
+from psmc_hil.control import JointTorqueBox, Psmc, PsmcParams
+from psmc_hil.cycle import PsmcCycle
+from psmc_hil.frame_reader import LockstepFrames
+from psmc_hil.kinematics import Serial2Link
+from psmc_hil.log.records import CycleRecord
+from psmc_hil.log.schemas import CycleFlag
+from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
+from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
+from virtual_bus.drive_faults import Silent
+
+
+class Hold:
+    def position(self, t: float) -> tuple[float, float]:
+        return (0.3, 0.5)
+
+
+class Collect:
+    """The logger: what each logged cycle carried."""
+
+    def __init__(self, fail_after: int | None = None) -> None:
+        self.rows: list[tuple[int, int, int, tuple[int, ...]]] = []
+        self.fail_after = fail_after
+
+    def state(self, rec: CycleRecord, t_ns: int) -> None:
+        self.rows.append((rec.cycle, t_ns, rec.flags, tuple(rec.torque_cmd_raw)))
+
+    @property
+    def failed(self) -> bool:
+        return self.fail_after is not None and len(self.rows) >= self.fail_after
+
+
+def run(
+    rig: SimRig, cycles: int, logger: Collect, stop: Callable[[], bool] = lambda: False
+) -> LoopResult:
+    clock = SimulatedClock(rig.medium)
+    watchdogs = Watchdogs(WatchdogLimits(3, (0.5, 0.5), 5, 0.0))
+    law = Psmc(PsmcParams(K=800.0, B=4.0, L=0.05, H=0.04, T=1e-3), JointTorqueBox([5.0] * 2), 2)
+    cycle = PsmcCycle(
+        law, Serial2Link(0.5, 0.5), Hold(), watchdogs, ("j0", "j1"), CycleRecord(2, 2), 0.0, 1e-3
+    )
+    t_start = (clock.now_ns() // PERIOD_NS + 2) * PERIOD_NS
+    settings = LoopSettings(PERIOD_NS, 700_000, 0.0, cycles, True, t_start)
+    loop = ControlLoop(
+        settings, clock, rig.bus, LockstepFrames(rig.bus, clock), rig.group, cycle, watchdogs,
+        logger, stop,
+    )
+    return loop.run()
+
+
+def started(**kwargs: object) -> SimRig:
+    rig = make_rig(**kwargs)
+    rig.plant.q = [0.3, 1.2]  # a pose away from the serial arm's singularity
+    rig.group.bring_up()
+    rig.start_scenario()
+    return rig
+
+
+def test_every_cycle_is_logged_at_its_deadline_with_the_command_sent() -> None:
+    rig = started()
+    try:
+        logger = Collect()
+        result = run(rig, 20, logger)
+        assert (result.cycles, result.trip, result.interrupted) == (20, None, False)
+        assert [row[0] for row in logger.rows] == list(range(20))
+        assert [row[1] for row in logger.rows] == [
+            result.t_start_ns + k * PERIOD_NS for k in range(20)
+        ]
+        for _cycle, _t, flags, _cmd in logger.rows:
+            assert not flags & (CycleFlag.FEEDBACK_MISSING | CycleFlag.DRIVES_NOT_ENABLED)
+        assert logger.rows[-1][3] == tuple(rig.group.torque_cmd_raw) != (0, 0)
+    finally:
+        rig.close()
+
+
+def test_a_silent_drive_trips_the_feedback_watchdog_after_its_cycles() -> None:
+    rig = started(faults=[Silent(0.010, 1000.0, joint=1)])
+    try:
+        logger = Collect()
+        result = run(rig, 100, logger)
+        assert result.trip is not None
+        assert result.trip.name == "feedback_missing"
+        assert result.trip.detail == "joint j1: no feedback for 3 cycles"
+        missing = [row for row in logger.rows if row[2] & CycleFlag.FEEDBACK_MISSING]
+        assert len(missing) == 2  # the third cycle without feedback trips before it is logged
+    finally:
+        rig.close()
+
+
+def test_a_stop_request_ends_the_loop_between_cycles() -> None:
+    rig = started()
+    try:
+        logger = Collect()
+        result = run(rig, 100, logger, stop=lambda: len(logger.rows) >= 5)
+        assert (result.cycles, result.trip, result.interrupted) == (5, None, True)
+    finally:
+        rig.close()
+
+
+def test_a_failed_log_is_a_trip() -> None:
+    rig = started()
+    try:
+        result = run(rig, 100, Collect(fail_after=3))
+        assert result.trip is not None
+        assert (result.trip.name, result.cycles) == ("log_failed", 2)
+    finally:
+        rig.close()
