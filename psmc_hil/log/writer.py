@@ -310,6 +310,7 @@ class McapLogger:
         """Lockstep: put once the writer has made room; False if it failed or died."""
         last_check = time.monotonic()
         while not self._failed and not self._closing:
+            self._host.wake()
             time.sleep(_WAIT_S)
             if self._ring.try_put(kind, channel_id, t_ns, record):
                 return True
@@ -389,6 +390,7 @@ class McapLogger:
         """Lockstep: wait until the writer has handled everything in the ring (or failed)."""
         last_check = time.monotonic()
         while self._ring.pending and not self.failed:
+            self._host.wake()
             time.sleep(_WAIT_S)
             if time.monotonic() - last_check >= _LIFE_CHECK_S:
                 last_check = time.monotonic()
@@ -453,6 +455,7 @@ class McapLogger:
             self._closing = True
             self._words[W_HOLD] = 0
             self._words[W_CLOSE] = 1
+            self._host.wake()
             result = self._host.finish()
             with self._put_lock:  # no producer from here on
                 if result is None:

@@ -30,6 +30,9 @@ from psmc_hil.log.writer_process import DiskWriter, WriterResult, WriterSettings
 
 #: Seconds a writer may take to start (the first one in a process starts the forkserver).
 START_TIMEOUT_S: Final = 120.0
+#: A writer thread's longest idle wait, s: it holds the GIL only when woken, so it polls
+#: seldom and the loop wakes it when it waits for it.
+THREAD_POLL_S: Final = 0.002
 _PRELOAD: Final = ["psmc_hil.log.writer_process"]
 _hosts: weakref.WeakSet[ProcessHost] = weakref.WeakSet()
 
@@ -114,6 +117,9 @@ class ProcessHost:
         """The writer process's id."""
         return self._process.pid
 
+    def wake(self) -> None:
+        """Nothing: the writer process polls the ring (no system call on the loop's side)."""
+
     def alive(self) -> bool:
         """The writer process runs (one poll of its sentinel: not for every cycle)."""
         return self._process.is_alive()
@@ -176,14 +182,23 @@ class ThreadHost:
     ) -> None:
         writer = DiskWriter(settings, ring, stream)
         self._result: WriterResult | None = None
+        self._wake = threading.Event()
+
+        def idle() -> None:
+            self._wake.wait(THREAD_POLL_S)
+            self._wake.clear()
 
         def run() -> None:
-            self._result = writer.run(lambda: False)
+            self._result = writer.run(lambda: False, idle)
 
         self._thread = threading.Thread(target=run, name="mcap-writer", daemon=True)
         self._thread.start()
 
     pid = None
+
+    def wake(self) -> None:
+        """End the writer's idle wait now (the loop waits for it: lockstep, a full ring)."""
+        self._wake.set()
 
     def alive(self) -> bool:
         """The writer thread runs."""

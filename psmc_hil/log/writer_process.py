@@ -70,7 +70,7 @@ W_FLUSHED: Final = 32
 W_LOST: Final = 40
 #: Entries handled before the counters and the tail are published.
 _BATCH: Final = 256
-#: Sleep when the ring is empty, s.
+#: A writer process's sleep when the ring is empty, s (it is woken by nothing else).
 POLL_S: Final = 0.0005
 _U32: Final = 0xFFFF_FFFF
 
@@ -214,15 +214,19 @@ class DiskWriter:
 
     # ------------------------------------------------------------------ the ring
 
-    def run(self, orphaned: Callable[[], bool]) -> WriterResult:
-        """Drain until the loop's side asks to close (or ``orphaned()``); finish the file."""
+    def run(
+        self, orphaned: Callable[[], bool], idle: Callable[[], object] = lambda: time.sleep(POLL_S)
+    ) -> WriterResult:
+        """Drain until the loop's side asks to close (or ``orphaned()``); finish the file.
+        ``idle()`` waits while there is nothing to do (a thread host's waits end early when
+        the loop wakes it)."""
         words = self._words
         idle_since = time.monotonic()
         idle_s = self._settings.flush_interval_ns / 1e9
         gone = False
         while True:
             if words[W_HOLD] and not words[W_CLOSE]:
-                time.sleep(POLL_S)
+                idle()
                 continue
             handled = self._drain(_BATCH)
             if handled:
@@ -240,7 +244,7 @@ class DiskWriter:
                     self._guarded(self._file.close_open_chunks)
                     self._publish()
                 idle_since = time.monotonic()
-            time.sleep(POLL_S)
+            idle()
         while self._drain(_BATCH):  # put after the close request, or before the gateway died
             pass
         if gone:
