@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from psmc_hil.live.server import FoxgloveServerSpec
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import LogLevel
-from psmc_hil.log.writer import McapLogger
+from psmc_hil.log.writer import CHANNEL_EVENTS, McapLogger
 
 OFFSET_NS = 1_700_000_000_000_000_000
 
@@ -87,14 +87,20 @@ def test_a_sink_gets_the_channels_and_messages_as_in_the_file(tmp_path: Path) ->
 
 
 def test_a_sink_that_raises_is_dropped_and_the_log_goes_on(tmp_path: Path) -> None:
+    """The writer closes a failed sink and says so in the log (a WARN event each), where an
+    engineer reading it after the run finds it; the other sinks and the file go on."""
     good, bad, unopened = Recorder(), Recorder(fail_on="message"), Recorder(fail_on="open")
     stats = _run(tmp_path / "x.mcap", bad, unopened, good).close()
     _, messages = _file(tmp_path / "x.mcap")
-    assert len(messages) == 101 and len(good.messages) == 101 and len(bad.messages) == 3
+    events = [data for channel, _t, data in messages if channel == CHANNEL_EVENTS]
+    assert len(messages) == 101 + 2 and len(bad.messages) == 3
+    assert b"sink Recorder failed and was dropped: OSError: port taken" in events[0]
+    assert b"sink Recorder failed and was dropped: RuntimeError: client gone" in events[-1]
+    # ``good`` opened after ``unopened`` failed: it has every message from then on (in write
+    # order; the file keeps a chunk per channel).
+    assert sorted(good.messages) == sorted(m for m in messages if b"port taken" not in m[2])
     assert bad.closed == 1 and good.closed == 1 and unopened.closed == 0
-    assert len(stats.errors) == 2
-    assert "not opened: OSError: port taken" in stats.errors[0]
-    assert stats.errors[1] == "sink Recorder dropped: RuntimeError: client gone"
+    assert not stats.errors
 
 
 def test_the_live_view_spec_pickles() -> None:
