@@ -257,6 +257,7 @@ class McapLogger:
             ):
                 self._host: ProcessHost | ThreadHost = ProcessHost(settings, ring_path, capacity)
             else:
+                shm_ring.unlink(ring_path)  # at once: this mapping is the only one
                 stream = None if is_path else path
                 self._host = ThreadHost(settings, self._map, stream)  # type: ignore[arg-type]
         finally:
