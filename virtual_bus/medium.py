@@ -27,6 +27,7 @@ may send frames or schedule timers; they must not wait for another thread.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import logging
 import math
@@ -99,13 +100,27 @@ _DELAYED: Final = 2
 _TIMER: Final = 3
 
 
+#: A ``can.Message`` without running its constructor (the caller sets every slot).
+_new_message: Final = functools.partial(can.Message.__new__, can.Message)
+
+
 def _copy_message(msg: can.Message, channel: Any) -> can.Message:
     """A receiver's own copy of a frame, data as a bytearray (the timestamp is set by the
     caller). ``is_fd`` is kept so that :meth:`Medium.submit` refuses a copied FD frame."""
-    remote = msg.is_remote_frame
-    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                       is_remote_frame=remote, channel=channel, dlc=msg.dlc,
-                       data=None if remote else bytearray(msg.data), is_fd=msg.is_fd)
+    out = _new_message()
+    out.timestamp = 0.0
+    out.arbitration_id = msg.arbitration_id
+    out.is_extended_id = msg.is_extended_id
+    out.is_remote_frame = msg.is_remote_frame
+    out.is_error_frame = False
+    out.channel = channel
+    out.dlc = msg.dlc
+    out.data = bytearray() if msg.is_remote_frame else bytearray(msg.data)
+    out.is_fd = msg.is_fd
+    out.is_rx = True
+    out.bitrate_switch = False
+    out.error_state_indicator = False
+    return out
 
 
 class Medium:
