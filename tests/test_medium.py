@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import random
 import threading
 
 import can
@@ -21,7 +22,7 @@ from virtual_bus.frame_timing import (
     unstuffed_bits,
     worst_frame_bits,
 )
-from virtual_bus.medium import Medium
+from virtual_bus.medium import Medium, _copy_message
 from virtual_bus.port import Port
 
 # -- an independent, bit-by-bit reference of ISO 11898-1 framing -------------------------------
@@ -469,3 +470,26 @@ def _busy_segment_digest() -> str:
 
 def test_event_order_is_pinned() -> None:
     assert _busy_segment_digest() == BUSY_SEGMENT_SHA256
+
+
+def test_the_receivers_copy_equals_a_constructed_message() -> None:
+    """``_copy_message`` writes can.Message's slots without its constructor (kept: the
+    constructor costs ~0.5 µs more per copy, 7.3 copies a cycle, about 4-5 % of bench_gateway's
+    loop, issue 15); every slot must equal the constructor's."""
+    rng = random.Random(15)
+    for _ in range(500):
+        extended = rng.random() < 0.5
+        remote = rng.random() < 0.2
+        dlc = rng.randrange(9)
+        data = bytes(rng.randrange(256) for _ in range(0 if remote else dlc))
+        msg = can.Message(arbitration_id=rng.randrange(1 << (29 if extended else 11)),
+                          is_extended_id=extended, is_remote_frame=remote, dlc=dlc, data=data,
+                          timestamp=rng.random())
+        copy = _copy_message(msg, "ch")
+        expected = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=extended,
+                               is_remote_frame=remote, channel="ch", dlc=dlc,
+                               data=None if remote else bytearray(data))
+        for slot in can.Message.__slots__:
+            if slot != "__weakref__":
+                assert repr(getattr(copy, slot)) == repr(getattr(expected, slot)), slot
+        assert copy.data is not msg.data
