@@ -19,3 +19,9 @@ MAX_DATA_LENGTH: Final = 8  #: data bytes of a classic CAN frame
 def worst_frame_bits(data_length: int, *, extended: bool = False) -> int:
     """Worst-case bit times of one frame with ``data_length`` (0–8) data bytes."""
     return (EXTENDED_FRAME_BITS if extended else STANDARD_FRAME_BITS) + DATA_BYTE_BITS * data_length
+
+#: Error-frame class bit of a bus-off (SocketCAN's linux/can/error.h ``CAN_ERR_BUSOFF``, in the
+#: arbitration id of an error frame; python-can passes it through, the virtual bus sends it).
+CAN_ERR_BUSOFF: Final = 0x00000040
+#: Error-frame class bit of a controller restarted after a bus-off (``CAN_ERR_RESTARTED``).
+CAN_ERR_RESTARTED: Final = 0x00000100

@@ -16,6 +16,7 @@ import can
 import pytest
 from bus_helpers import std, wait_for
 
+from cia402.frames import CAN_ERR_BUSOFF
 from virtual_bus.__main__ import load_fault_file
 from virtual_bus.__main__ import main as cli_main
 from virtual_bus.broker import (
@@ -28,7 +29,7 @@ from virtual_bus.broker import (
     encode_record,
 )
 from virtual_bus.errors import SpecError, VirtualBusInitializationError, VirtualBusOperationError
-from virtual_bus.faults import CAN_ERR_BUSOFF, BusOffFault, DropFault, IdSelector, Window
+from virtual_bus.faults import BusOffFault, DropFault, IdSelector, Window
 from virtual_bus.medium import Medium
 from virtual_bus.port import BusPort
 

@@ -36,8 +36,8 @@ from typing import Final
 
 import can
 
+from cia402.frames import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
-from virtual_bus.faults import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from virtual_bus.medium import Medium
 from virtual_bus.port import Port
 

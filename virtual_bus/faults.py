@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Final, Literal, Self
 
 import can
 
+from cia402.frames import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from virtual_bus.errors import SpecError
 from virtual_bus.spec_keys import check_keys
 
@@ -41,9 +42,7 @@ NS_PER_S: Final = 1_000_000_000
 
 # linux/can/error.h
 CAN_ERR_PROT: Final = 0x00000008
-CAN_ERR_BUSOFF: Final = 0x00000040
 CAN_ERR_BUSERROR: Final = 0x00000080
-CAN_ERR_RESTARTED: Final = 0x00000100
 CAN_ERR_PROT_LOC_CRC_SEQ: Final = 0x08
 CAN_ERR_DLC: Final = 8
 

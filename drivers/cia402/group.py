@@ -9,7 +9,6 @@ each frame to :meth:`~DriveGroup.on_frame` (python-can buses are single-consumer
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -18,6 +17,7 @@ import canopen
 from can.broadcastmanager import CyclicSendTaskABC
 
 from cia402 import objects
+from cia402.frames import CAN_ERR_BUSOFF
 from drivers.cia402 import bringup, protection
 from drivers.cia402.busload import BusLoad, bus_load, check_bus_load
 from drivers.cia402.drive import (
@@ -47,32 +47,15 @@ from drivers.events import EventSink, Level
 _NAME: Final = "cia402.group"
 
 
-#: SocketCAN error-frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF).
-_CAN_ERR_BUSOFF: Final = 0x40
 #: Error frames tolerated within one second before the bus counts as failing.
 _ERROR_FRAMES_PER_S: Final = 50
 _NS_PER_S: Final = 1_000_000_000
 
-_new_message: Final = functools.partial(can.Message.__new__, can.Message)
-
 
 def _rpdo_message(cob_id: int, data: bytearray) -> can.Message:
-    """``can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)`` with every slot
-    set directly (the constructor's keyword handling costs twice as much)."""
-    msg = _new_message()
-    msg.timestamp = 0.0
-    msg.arbitration_id = cob_id
-    msg.is_extended_id = False
-    msg.is_remote_frame = False
-    msg.is_error_frame = False
-    msg.channel = None
-    msg.dlc = len(data)
-    msg.data = data
-    msg.is_fd = False
-    msg.is_rx = True
-    msg.bitrate_switch = False
-    msg.error_state_indicator = False
-    return msg
+    """The RPDO1 message of one drive, built once at bring-up around the drive's own buffer
+    (python-can keeps a bytearray it is given, so each cycle's encode is what is sent)."""
+    return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
 
 
 class CommandResult:
@@ -99,7 +82,7 @@ class ErrorFrames:
 
     def on_error_frame(self, error_class: int, t_ns: int) -> Health | None:
         """Take one error frame (its id is the error class); a STOP health when it ends the run."""
-        if error_class & _CAN_ERR_BUSOFF:
+        if error_class & CAN_ERR_BUSOFF:
             return Health(
                 HealthStatus.STOP, Reason.BUS_OFF, None, "the CAN controller reports bus-off"
             )

@@ -35,15 +35,13 @@ from typing import Final, Protocol
 import can
 
 from cia402 import objects
+from cia402.frames import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from cia402.objects import Command, NmtCommand, ODVar, State
 from drivers.cia402 import codec, sdo_expedited
 from drivers.events import EventSink, Level
 
 #: Consecutive periods of RPDO disable that must all have gone out before the SDO phase.
 RPDO_ROUNDS: Final = 3
-#: SocketCAN error classes (linux/can/error.h) in the id of an error frame.
-CAN_ERR_BUSOFF: Final = 0x00000040
-CAN_ERR_RESTARTED: Final = 0x00000100
 #: States in which the drive's power stage is off.
 DISABLED_STATES: Final = frozenset(
     {State.SWITCH_ON_DISABLED, State.NOT_READY_TO_SWITCH_ON, State.READY_TO_SWITCH_ON, State.FAULT}
