@@ -86,7 +86,7 @@ def test_a_plain_config_runs_against_an_external_broker(serve: Path, tmp_path: P
     )
     out = tmp_path / "external.mcap"
     done = subprocess.run(
-        [*CLI, "run", "--config", str(config), "--duration", "0.3", "--out", str(out)],
+        [*CLI, "run", "--config", str(config), "--duration", "1.0", "--out", str(out)],
         capture_output=True, text=True, timeout=120, env={**os.environ, "TMPDIR": str(tmp_path)},
     )
     assert done.returncode == 0, done.stdout + done.stderr
@@ -95,6 +95,7 @@ def test_a_plain_config_runs_against_an_external_broker(serve: Path, tmp_path: P
     assert log.metadata["psmc_hil.run"]["channel"] == str(serve)
     tpdo1 = {int(i) for i in log.frames_rx["id"] if 0x181 <= i <= 0x1FF}
     assert tpdo1 == {0x181, 0x182}, "the drives' TPDO1 are not in the log"
+    # 1000 cycles planned; a loaded machine skips some (71-93 of a 0.3 s run were seen)
     assert len(log.states["cycle"]) > 100
 
 

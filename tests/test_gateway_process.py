@@ -108,12 +108,15 @@ def test_signals_during_the_safe_stop_are_recorded_and_the_stop_goes_on(tmp_path
     SIGTERM sent while the stop waits on a silent node are events; the stop ends with every
     node reported, the log closed, exit 3."""
     config = tmp_path / "rt.yaml"
-    # The silent node 2 makes the stop wait 3 steps × 3 attempts × 0.3 s in real time.
+    # The silent node 2 makes the stop wait 3 steps × 3 attempts × 0.3 s in real time. It is
+    # silent from the first cycle (t0 = 0), so whatever trips first (its missing feedback
+    # after 50 cycles, or an early drive fault of a loaded machine) finds it silent.
     config.write_text(
         f"base: {VIRTUAL}\n"
         "watchdogs: {feedback_missing_cycles: 50, overrun_streak: 100000}\n"
         "drives: {safe_stop_sdo_timeout: 0.3, safe_stop_timeout: 20.0}\n"
-        "scenario:\n  events:\n    - {kind: silent, start: 0.5, end: 1000.0, joint: 1}\n",
+        "scenario:\n  t0: 0.0\n"
+        "  events:\n    - {kind: silent, start: 0.0, end: 1000.0, joint: 1}\n",
         encoding="utf-8",
     )
     out = tmp_path / "rt.mcap"
