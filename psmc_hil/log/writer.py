@@ -249,17 +249,22 @@ class McapLogger:
         self._ring_path = ring_path
         try:
             self._map = shm_ring.open_ring(ring_path, capacity)
-            self._ring = shm_ring.RingProducer(self._map, queue_size)
-            self._words: Any = self._ring.words
+            self._words: Any = self._map.words
             self._words[W_HOLD] = int(hold_writer)
+            self._ring: shm_ring.RingProducer | shm_ring.LocalQueue
             if writer == "process" or (
                 writer == "auto" and self._realtime and is_path and can_fork_writer()
             ):
+                self._ring = shm_ring.RingProducer(self._map, queue_size)
                 self._host: ProcessHost | ThreadHost = ProcessHost(settings, ring_path, capacity)
             else:
                 shm_ring.unlink(ring_path)  # at once: this mapping is the only one
                 stream = None if is_path else path
-                self._host = ThreadHost(settings, self._map, stream)  # type: ignore[arg-type]
+                # A thread needs no shared memory for the entries (module docstring).
+                self._ring = shm_ring.LocalQueue(self._map, queue_size)
+                self._host = ThreadHost(
+                    settings, self._map, stream, self._ring  # type: ignore[arg-type]
+                )
         finally:
             shm_ring.unlink(ring_path)  # mapped by both sides by now (or not needed)
 

@@ -25,7 +25,7 @@ from multiprocessing.context import ForkServerProcess, set_spawning_popen
 from typing import IO, Any, Final
 
 from psmc_hil.errors import LogWriteError
-from psmc_hil.log.ring import RingMap
+from psmc_hil.log.ring import LocalQueue, RingMap
 from psmc_hil.log.writer_process import DiskWriter, WriterResult, WriterSettings, serve
 
 #: Seconds a writer may take to start (the first one in a process starts the forkserver).
@@ -178,9 +178,13 @@ class ThreadHost:
     """
 
     def __init__(
-        self, settings: WriterSettings, ring: RingMap, stream: IO[bytes] | None
+        self,
+        settings: WriterSettings,
+        ring: RingMap,
+        stream: IO[bytes] | None,
+        local: LocalQueue | None = None,
     ) -> None:
-        writer = DiskWriter(settings, ring, stream)
+        writer = DiskWriter(settings, ring, stream, local)
         self._result: WriterResult | None = None
         self._wake = threading.Event()
 

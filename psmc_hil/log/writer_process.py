@@ -47,7 +47,7 @@ from psmc_hil.log.channels import (
     event_record,
 )
 from psmc_hil.log.mcapfile import ChunkedMcapFile
-from psmc_hil.log.ring import RingConsumer, RingCorrupt, RingMap, open_ring
+from psmc_hil.log.ring import LocalQueue, RingConsumer, RingCorrupt, RingMap, open_ring
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.sinks import RecordSink, SinkSpec
 
@@ -116,14 +116,19 @@ class DiskWriter:
 
     :param settings: the file's settings. :param ring: the mapped ring.
     :param stream: the stream to write when ``settings.path`` is None (not closed here).
+    :param local: a writer thread's entries (the ring's header still carries the words).
     :raises LogWriteError: the file cannot be created or its start written.
     """
 
     def __init__(
-        self, settings: WriterSettings, ring: RingMap, stream: IO[bytes] | None = None
+        self,
+        settings: WriterSettings,
+        ring: RingMap,
+        stream: IO[bytes] | None = None,
+        local: LocalQueue | None = None,
     ) -> None:
         self._settings = settings
-        self._ring = RingConsumer(ring)
+        self._ring: RingConsumer | LocalQueue = local if local is not None else RingConsumer(ring)
         self._words = self._ring.words
         self._path = settings.path or "<stream>"
         self._handled = dict.fromkeys(TOPICS, 0)
