@@ -1,14 +1,18 @@
-"""The MCAP logging tap: the loop's side packs records into a shared-memory ring; the file is
-written by another process (real time) or thread (lockstep).
+"""The MCAP logging tap: the loop's side packs records into a bounded queue; the file is
+written by another process (real time, through a shared-memory ring) or a thread (lockstep,
+through an in-process deque).
 
 DESIGN.md "MCAP log": topics ``/can/rx``, ``/can/tx``, ``/psmc/state``, ``/events``;
 metadata ``psmc_hil.config``, ``psmc_hil.drives``, ``psmc_hil.run``.
 
 Loop side (:meth:`McapLogger.frame`, :meth:`~McapLogger.state`, :meth:`~McapLogger.event`):
 each message is packed into a complete MCAP Message record by one precompiled
-``struct.pack`` (``psmc_hil.log.cdr``) and copied into a bounded single-producer ring in
-shared memory (``psmc_hil.log.ring``: a copy and an index store, no system call, no lock
-or GIL shared with the writer; the memory-ordering argument is in that module). A
+``struct.pack`` (``psmc_hil.log.cdr``) and handed to the writer: for a writer process,
+copied into a bounded single-producer ring in shared memory (``psmc_hil.log.ring``: a copy
+and an index store, no system call, no lock or GIL shared with the writer; the
+memory-ordering argument is in that module); for a writer thread, appended to an in-process
+deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.43 µs through the ring; the
+control words stay in the mapped ring's header, so the writer's code is the same). A
 process-local lock serialises this process's producers (canopen's notifier thread logs
 frames during bring-up): uncontended in the cycle, a userspace atomic. In ``realtime`` mode
 a full ring drops the message and counts it (the loop never waits); in ``lockstep`` mode the
