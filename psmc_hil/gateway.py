@@ -160,7 +160,8 @@ class _Events:
 @contextlib.contextmanager
 def _prompt_wakeups(realtime: bool) -> Iterator[None]:
     """In real time, wake the loop thread promptly: it must not wait the interpreter's default
-    5 ms for the GIL while the log writer thread runs (switch every 200 µs), nor the kernel's
+    5 ms for the GIL while another thread of this process runs (the event echo; the log writer
+    where it is a thread: a stream, a daemonic process) (switch every 200 µs), nor the kernel's
     default 50 µs timer slack on each sleep (1 ns; per thread)."""
     if not realtime:
         yield
