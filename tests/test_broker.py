@@ -30,7 +30,7 @@ from virtual_bus.broker import (
 )
 from virtual_bus.errors import SpecError, VirtualBusInitializationError, VirtualBusOperationError
 from virtual_bus.faults import BusOffFault, DropFault, IdSelector, Window
-from virtual_bus.medium import Medium
+from virtual_bus.medium import MAX_BACKDATE_NS, Medium
 from virtual_bus.port import BusPort
 
 
@@ -346,3 +346,43 @@ def test_a_burst_arrives_complete_and_in_order(broker: Broker, sock_path: Path) 
         got = [b.recv(timeout=10.0) for _ in range(1000)]
         assert [int.from_bytes(m.data, "little") for m in got if m is not None] == list(
             range(1000))
+
+
+def _raw_client(path: Path) -> socket.socket:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.connect(str(path))
+    return sock
+
+
+def _start_of_frame(broker: Broker, sock_path: Path, ago_ns: int) -> tuple[int, int, int]:
+    """Send one frame as a raw client with a send time ``ago_ns`` in the past; the times
+    before the send and after its reception, and the frame's start on the bus, all on the
+    (shared) monotonic clock, ns."""
+    medium = broker.medium
+    with _raw_client(sock_path) as sender, can.Bus(interface="virtual_bus",
+                                                   channel=str(sock_path)) as rx:
+        assert wait_for(lambda: broker.client_count == 2)
+        msg = std(0x123, b"\x01\x02")
+        before = time.monotonic_ns()
+        sender.sendall(encode_record(msg, max(0, before - ago_ns)))
+        got = rx.recv(timeout=5.0)
+        after = time.monotonic_ns()
+    assert got is not None and got.arbitration_id == 0x123
+    start = round(got.timestamp * 1e9) - medium._epoch_offset_ns - medium.frame_time_ns(msg)
+    return before, start, after
+
+
+def test_a_frame_enters_arbitration_at_its_clients_send_time(
+        broker: Broker, sock_path: Path) -> None:
+    """A client's record carries its CLOCK_MONOTONIC send time: on an idle bus the frame
+    starts then, not when the broker got round to reading it."""
+    before, start, _ = _start_of_frame(broker, sock_path, 200_000)
+    assert abs(before - 200_000 - start) < 5_000
+
+
+def test_a_stale_or_future_send_time_is_bounded(broker: Broker, sock_path: Path) -> None:
+    """At most MAX_BACKDATE_NS before the broker read it; a time in the future is now."""
+    before, start, after = _start_of_frame(broker, sock_path, 10_000_000_000)
+    assert 0 < before - start <= MAX_BACKDATE_NS + 5_000
+    before, start, after = _start_of_frame(broker, sock_path, -5_000_000)
+    assert before - 5_000 <= start <= after

@@ -13,8 +13,11 @@ Wire format, both directions: fixed-size little-endian records of :data:`RECORD_
 ``flags``: bit 0 extended id, bit 1 remote frame, bit 2 error frame (broker → client only),
 bit 3 the client's own frame echoed back (broker → client only, ``is_rx`` false), bit 4 an
 option record (client → broker only: ``id`` bit 0 = receive own frames, every other field
-zero; python-can's ``receive_own_messages``). ``t_ns`` is the end of the frame in ns since the
-epoch (ignored from clients). A client that sends anything else (bad magic or version, unknown
+zero; python-can's ``receive_own_messages``). ``t_ns``: broker → client, the end of the frame in
+ns since the epoch; client → broker, the client's ``CLOCK_MONOTONIC`` time of the send in ns (0:
+not given). The broker and its clients share one machine (a Unix socket), so that is the
+broker's clock too: the frame enters arbitration at its send, as at a CAN controller, not when
+the broker got round to reading it (bounded, see :meth:`Medium.submit`). A client that sends anything else (bad magic or version, unknown
 flags, dlc > 8, id out of range, non-zero padding) is logged and disconnected; the others are
 not disturbed.
 """
@@ -54,6 +57,8 @@ FLAG_OPTION: Final = 0x10
 OPTION_RECEIVE_OWN: Final = 0x01
 _RECORD: Final = struct.Struct("<2sBBIB3s8sQ")
 RECORD_SIZE: Final = _RECORD.size
+_T_NS: Final = struct.Struct("<Q")  # a record's last field
+_T_NS_OFFSET: Final = RECORD_SIZE - _T_NS.size
 _PAD: Final = b"\0\0\0"
 _PR_SET_TIMERSLACK: Final = 29
 _SELECT_FD_LIMIT: Final = 1024  # FD_SETSIZE: select() cannot watch a higher descriptor
@@ -105,12 +110,12 @@ def decode_option(record: bytes | bytearray | memoryview) -> bool | None:
 def decode_record(record: bytes | bytearray | memoryview, allow_error: bool) -> can.Message:
     """Parse and validate one frame record.
 
-    :param record: exactly :data:`RECORD_SIZE` bytes.
+    :param record: at least :data:`RECORD_SIZE` bytes (the first record is read).
     :param allow_error: broker → client: accept the error-frame and own-frame flags.
     :return: the frame, ``timestamp`` = ``t_ns`` in s; ``is_rx`` false for an own frame.
     :raises WireError: with what is wrong.
     """
-    magic, version, flags, can_id, dlc, pad, data, t_ns = _RECORD.unpack(record)
+    magic, version, flags, can_id, dlc, pad, data, t_ns = _RECORD.unpack_from(record)
     if magic != MAGIC:
         raise WireError(f"bad magic {magic!r}")
     if version != VERSION:
@@ -435,8 +440,9 @@ class Broker:
                 if msg is None:
                     port.receive_own = bool(option)
                     continue
+                sent_ns = _T_NS.unpack_from(buf, used + _T_NS_OFFSET)[0]
                 try:
-                    port.send(msg)
+                    port.send(msg, sent_ns)
                 except VirtualBusOperationError as exc:
                     self._drop(client, f"frame refused ({exc})")
                     return
@@ -555,7 +561,7 @@ class BrokerClient:
             raise VirtualBusOperationError(f"broker bus {self.path} is bus-off")
         if msg.is_error_frame:
             raise VirtualBusOperationError("error frames cannot be sent")
-        record = encode_record(msg, 0)
+        record = encode_record(msg, time.monotonic_ns())
         with self._send_lock:
             try:
                 self._sock.sendall(record)
@@ -566,49 +572,65 @@ class BrokerClient:
         """Next frame from the broker, waiting up to ``timeout`` s (``None`` = forever).
 
         A receive waiting when another thread closes the client returns ``None`` at the end of
-        its timeout (at once without one), as in-process (:meth:`Medium.run_frames`).
+        its timeout (at once without one), as in-process (:meth:`Medium.run_frames`). A
+        record already buffered is returned without a system call; ``timeout`` 0 (a
+        polling loop) costs one ``select`` when there is none.
 
         :raises VirtualBusOperationError: closed when called, broker gone, malformed record.
         """
-        deadline = None if timeout is None else time.monotonic() + timeout
-        buf = self._buf
         if self._closed:
             raise VirtualBusOperationError("bus is shut down")
-        while True:
-            if self._closed:
-                return self._closed_meanwhile(deadline)
-            if len(buf) >= RECORD_SIZE:
-                msg = decode_record(bytes(buf[:RECORD_SIZE]), allow_error=True)
-                del buf[:RECORD_SIZE]
-                if msg.is_error_frame:
-                    if msg.arbitration_id & CAN_ERR_BUSOFF:
-                        self.bus_off = True
-                    elif msg.arbitration_id & CAN_ERR_RESTARTED:
-                        self.bus_off = False
-                msg.channel = self.path
-                return msg
-            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
-            try:
-                readable = self._wait_readable(wait)
-            except (OSError, ValueError):
-                if self._closed:
-                    return self._closed_meanwhile(deadline)
-                raise
-            if not readable:
-                if deadline is not None and time.monotonic() >= deadline:
+        buf = self._buf
+        if len(buf) < RECORD_SIZE:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while len(buf) < RECORD_SIZE:
+                if not self._receive_more(deadline):
                     return None
-                continue
-            try:
-                data = self._sock.recv(65536)
-            except OSError as exc:
-                if self._closed:
-                    return self._closed_meanwhile(deadline)
-                raise VirtualBusOperationError(f"broker {self.path} gone: {exc}") from exc
-            if not data:
-                if self._closed:  # our own close() (SHUT_RDWR) ended the wait, not the broker
-                    return self._closed_meanwhile(deadline)
-                raise VirtualBusOperationError(f"broker {self.path} closed the connection")
-            buf += data
+        msg = decode_record(buf, allow_error=True)
+        del buf[:RECORD_SIZE]
+        if msg.is_error_frame:
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self.bus_off = True
+            elif msg.arbitration_id & CAN_ERR_RESTARTED:
+                self.bus_off = False
+        msg.channel = self.path
+        return msg
+
+    def _receive_more(self, deadline: float | None) -> bool:
+        """Wait until ``deadline`` (monotonic s, ``None``: forever) for bytes from the broker
+        and append them to the buffer; False when the time is up (or the client was closed
+        meanwhile: then at the deadline).
+
+        :raises VirtualBusOperationError: broker gone.
+        """
+        if self._closed:
+            self._closed_meanwhile(deadline)
+            return False
+        wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+        try:
+            readable = self._wait_readable(wait)
+        except (OSError, ValueError):
+            if self._closed:
+                self._closed_meanwhile(deadline)
+                return False
+            raise
+        if not readable:
+            # select() may end a little early: only a wait that reached its deadline is over
+            return deadline is None or time.monotonic() < deadline
+        try:
+            data = self._sock.recv(65536)
+        except OSError as exc:
+            if self._closed:
+                self._closed_meanwhile(deadline)
+                return False
+            raise VirtualBusOperationError(f"broker {self.path} gone: {exc}") from exc
+        if not data:
+            if self._closed:  # our own close() (SHUT_RDWR) ended the wait, not the broker
+                self._closed_meanwhile(deadline)
+                return False
+            raise VirtualBusOperationError(f"broker {self.path} closed the connection")
+        self._buf += data
+        return True
 
     @staticmethod
     def _closed_meanwhile(deadline: float | None) -> None:

@@ -301,17 +301,21 @@ class VirtualBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Next frame, or ``None`` after ``timeout`` s (``can.BusABC.recv`` semantics).
 
-        In-process without filters this reads the medium directly (RT-safe); otherwise it is
-        ``BusABC.recv``.
+        Without filters this reads the medium (in-process, RT-safe) or the broker connection
+        directly; with filters it is ``BusABC.recv``.
 
         :raises VirtualBusOperationError: bus shut down, broker gone.
         """
         if self._is_shutdown:
             raise VirtualBusOperationError("bus is shut down")
-        port = self._port
-        if port is None or self._filters is not None:
+        if self._filters is not None:
             return super().recv(timeout)
-        msg = port.medium.run_frames(port, timeout)
+        port = self._port
+        if port is not None:
+            msg = port.medium.run_frames(port, timeout)
+        else:
+            assert self._client is not None
+            msg = self._client.recv(timeout)
         if msg is not None and _CAN_BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
             _CAN_BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
         return msg

@@ -60,6 +60,10 @@ DEFAULT_BITRATE: Final = 1_000_000
 
 # How far (simulated ns) one send may run frame chains before it returns.
 SETTLE_HORIZON_NS: Final = 10_000_000
+#: A frame handed to a wall-clock medium with its sender's send time enters arbitration at
+#: most this long before it was handed over, ns (:meth:`Medium.submit`): a broker that was
+#: held up longer does not rewrite that much of the bus's past.
+MAX_BACKDATE_NS: Final = 500_000
 
 
 class Timer:
@@ -409,8 +413,15 @@ class Medium:
         """Time ``msg`` occupies the bus, ns (interframe space included)."""
         return self.frame_bits(msg) * NS_PER_S // self.bitrate
 
-    def submit(self, sender: Port | None, msg: can.Message, strict: bool) -> None:
+    def submit(self, sender: Port | None, msg: can.Message, strict: bool,
+               sent_ns: int = 0) -> None:
         """Queue ``msg`` for arbitration at the current medium time.
+
+        Wall clock: ``sent_ns`` (``time.monotonic_ns()`` of the sender's send, 0: now) is
+        when the frame reached the sender's controller; it enters arbitration then rather
+        than when it was handed to the medium (a broker reads a client's frame some µs after
+        the client sent it): never before the last event the medium handled, never more
+        than :data:`MAX_BACKDATE_NS` ago, never in the future.
 
         Lockstep, called from outside a medium callback: the frame chain it starts is then
         simulated at once (see :meth:`_settle`) without moving the clock, so the next send of
@@ -441,6 +452,8 @@ class Medium:
                 self._meter.lost_frames += 1
                 return
             now = time.monotonic_ns() if self._wall else self._now
+            if sent_ns and self._wall and sent_ns < now:
+                now = max(sent_ns, self._now, now - MAX_BACKDATE_NS)
             if not self._depth and self._clock < now and threading.get_ident() == self._owner:
                 self._clock = now  # the frame cannot go out before the bus activity simulated
             delay: int | None = 0

@@ -75,14 +75,16 @@ class Port:
         self.closed = False
         medium._attach(self)
 
-    def send(self, msg: can.Message) -> None:
+    def send(self, msg: can.Message, sent_ns: int = 0) -> None:
         """Submit ``msg`` for arbitration now (copied once; the caller may reuse it). RT-safe.
 
+        :param sent_ns: wall clock: when the device sent it, ``time.monotonic_ns()`` (a
+            broker's client); it enters arbitration then (:meth:`Medium.submit`). 0: now.
         :raises VirtualBusOperationError: bad frame, port closed, bus-off with ``strict``.
         """
         if self.closed:
             raise VirtualBusOperationError(f"port {self.name!r} is closed")
-        self.medium.submit(self, msg, self.strict)
+        self.medium.submit(self, msg, self.strict, sent_ns)
 
     def now_ns(self) -> int:
         """The device's time: :meth:`Medium.device_now_ns`, ns. RT-safe."""
