@@ -35,6 +35,7 @@ from virtual_bus.broker import Broker
 from virtual_bus.errors import SpecError, VirtualBusError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
 from virtual_bus.medium import Medium
+from virtual_bus.serving import without_collector
 
 LOG = logging.getLogger("virtual_bus")
 
@@ -113,9 +114,16 @@ def _serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     _realtime_settings(args.priority, args.cpu)
+    with without_collector():
+        return _serve_until_signal(broker, medium, rig, stop, args, len(faults))
+
+
+def _serve_until_signal(broker: Broker, medium: Medium, rig: Any, stop: threading.Event,
+                        args: argparse.Namespace, fault_count: int) -> int:
+    """Serve until ``stop`` is set or the broker fails; then close broker, rig and medium."""
     broker.start()
     LOG.info("virtual_bus broker on %s (%d bit/s, %s timing, %d faults)", args.socket,
-             args.bitrate, args.frame_timing, len(faults))
+             args.bitrate, args.frame_timing, fault_count)
     if rig is not None:
         LOG.info("simulated drives (nodes %s) of %s on the broker's bus",
                  ", ".join(str(d.node_id) for d in rig.drives), args.drives)

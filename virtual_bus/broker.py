@@ -13,13 +13,16 @@ Wire format, both directions: fixed-size little-endian records of :data:`RECORD_
 ``flags``: bit 0 extended id, bit 1 remote frame, bit 2 error frame (broker → client only),
 bit 3 the client's own frame echoed back (broker → client only, ``is_rx`` false), bit 4 an
 option record (client → broker only: ``id`` bit 0 = receive own frames, every other field
-zero; python-can's ``receive_own_messages``). ``t_ns``: broker → client, the end of the frame in
-ns since the epoch; client → broker, the client's ``CLOCK_MONOTONIC`` time of the send in ns (0:
-not given). The broker and its clients share one machine (a Unix socket), so that is the
-broker's clock too: the frame enters arbitration at its send, as at a CAN controller, not when
-the broker got round to reading it (bounded, see :meth:`Medium.submit`). A client that sends anything else (bad magic or version, unknown
-flags, dlc > 8, id out of range, non-zero padding) is logged and disconnected; the others are
-not disturbed.
+zero; python-can's ``receive_own_messages``).
+
+``t_ns``: broker → client, the end of the frame in ns since the epoch; client → broker, the
+client's ``CLOCK_MONOTONIC`` time of the send in ns (0: not given). The broker and its clients
+share one machine (a Unix socket), so that is the broker's clock too: the frame enters
+arbitration at its send, as at a CAN controller, not when the broker got round to reading it
+(bounded, see :meth:`Medium.submit`).
+
+A client that sends anything else (bad magic or version, unknown flags, dlc > 8, id out of
+range, non-zero padding) is logged and disconnected; the others are not disturbed.
 """
 
 from __future__ import annotations

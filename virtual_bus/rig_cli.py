@@ -43,6 +43,7 @@ from virtual_bus.medium import Medium
 from virtual_bus.plant import FiveBarPlant
 from virtual_bus.port import Port
 from virtual_bus.rig import Rig, ShiftedClock, start_angles
+from virtual_bus.serving import without_collector
 from virtual_bus.spec import RigSpec
 
 LOG = logging.getLogger(__name__)
@@ -341,10 +342,11 @@ def run(args: argparse.Namespace) -> int:
     nodes = ", ".join(str(d.node_id) for d in rig.drives)
     LOG.info("simulated drives (nodes %s) on %s", nodes, args.socket)
     try:
-        while not stop.wait(0.2):
-            if not rig.connected:
-                print(f"{_PROG}: lost the bus at {args.socket}", file=sys.stderr)
-                return 1
+        with without_collector():
+            while not stop.wait(0.2):
+                if not rig.connected:
+                    print(f"{_PROG}: lost the bus at {args.socket}", file=sys.stderr)
+                    return 1
     finally:
         rig.close()
         bus.shutdown()
