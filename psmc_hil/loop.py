@@ -223,11 +223,15 @@ class ControlLoop:
         clock, wd, timing = self._clock, self._wd, self.timing
         period = s.period_ns
         t_start = s.t_start_ns
+        # What came in during set-up (the drives' heartbeats since bring-up) is read now, so
+        # that it does not hold up the first cycle's SYNC.
+        trip = self._drain(clock.now_ns())
+        if trip is not None:
+            return LoopResult(0, trip, False, t_start, timing)
         now = clock.now_ns()
         if now >= t_start:  # set-up ran past the planned start: begin at the next boundary
             t_start = (now // period + 1) * period
         k = 0
-        trip: Trip | None = None
         interrupted = False
         next_progress = 0
         while k < s.cycles:

@@ -114,3 +114,22 @@ def test_a_failed_log_is_a_trip() -> None:
         assert (result.trip.name, result.cycles) == ("log_failed", 2)
     finally:
         rig.close()
+
+
+def test_what_came_in_during_set_up_is_read_before_the_first_cycle() -> None:
+    """Frames that arrived before the loop (the drives' heartbeats since bring-up) are read
+    and dispatched before the first cycle, so they do not hold up its SYNC."""
+    rig = started()
+    try:
+        rig.medium.advance_to(rig.medium.now_ns() + 120_000_000)  # heartbeats, unread
+        seen: list[int] = []
+
+        def first_poll() -> bool:
+            seen.append(rig.group.counters["heartbeats"])
+            return False
+
+        result = run(rig, 3, Collect(), first_poll)
+        assert result.trip is None
+        assert seen[0] >= 4  # two drives, 50 ms heartbeats: read before cycle 0
+    finally:
+        rig.close()
