@@ -8,7 +8,12 @@ caught up in a burst (STYLE.md habit 5).
 from __future__ import annotations
 
 import time
-from typing import Protocol
+from collections.abc import Callable
+from typing import Final, Protocol
+
+#: A spinning :class:`RealTimeClock` stops calling ``while_spinning`` this long before the
+#: deadline, ns, so that a poll that finds a frame does not make the wake-up late.
+POLL_GUARD_NS: Final = 20_000
 
 
 class Clock(Protocol):
@@ -79,6 +84,10 @@ class RealTimeClock:
             raise ValueError(f"margin_ns must be >= 0, got {margin_ns}")
         self._margin_ns = margin_ns if spin else 0
         self._spin = spin
+        #: Called over and over while spinning to a deadline, until :data:`POLL_GUARD_NS`
+        #: before it (the loop reads the bus there: what comes in is handled before the
+        #: deadline, and its receive path is warm when the cycle starts). Must be quick.
+        self.while_spinning: Callable[[], None] | None = None
 
     def now_ns(self) -> int:
         """Monotonic time, ns. RT-safe."""
@@ -92,6 +101,11 @@ class RealTimeClock:
             time.sleep(pause / 1e9)
             now = time.monotonic_ns()
         if self._spin:
+            poll = self.while_spinning
+            if poll is not None:
+                while now < deadline_ns - POLL_GUARD_NS:
+                    poll()
+                    now = time.monotonic_ns()
             while now < deadline_ns:
                 now = time.monotonic_ns()
         return now

@@ -527,11 +527,20 @@ def _loop(
     loop = ControlLoop(
         settings, clock, bus, frames, group, cycle, watchdogs, logger, stop, progress
     )
+    # Spinning to each deadline, the real-time clock reads the bus for the loop (not during
+    # the safe stop, which reads the bus itself).
+    spinning = clock if isinstance(clock, RealTimeClock) and settings.spin_feedback else None
     with no_gc(), _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:
             clock.sleep_until(t_start - period_ns)
             group.start_kernel_sync(config.loop.period)
-        result = loop.run()
+        if spinning is not None:
+            spinning.while_spinning = loop.poll_frames
+        try:
+            result = loop.run()
+        finally:
+            if spinning is not None:
+                spinning.while_spinning = None
     if progress is not None:
         progress.done()
     return result

@@ -148,6 +148,7 @@ class ControlLoop:
         self._stop_requested = stop_requested
         self._progress = progress
         self.timing = LoopTiming()
+        self._polled_trip: Trip | None = None
 
     # -- frames -------------------------------------------------------------------------------
 
@@ -177,6 +178,12 @@ class ControlLoop:
             if trip is not None:
                 return trip
         return None
+
+    def poll_frames(self) -> None:
+        """Between cycles (a real-time clock spinning to the next deadline): read and
+        dispatch what has come in; a trip ends the loop before the next cycle."""
+        if self._polled_trip is None:
+            self._polled_trip = self._drain(self._clock.now_ns())
 
     def _collect(self, deadline_ns: int) -> Trip | None:
         clock = self._clock
@@ -240,6 +247,9 @@ class ControlLoop:
                 break
             t_k = t_start + k * period
             wake = clock.sleep_until(t_k)
+            trip = self._polled_trip  # read while the clock spun to t_k
+            if trip is not None:
+                break
             late = wake - t_k
             if late >= period:
                 skipped = late // period

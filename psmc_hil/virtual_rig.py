@@ -177,7 +177,8 @@ class RealtimeRig:
         if self._hosted:
             args += ["--drives", str(self._config), *self._start_args()]
         if self._priority is not None:
-            args += ["--priority", str(self._priority)]
+            # Its memory locked too: the drives' first SYNC after bring-up ran 3-5x slower.
+            args += ["--priority", str(self._priority), "--mlockall"]
         if self._spin is not None:
             args += ["--spin", repr(self._spin)]
         split = split_cpus(os.sched_getaffinity(0), self._gateway_cpu) if self._pin else None

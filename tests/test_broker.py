@@ -263,6 +263,24 @@ def test_cli_serves_and_stops_cleanly_on_sigterm(sock_path: Path, tmp_path: Path
     assert not sock_path.exists()
 
 
+def test_cli_mlockall_locks_the_brokers_memory_or_says_why_not(
+        sock_path: Path, tmp_path: Path) -> None:
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("bus_faults: []\n")
+    proc = subprocess.Popen([*serve_command(sock_path, faults), "--mlockall"],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(sock_path.exists, timeout=20.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    assert "memory locked (mlockall)" in err or "mlockall failed" in err
+
+
 def test_cli_bad_fault_file_exits_2(sock_path: Path, tmp_path: Path) -> None:
     faults = tmp_path / "faults.yaml"
     faults.write_text("- {kind: drop, probability: 2}\n")

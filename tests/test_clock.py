@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from psmc_hil.clock import RealTimeClock, SimulatedClock, sleep_plan
+from psmc_hil.clock import POLL_GUARD_NS, RealTimeClock, SimulatedClock, sleep_plan
 from psmc_hil.rtos import apply_realtime, pin_cpu
 
 
@@ -42,6 +42,20 @@ def test_realtime_clock_never_wakes_early() -> None:
         deadline = time.monotonic_ns() + 2_000_000
         assert clock.sleep_until(deadline) >= deadline
         assert clock.now_ns() >= deadline
+
+
+def test_a_spinning_clock_polls_until_shortly_before_the_deadline() -> None:
+    clock = RealTimeClock(margin_ns=10_000_000, spin=True)  # no OS sleep: it spins 2 ms
+    polls: list[int] = []
+    clock.while_spinning = lambda: polls.append(time.monotonic_ns())
+    deadline = time.monotonic_ns() + 2_000_000
+    assert clock.sleep_until(deadline) >= deadline
+    assert len(polls) > 10  # over and over while it spun ...
+    assert polls[-1] < deadline - POLL_GUARD_NS + 5_000  # ... and none near the deadline
+    clock.while_spinning = None
+    count = len(polls)
+    clock.sleep_until(time.monotonic_ns() + 100_000)
+    assert len(polls) == count
 
 
 def test_realtime_helpers_report_instead_of_raising() -> None:

@@ -17,6 +17,7 @@ from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 from virtual_bus.drive_faults import Silent
+from virtual_bus.faults import error_frame
 
 
 class Hold:
@@ -40,7 +41,8 @@ class Collect:
 
 
 def run(
-    rig: SimRig, cycles: int, logger: Collect, stop: Callable[[], bool] = lambda: False
+    rig: SimRig, cycles: int, logger: Collect, stop: Callable[[], bool] = lambda: False,
+    built: list[ControlLoop] | None = None,
 ) -> LoopResult:
     clock = SimulatedClock(rig.medium)
     watchdogs = Watchdogs(WatchdogLimits(3, (0.5, 0.5), 5, 0.0))
@@ -54,6 +56,8 @@ def run(
         settings, clock, rig.bus, LockstepFrames(rig.bus, clock), rig.group, cycle, watchdogs,
         logger, stop,
     )
+    if built is not None:
+        built.append(loop)
     return loop.run()
 
 
@@ -131,5 +135,30 @@ def test_what_came_in_during_set_up_is_read_before_the_first_cycle() -> None:
         result = run(rig, 3, Collect(), first_poll)
         assert result.trip is None
         assert seen[0] >= 4  # two drives, 50 ms heartbeats: read before cycle 0
+    finally:
+        rig.close()
+
+
+def test_a_trip_found_while_the_clock_spun_ends_the_loop_before_the_next_cycle() -> None:
+    """``poll_frames`` (called by a spinning real-time clock) dispatches what came in; a
+    frame that ends the run (bus-off) ends it before the next cycle."""
+    rig = started()
+    try:
+        logger = Collect()
+        polled: list[int] = []
+
+        def poll_once() -> bool:  # stands in for the clock: one poll before the first cycle
+            if not polled:
+                rig.medium.deliver_error(error_frame("bus_off"), rig.medium.now_ns())
+                polled.append(rig.group.counters["error_frames"])
+                loop_ref[0].poll_frames()
+                polled.append(rig.group.counters["error_frames"])
+            return False
+
+        loop_ref: list[ControlLoop] = []
+        result = run(rig, 5, logger, poll_once, loop_ref)
+        assert polled == [0, 1]
+        assert result.trip is not None and result.trip.name == "bus_off"
+        assert (result.cycles, logger.rows) == (0, [])
     finally:
         rig.close()

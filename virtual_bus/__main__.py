@@ -1,7 +1,7 @@
 """``python -m virtual_bus``: run the cross-process broker, or simulated drives against one.
 
 - ``serve --socket PATH [--bitrate N] [--frame-timing exact|worst] [--faults FILE] [--seed N]
-  [--drives FILE [--start X Y]] [--priority N] [--cpu N] [--spin S]``
+  [--drives FILE [--start X Y]] [--priority N] [--mlockall] [--cpu N] [--spin S]``
 - ``drives ...`` (arguments defined by :mod:`virtual_bus.rig_cli`, imported only when used)
 
 ``serve --drives FILE`` hosts the simulated drives and the plant of a gateway YAML file inside
@@ -10,8 +10,8 @@ they are powered up before the socket accepts anyone, so a client finds them in 
 pre-operational (their boot-up went out before it connected; an NMT reset brings a new one).
 The medium then carries the file's ``rig.bus_faults`` (unless ``--faults`` is given) with its
 ``scenario.seed`` (unless ``--seed`` is). ``--priority N`` runs the broker under SCHED_FIFO at
-N, ``--cpu N`` pins it to one CPU; either, when refused, is one warning line and the broker
-runs without it.
+N, ``--mlockall`` locks its memory (no page faults while it serves), ``--cpu N`` pins it to one
+CPU; each, when refused, is one warning line and the broker runs without it.
 
 Exit codes: 0 done (SIGINT/SIGTERM is a clean stop), 2 usage or setup error, one line on stderr.
 """
@@ -60,10 +60,10 @@ def load_fault_file(path: str) -> tuple[FaultSpec, ...]:
     return faults_from_sequence(doc, f"{path}: faults")
 
 
-def _realtime_settings(priority: int | None, cpu: int | None) -> None:
+def _realtime_settings(priority: int | None, mlockall: bool, cpu: int | None) -> None:
     """SCHED_FIFO and CPU affinity of this process (the broker's thread inherits them, it is
     started afterwards); each refused setting is one warning, and serving goes on without it."""
-    for ok, message in apply_realtime(priority, False, cpu):
+    for ok, message in apply_realtime(priority, mlockall, cpu):
         LOG.log(logging.INFO if ok else logging.WARNING, "%s", message)
 
 
@@ -113,7 +113,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    _realtime_settings(args.priority, args.cpu)
+    _realtime_settings(args.priority, args.mlockall, args.cpu)
     with without_collector():
         return _serve_until_signal(broker, medium, rig, stop, args, len(faults))
 
@@ -191,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "no rig.start")
     serve.add_argument("--priority", type=_fifo_priority, default=None,
                        help="SCHED_FIFO priority 1..99 of the broker (default: normal)")
+    serve.add_argument("--mlockall", action="store_true",
+                       help="lock the broker's memory (mlockall; default: pageable)")
     serve.add_argument("--cpu", type=_nonnegative_int, default=None,
                        help="pin the broker to this CPU (default: any)")
     serve.add_argument("--spin", type=_spin_seconds, default=0.0, metavar="S",
