@@ -22,6 +22,7 @@ import contextlib
 import logging
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -55,7 +56,7 @@ from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.process_settings import no_gc, switch_interval
 from psmc_hil.rig_seam import LockstepMedium, LockstepRig, virtual_rig
-from psmc_hil.rtos import apply_realtime, set_timer_slack
+from psmc_hil.rtos import apply_realtime, fifo_for_threads, set_timer_slack
 from psmc_hil.scenario import Jump, JumpingTrajectory
 from psmc_hil.sdo_abort_keys import explain_bringup_error
 from psmc_hil.stop import StopRequest
@@ -301,6 +302,22 @@ def _timing_lines(timing: LoopTiming) -> list[str]:
     return lines
 
 
+def _realtime_process(config: Config) -> list[tuple[bool, str]]:
+    """The loop's real-time settings (this thread), and with SCHED_FIFO the process's other
+    threads just below it (:func:`psmc_hil.rtos.fifo_for_threads`)."""
+    loop = config.loop
+    results = apply_realtime(loop.priority, loop.mlockall, loop.cpu)
+    others = {
+        t.native_id: t.name
+        for t in threading.enumerate()
+        if t is not threading.current_thread() and t.native_id is not None
+    }
+    # the SCHED_FIFO result is the last one when a priority was asked for
+    if loop.priority is not None and results[-1][0] and others:
+        results.append(fifo_for_threads(others, max(1, loop.priority - 1)))
+    return results
+
+
 def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = None) -> int:
     """Run the configured experiment once; see the module docstring for the exit codes.
 
@@ -345,9 +362,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
         logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
         if not lockstep:
-            for ok, message in apply_realtime(
-                config.loop.priority, config.loop.mlockall, config.loop.cpu
-            ):
+            for ok, message in _realtime_process(config):
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         signals.enter_context(request.armed())
         result = _loop(

@@ -64,6 +64,26 @@ def set_timer_slack(ns: int) -> int | None:
     return previous
 
 
+def fifo_for_threads(threads: dict[int, str], priority: int) -> tuple[bool, str]:
+    """Run these other threads of this process (native id → name) under ``SCHED_FIFO`` at
+    ``priority`` (the loop's own minus one).
+
+    Python threads share one GIL: a thread of normal scheduling that wants it makes the loop
+    hand it over at its next blocking call, and the loop then waits until that thread gets a
+    CPU, behind every busy process there. At a SCHED_FIFO priority of its own it gets the CPU
+    at once, holds the GIL for its few µs and sleeps again. A 20 ms stall (a safe stop on
+    ``overrun_streak``) came from the event echo's thread waiting for a CPU so.
+    """
+    done = []
+    for native_id, name in sorted(threads.items()):
+        try:
+            os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            return False, f"thread {name!r} not set to SCHED_FIFO {priority}: {exc}"
+        done.append(name)
+    return True, f"SCHED_FIFO priority {priority} for the other threads ({', '.join(done)})"
+
+
 def pin_cpu(cpu: int) -> tuple[bool, str]:
     """Pin this process to one CPU."""
     try:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 
 from psmc_hil.clock import POLL_GUARD_NS, RealTimeClock, SimulatedClock, sleep_plan
-from psmc_hil.rtos import apply_realtime, pin_cpu
+from psmc_hil.rtos import apply_realtime, fifo_for_threads, pin_cpu
 
 
 class _Medium:
@@ -64,6 +66,32 @@ def test_realtime_helpers_report_instead_of_raising() -> None:
     assert apply_realtime(None, False, None) == []
     results = apply_realtime(None, False, 0)
     assert len(results) == 1 and isinstance(results[0][1], str)
+
+
+def test_other_threads_run_just_below_the_loop_or_it_says_why_not() -> None:
+    ready, done = threading.Event(), threading.Event()
+
+    def idle() -> None:
+        ready.set()
+        done.wait(10.0)
+
+    worker = threading.Thread(target=idle, name="worker")
+    worker.start()
+    try:
+        ready.wait(10.0)
+        assert worker.native_id is not None
+        ok, message = fifo_for_threads({worker.native_id: "worker"}, 3)
+        if ok:  # root or CAP_SYS_NICE, as here
+            assert os.sched_getscheduler(worker.native_id) == os.SCHED_FIFO
+            assert os.sched_getparam(worker.native_id).sched_priority == 3
+            assert "worker" in message
+        else:
+            assert message.startswith("thread 'worker' not set to SCHED_FIFO 3")
+    finally:
+        done.set()
+        worker.join()
+    ok, message = fifo_for_threads({2**30: "gone"}, 3)  # no such thread
+    assert not ok and "'gone'" in message
 
 
 def test_timer_slack_is_set_and_restored() -> None:
