@@ -43,7 +43,7 @@ if TYPE_CHECKING:
 class RunResult:
     """The outcome of :func:`run`.
 
-    :param exit_code: 0 done, 3 safe stop (as ``psmc-hil run``).
+    :param exit_code: 0 done, 1 done but the log lost messages, 3 safe stop (as ``psmc-hil run``).
     :param log_path: the MCAP file written.
     :param summary: the dict ``psmc-hil replay --json`` prints for it; ``{}`` when the log
         cannot be read.

@@ -59,6 +59,7 @@ shipped one (:func:`psmc_hil.package_data.configs_dir`)."""
 
 EXIT_CODES = """exit codes:
   0    done (also after Ctrl-C / SIGTERM: orderly shutdown)
+  1    done, but the log lost messages (real time: the log writer fell behind)
   2    usage or configuration error, a file that cannot be read or written (one line)
   3    safe stop: a watchdog or drive fault stopped the run (one line says which and when)
   130  interrupted before the run started"""

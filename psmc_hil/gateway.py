@@ -6,9 +6,9 @@ The imperative shell around the pure core. Three ways to run (DESIGN.md):
 - real time on the virtual rig (``--virtual --realtime``): broker + drives in child processes;
 - real time on the configured python-can interface (hardware).
 
-Exit codes: 0 done (or stopped on request: SIGINT/SIGTERM in the CLI), 3 safe stop (a watchdog
-or a failed bring-up; one line, logged at ERROR, says which and when). Configuration errors (2)
-never get here.
+Exit codes: 0 done (or stopped on request: SIGINT/SIGTERM in the CLI), 1 done but the log lost
+messages (:mod:`psmc_hil.log_loss`), 3 safe stop (a watchdog or a failed bring-up; one line,
+logged at ERROR, says which and when). Configuration errors (2) never get here.
 
 Quiet and thread-safe as a library: what it reports goes through :mod:`logging` (loggers
 ``psmc_hil.gateway``, ``psmc_hil.events``, ``psmc_hil.report``; the CLI installs the handlers),
@@ -35,7 +35,7 @@ import psmc_native as native
 from drivers.cia402.group import DriveGroup
 from drivers.cia402.settings import DriveSettings, JointConfig
 from drivers.errors import DriveError
-from psmc_hil import __version__
+from psmc_hil import __version__, log_loss
 from psmc_hil.clock import Clock, RealTimeClock, SimulatedClock
 from psmc_hil.config_model import VIRTUAL_INTERFACE, Config
 from psmc_hil.control import Psmc
@@ -366,16 +366,18 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         for name in request.received[at_stop:]:
             text = f"{name} during the shutdown: recorded, the stop went on"
             events.event(LogLevel.WARN, _EVENT_SOURCE, text)
+        log_loss.report_in_log(logger, events)
         stats = logger.close()
         signals.close()
         failed += _teardown_step("bus shutdown", bus.shutdown, None)
         failed += _teardown_step("rig close", rig.close, None)
         events.close()
     code = _final_code(EXIT_SAFE_STOP if failed else code, group, logger.failed, stats)
+    code = log_loss.exit_code(code, stats)
     _report(out, result, stats, rig)
     if group is not None:  # the run's last lines: what the stop confirmed, per node
         for outcome in group.stop_outcomes:
-            if code:
+            if code == EXIT_SAFE_STOP:
                 _LOG.error("psmc-hil: safe stop: %s", outcome.text)
             else:
                 REPORT_LOG.info("psmc-hil: shutdown: %s", outcome.text)

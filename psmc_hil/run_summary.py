@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from psmc_hil import log_loss
 from psmc_hil.log.writer import LogStats
 from psmc_hil.loop import LoopResult
 
@@ -83,6 +84,9 @@ def summary_lines(
         f"{stats.dropped_total} dropped)"
     ]
     lines.extend(f"log error: {e}" for e in stats.errors)
+    lost = log_loss.summary_line(stats)
+    if lost is not None:
+        lines.append(lost)
     try:
         log = read_log(out)
     except LogReadError as exc:
