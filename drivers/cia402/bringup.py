@@ -27,6 +27,7 @@ from canopen.objectdictionary import ObjectDictionary
 
 from cia402 import objects
 from cia402.objects import Command, Mode, NmtCommand, ODVar, State, StatusBit
+from drivers.cia402.listener import BusOffWatch
 from drivers.cia402.safe_stop import StopClock, WallClock
 from drivers.cia402.settings import DriveSettings, JointConfig, interpolation_period
 from drivers.cia402.units import JointUnits
@@ -43,6 +44,8 @@ from drivers.events import EventSink, Level
 _SDO_TIMEOUT_TEXT: Final = "No SDO response received"
 #: Abort codes meaning "this object or sub-index does not exist".
 _ABSENT: Final = (0x06020000, 0x06090011)
+#: Wall-clock wait for the Notifier thread to report a restart, per period polled (bus-off), s.
+_RESTART_GRACE_S: Final = 0.001
 
 
 @dataclass(frozen=True)
@@ -134,6 +137,8 @@ class NodeSteps:
         self.name = f"cia402.node{self.node_id}"
         #: what a send refused by the bus (bus-off) waits on; the group sets the loop's clock
         self.clock: StopClock = WallClock()
+        #: the controller's bus-off reports; the group sets the one its Notifier feeds
+        self.bus_state = BusOffWatch()
         self._bootup = threading.Event()
         node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
@@ -187,13 +192,15 @@ class NodeSteps:
         var: ODVar | None = None,
         value: int | None = None,
     ) -> bytes:
-        """Run one SDO or NMT ``action``; a send the bus refuses is retried (bus-off).
+        """Run one SDO or NMT ``action``; a send the bus refuses is retried, and so is a reply
+        lost while the controller reported bus-off, once it has restarted (:meth:`_after_bus_off`).
 
         :raises SdoAbortError: the drive aborted the transfer of ``var``.
         :raises BringUpTimeout: no SDO response within ``sdo_timeout_s``.
-        :raises BringUpError: a bad SDO response, or the bus refused frames for too long.
+        :raises BringUpError: a bad SDO response, or the bus refused frames or stayed off too long.
         """
         deadline: int | None = None
+        seen = self.bus_state.bus_offs
         while True:
             try:
                 return action()
@@ -210,11 +217,14 @@ class NodeSteps:
                     value=value,
                 ) from exc
             except canopen.SdoCommunicationError as exc:
-                if str(exc) == _SDO_TIMEOUT_TEXT:
+                if str(exc) != _SDO_TIMEOUT_TEXT:
+                    raise BringUpError(self.node_id, step, f"bad SDO response: {exc}") from exc
+                if not self._bus_off_since(seen):
                     raise BringUpTimeout(
                         self.node_id, step, self.settings.sdo_timeout_s, "SDO response"
                     ) from exc
-                raise BringUpError(self.node_id, step, f"bad SDO response: {exc}") from exc
+                deadline = self._after_bus_off(step, deadline)
+                seen = self.bus_state.bus_offs
             except can.CanError as exc:
                 deadline = self._wait_for_bus(step, exc, deadline)
 
@@ -235,12 +245,52 @@ class NodeSteps:
                 f"{settings.safe_stop_timeout_s:g} s",
             )
         if now >= deadline:
+            off = " (the CAN controller reported bus-off)" if self.bus_state.bus_offs else ""
             raise BringUpError(
                 self.node_id,
                 step,
-                f"CAN send failed for {settings.safe_stop_timeout_s:g} s: {exc}",
+                f"CAN send failed for {settings.safe_stop_timeout_s:g} s{off}: {exc}",
             ) from exc
         self.clock.sleep_until(min(deadline, now + round(settings.period_s * 1e9)))
+        return deadline
+
+    def _bus_off_since(self, seen: int) -> bool:
+        """Whether the controller reported bus-off after ``seen`` reports, or is still off."""
+        state = self.bus_state
+        return state.off or state.bus_offs != seen
+
+    def _after_bus_off(self, step: str, deadline: int | None) -> int:
+        """A reply went missing while the controller reported bus-off (SocketCAN says so only
+        by error frame; the sends went through): wait for the restart, polling each period on
+        the clock, for at most ``safe_stop_timeout_s`` from the first report in this step; the
+        caller then sends the step again.
+
+        :raises BringUpError: ``bus-off: ...`` when the controller does not restart in time.
+        """
+        settings = self.settings
+        clock = self.clock
+        bound = settings.safe_stop_timeout_s
+        now = clock.now_ns()
+        if deadline is None:
+            deadline = now + round(bound * 1e9)
+        self.events.event(
+            Level.WARN,
+            self.name,
+            f"{step}: no reply while the CAN controller reported bus-off: waiting for its "
+            f"restart (at most {bound:g} s from the first report), then sending again",
+        )
+        period = round(settings.period_s * 1e9)
+        while not self.bus_state.wait_restart(_RESTART_GRACE_S):
+            if now >= deadline:
+                raise BringUpError(
+                    self.node_id,
+                    step,
+                    f"bus-off: the CAN controller reported bus-off and did not restart within "
+                    f"{bound:g} s (check wiring, termination and bit rate; on SocketCAN set "
+                    "restart-ms)",
+                )
+            now = clock.sleep_until(min(deadline, now + period))
+        self.info(f"{step}: the CAN controller restarted: sending again")
         return deadline
 
     def await_value(self, var: ODVar, wanted: str, accept: Callable[[int], bool]) -> int:
@@ -281,11 +331,18 @@ class NodeSteps:
 
         :raises BringUpTimeout: ``node N: no boot-up within S s``.
         """
-        self._bootup.clear()
-        self.info("NMT reset communication")
-        self.nmt(NmtCommand.RESET_COMMUNICATION)
-        if not self._bootup.wait(self.settings.bootup_timeout_s):
-            raise BringUpTimeout(self.node_id, "boot-up", self.settings.bootup_timeout_s)
+        deadline: int | None = None
+        seen = self.bus_state.bus_offs
+        while True:
+            self._bootup.clear()
+            self.info("NMT reset communication")
+            self.nmt(NmtCommand.RESET_COMMUNICATION)
+            if self._bootup.wait(self.settings.bootup_timeout_s):
+                break
+            if not self._bus_off_since(seen):
+                raise BringUpTimeout(self.node_id, "boot-up", self.settings.bootup_timeout_s)
+            deadline = self._after_bus_off("boot-up", deadline)
+            seen = self.bus_state.bus_offs
         self.info("boot-up received")
 
     # --- state machine -----------------------------------------------------------

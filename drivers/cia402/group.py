@@ -31,7 +31,7 @@ from drivers.cia402.drive import (
     Reason,
 )
 from drivers.cia402.host_heartbeat import HostHeartbeat
-from drivers.cia402.listener import NOTIFIER_POLL_S, ReceiveErrors
+from drivers.cia402.listener import NOTIFIER_POLL_S, BusOffWatch, ReceiveErrors
 from drivers.cia402.safe_stop import (
     NodeOutcome,
     StopClock,
@@ -174,6 +174,7 @@ class DriveGroup:
         self._shut_down = False
         self._enabled_nodes: list[int] = []
         self._receive_errors = ReceiveErrors()
+        self._bus_off_watch = BusOffWatch()
 
     # --- feedback views (live lists, updated in place) ---------------------------
     @property
@@ -330,8 +331,9 @@ class DriveGroup:
     ) -> tuple[canopen.Network, can.Notifier, list[bringup.NodeSteps]]:
         network = canopen.Network(self.bus)
         self._receive_errors = ReceiveErrors()
+        watch = self._bus_off_watch
         notifier = can.Notifier(
-            self.bus, [*network.listeners, self._receive_errors], timeout=NOTIFIER_POLL_S
+            self.bus, [*network.listeners, self._receive_errors, watch], timeout=NOTIFIER_POLL_S
         )
         network.notifier = notifier
         steps = []
@@ -342,6 +344,7 @@ class DriveGroup:
             network.add_node(node)
             step = bringup.NodeSteps(node, self.settings, self.events)
             step.clock = self._clock
+            step.bus_state = watch
             steps.append(step)
         return network, notifier, steps
 
@@ -353,6 +356,12 @@ class DriveGroup:
         error = self._receive_errors.error
         if error is not None:
             self._event(Level.ERROR, f"receiving failed while SDO ran: {error}")
+        if self._bus_off_watch.bus_offs:
+            self._event(
+                Level.WARN,
+                f"the CAN controller reported bus-off {self._bus_off_watch.bus_offs} time(s) "
+                "while SDO ran: check wiring, termination and bit rate before a powered run",
+            )
 
     def _build_dispatch(self) -> None:
         for drive in self._drives:
