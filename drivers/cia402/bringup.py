@@ -314,17 +314,26 @@ class NodeSteps:
                     wanted,
                 )
 
-    # --- NMT ----------------------------------------------------------------------
+    # --- frames without a reply ---------------------------------------------------
+    def send_frame(self, step: str, send: Callable[[], object]) -> None:
+        """Send one frame that has no reply (NMT, the host's heartbeat).
+
+        :raises BringUpError: when the frame cannot be sent (a bus-off is waited out first).
+        """
+        def action() -> bytes:
+            send()
+            return b""
+
+        self._transfer(step, action)
+
     def nmt(self, command: NmtCommand) -> None:
         """Send one NMT command to this node.
 
         :raises BringUpError: when the frame cannot be sent (a bus-off is waited out first).
         """
-        def send() -> bytes:
-            self.node.nmt.send_command(int(command))
-            return b""
-
-        self._transfer(f"NMT {command.name.lower()}", send)
+        self.send_frame(
+            f"NMT {command.name.lower()}", lambda: self.node.nmt.send_command(int(command))
+        )
 
     def reset_communication(self) -> None:
         """NMT reset communication, then wait for the boot-up message.
@@ -538,6 +547,26 @@ def disable_pdo(steps: NodeSteps, name: str, communication: int) -> None:
     if not cob & objects.PDO_COB_ID_INVALID:
         steps.info(f"disable {name} (not configured)")
         steps.write(cob_var, cob | objects.PDO_COB_ID_INVALID)
+
+
+def beat_after_arming(steps: NodeSteps, beat: Callable[[], object]) -> None:
+    """Send the host's heartbeat once, after every drive's consumer (0x1016) is armed and
+    before any drive is enabled.
+
+    A CiA 301 consumer watches from the first heartbeat it receives after it was configured,
+    and CiA 301 gives the drive no object to say it has; the periodic task's next beat may be
+    up to a host period away, while the drives are enabled a few SDO round trips after the
+    last consumer is armed (3 ms on the lockstep rig). So without this beat a drive could run
+    enabled and unwatched until then: a host that died meanwhile would leave it holding its
+    torque. The beat is queued before the next SDO request on the same bus, and every drive
+    answers at least four SDO requests before its 'enable operation'.
+
+    :param steps: any node's steps (for the bus-off wait of a refused send).
+    :param beat: sends one heartbeat frame (:meth:`HostHeartbeat.beat_now
+        <drivers.cia402.host_heartbeat.HostHeartbeat.beat_now>`).
+    :raises BringUpError: the bus refused the frame for ``safe_stop_timeout_s``.
+    """
+    steps.send_frame("host heartbeat after the consumers were armed", beat)
 
 
 def start(steps: NodeSteps) -> None:

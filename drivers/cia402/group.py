@@ -243,9 +243,11 @@ class DriveGroup:
         """Bring every drive to 'operation enabled', in two phases.
 
         First each drive is configured (reset communication, boot-up, checks, mode,
-        PDO mapping, torque limits, periods), then each is started (NMT start and the
-        state machine). Blocking; not RT-safe. On failure, drives already started are
-        disabled again (best effort) before the error propagates.
+        PDO mapping, torque limits, periods) and its protection armed (0x1016, 0x6007), then
+        one host heartbeat is sent (:func:`~drivers.cia402.bringup.beat_after_arming`), then
+        each drive is started (NMT start and the state machine). Blocking; not RT-safe. On
+        failure, drives already started are disabled again (best effort) before the error
+        propagates.
 
         :raises BringUpTimeout: a step got no answer in time (names node and step).
         :raises MappingMismatchError: a PDO mapping read back differently.
@@ -268,6 +270,8 @@ class DriveGroup:
             ]
             for step in steps:
                 self.protection[step.node_id] = protection.arm(step)
+            bringup.beat_after_arming(steps[0], self.host_heartbeat.beat_now)
+            self._event(Level.INFO, "host heartbeat sent once every consumer was armed")
             for step in steps:
                 self._enabled_nodes.append(step.node_id)
                 bringup.start(step)

@@ -67,6 +67,13 @@ class HostHeartbeat:
                 task = self._bus.send_periodic(self.message, self._period_s)
             self._task = task
 
+    def beat_now(self) -> None:
+        """Send one heartbeat now, outside the period (bring-up: once every consumer is armed).
+
+        :raises can.CanError: the bus refused it.
+        """
+        self._bus.send(self.message)
+
     def stop(self) -> None:
         """Stop beating: the drives' consumers will then time out. Idempotent, never raises."""
         task, self._task = self._task, None
