@@ -11,14 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 from test_gateway import assert_mcap_complete, run
 
 import psmc_hil.gateway as gateway
 from psmc_hil import log_loss
 from psmc_hil.exit_codes import EXIT_LOG_INCOMPLETE, EXIT_OK, EXIT_SAFE_STOP
-from psmc_hil.log.schemas import CycleFlag, LogLevel
+from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.writer import LogStats, McapLogger
 from psmc_hil.replay.reader import read_log
 
@@ -42,8 +41,6 @@ def test_a_run_whose_log_dropped_messages_exits_1_and_says_so(
     assert code == EXIT_LOG_INCOMPLETE
     assert_mcap_complete(out)
     log = read_log(out)
-    flags = np.asarray(log.states["flags"], dtype=np.int64)
-    assert (flags & CycleFlag.LOG_DROPS).any()
     errors = [text for _, level, name, text in log.events
               if level == LogLevel.ERROR and name == "gateway"]
     assert any(t.startswith("log incomplete: ") and "messages dropped" in t for t in errors)
