@@ -31,7 +31,7 @@ from drivers.cia402.drive import (
     Reason,
 )
 from drivers.cia402.host_heartbeat import HostHeartbeat
-from drivers.cia402.listener import NOTIFIER_POLL_S, ReceiveErrors
+from drivers.cia402.listener import NOTIFIER_POLL_S, BusOffWatch, ReceiveErrors
 from drivers.cia402.safe_stop import (
     NodeOutcome,
     StopClock,
@@ -174,6 +174,7 @@ class DriveGroup:
         self._shut_down = False
         self._enabled_nodes: list[int] = []
         self._receive_errors = ReceiveErrors()
+        self._bus_off_watch = BusOffWatch()
 
     # --- feedback views (live lists, updated in place) ---------------------------
     @property
@@ -242,9 +243,11 @@ class DriveGroup:
         """Bring every drive to 'operation enabled', in two phases.
 
         First each drive is configured (reset communication, boot-up, checks, mode,
-        PDO mapping, torque limits, periods), then each is started (NMT start and the
-        state machine). Blocking; not RT-safe. On failure, drives already started are
-        disabled again (best effort) before the error propagates.
+        PDO mapping, torque limits, periods) and its protection armed (0x1016, 0x6007), then
+        one host heartbeat is sent (:func:`~drivers.cia402.bringup.beat_after_arming`), then
+        each drive is started (NMT start and the state machine). Blocking; not RT-safe. On
+        failure, drives already started are disabled again (best effort) before the error
+        propagates.
 
         :raises BringUpTimeout: a step got no answer in time (names node and step).
         :raises MappingMismatchError: a PDO mapping read back differently.
@@ -267,6 +270,8 @@ class DriveGroup:
             ]
             for step in steps:
                 self.protection[step.node_id] = protection.arm(step)
+            bringup.beat_after_arming(steps[0], self.host_heartbeat.beat_now)
+            self._event(Level.INFO, "host heartbeat sent once every consumer was armed")
             for step in steps:
                 self._enabled_nodes.append(step.node_id)
                 bringup.start(step)
@@ -330,8 +335,9 @@ class DriveGroup:
     ) -> tuple[canopen.Network, can.Notifier, list[bringup.NodeSteps]]:
         network = canopen.Network(self.bus)
         self._receive_errors = ReceiveErrors()
+        watch = self._bus_off_watch
         notifier = can.Notifier(
-            self.bus, [*network.listeners, self._receive_errors], timeout=NOTIFIER_POLL_S
+            self.bus, [*network.listeners, self._receive_errors, watch], timeout=NOTIFIER_POLL_S
         )
         network.notifier = notifier
         steps = []
@@ -342,6 +348,7 @@ class DriveGroup:
             network.add_node(node)
             step = bringup.NodeSteps(node, self.settings, self.events)
             step.clock = self._clock
+            step.bus_state = watch
             steps.append(step)
         return network, notifier, steps
 
@@ -353,6 +360,12 @@ class DriveGroup:
         error = self._receive_errors.error
         if error is not None:
             self._event(Level.ERROR, f"receiving failed while SDO ran: {error}")
+        if self._bus_off_watch.bus_offs:
+            self._event(
+                Level.WARN,
+                f"the CAN controller reported bus-off {self._bus_off_watch.bus_offs} time(s) "
+                "while SDO ran: check wiring, termination and bit rate before a powered run",
+            )
 
     def _build_dispatch(self) -> None:
         for drive in self._drives:
