@@ -358,12 +358,12 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         events.event(
             LogLevel.INFO, _EVENT_SOURCE, f"bus load of the configuration: {group.bus_load}"
         )
+        if not lockstep:  # before the drives are enabled: locking the memory takes ~0.1 s
+            for ok, message in _realtime_process(config):
+                events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         group.bring_up()
         REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
         logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
-        if not lockstep:
-            for ok, message in _realtime_process(config):
-                events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         signals.enter_context(request.armed())
         result = _loop(
             config, options, rig, bus, group, kinematics, trajectory, law, logger, request
