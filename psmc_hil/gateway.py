@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import socket
 import sys
 import threading
@@ -56,7 +57,7 @@ from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.process_settings import no_gc, switch_interval
 from psmc_hil.rig_seam import LockstepMedium, LockstepRig, virtual_rig
-from psmc_hil.rtos import apply_realtime, fifo_for_threads, set_timer_slack
+from psmc_hil.rtos import apply_realtime, fifo_for_threads, set_timer_slack, unlock_memory
 from psmc_hil.scenario import Jump, JumpingTrajectory
 from psmc_hil.sdo_abort_keys import explain_bringup_error
 from psmc_hil.stop import StopRequest
@@ -302,20 +303,43 @@ def _timing_lines(timing: LoopTiming) -> list[str]:
     return lines
 
 
-def _realtime_process(config: Config) -> list[tuple[bool, str]]:
+def _nothing() -> None:
+    pass
+
+
+def _realtime_process(config: Config) -> tuple[list[tuple[bool, str]], Callable[[], None]]:
     """The loop's real-time settings (this thread), and with SCHED_FIFO the process's other
-    threads just below it (:func:`psmc_hil.rtos.fifo_for_threads`)."""
+    threads just below it (:func:`psmc_hil.rtos.fifo_for_threads`).
+
+    :return: the results, one per setting, and ``restore()``: every thread's scheduling as it
+        was and the memory unlocked (the CPU affinity stays), so a process that calls
+        ``psmc_hil.run`` (a notebook) gets its own settings back.
+    """
     loop = config.loop
+    me = threading.get_native_id()
+    before = os.sched_getscheduler(me), os.sched_getparam(me)
     results = apply_realtime(loop.priority, loop.mlockall, loop.cpu)
     others = {
         t.native_id: t.name
         for t in threading.enumerate()
         if t is not threading.current_thread() and t.native_id is not None
     }
+    restore_others: Callable[[], None] = _nothing
     # the SCHED_FIFO result is the last one when a priority was asked for
     if loop.priority is not None and results[-1][0] and others:
-        results.append(fifo_for_threads(others, max(1, loop.priority - 1)))
-    return results
+        ok, message, restore_others = fifo_for_threads(others, max(1, loop.priority - 1))
+        results.append((ok, message))
+
+    locked = loop.mlockall and any(m == "memory locked (mlockall)" for _, m in results)
+
+    def restore() -> None:
+        restore_others()
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(me, before[0], before[1])
+        if locked:
+            unlock_memory()
+
+    return results, restore
 
 
 def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = None) -> int:
@@ -353,13 +377,15 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     request = stop if stop is not None else StopRequest()
     signals = contextlib.ExitStack()  # armed from the loop until the log is closed
     at_stop = 0  # requests (signals) received before the stop began
+    restore_scheduling: Callable[[], None] = _nothing
     try:
         group = DriveGroup(bus, joint_configs(config), drive_settings(config), events, clock)
         events.event(
             LogLevel.INFO, _EVENT_SOURCE, f"bus load of the configuration: {group.bus_load}"
         )
         if not lockstep:  # before the drives are enabled: locking the memory takes ~0.1 s
-            for ok, message in _realtime_process(config):
+            results, restore_scheduling = _realtime_process(config)
+            for ok, message in results:
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         group.bring_up()
         REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
@@ -384,6 +410,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         log_loss.report_in_log(logger, events)
         stats = logger.close()
         signals.close()
+        restore_scheduling()  # after the safe stop, which ran at the loop's priority
         failed += _teardown_step("bus shutdown", bus.shutdown, None)
         failed += _teardown_step("rig close", rig.close, None)
         events.close()

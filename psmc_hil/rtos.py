@@ -6,9 +6,11 @@ is not permitted is reported with a clear message and the loop runs without it.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
+from collections.abc import Callable
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -47,6 +49,12 @@ def lock_memory() -> tuple[bool, str]:
     return True, "memory locked (mlockall)"
 
 
+def unlock_memory() -> None:
+    """``munlockall()``: undo :func:`lock_memory` (nothing happens where it is missing)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).munlockall()
+
+
 def set_timer_slack(ns: int) -> int | None:
     """Set this thread's timer slack (how late the kernel may fire its sleeps), ns.
 
@@ -64,7 +72,9 @@ def set_timer_slack(ns: int) -> int | None:
     return previous
 
 
-def fifo_for_threads(threads: dict[int, str], priority: int) -> tuple[bool, str]:
+def fifo_for_threads(
+    threads: dict[int, str], priority: int
+) -> tuple[bool, str, Callable[[], None]]:
     """Run these other threads of this process (native id → name) under ``SCHED_FIFO`` at
     ``priority`` (the loop's own minus one).
 
@@ -73,15 +83,28 @@ def fifo_for_threads(threads: dict[int, str], priority: int) -> tuple[bool, str]
     CPU, behind every busy process there. At a SCHED_FIFO priority of its own it gets the CPU
     at once, holds the GIL for its few µs and sleeps again. A 20 ms stall (a safe stop on
     ``overrun_streak``) came from the event echo's thread waiting for a CPU so.
+
+    :return: ``(ok, message, restore)``; ``restore()`` gives every thread it changed its
+        scheduling before back (threads that ended meanwhile are skipped).
     """
+    previous: list[tuple[int, int, int]] = []
+
+    def restore() -> None:
+        for native_id, policy, level in previous:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(native_id, policy, os.sched_param(level))
+
     done = []
     for native_id, name in sorted(threads.items()):
         try:
+            before = os.sched_getscheduler(native_id), os.sched_getparam(native_id)
             os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
         except (OSError, AttributeError) as exc:
-            return False, f"thread {name!r} not set to SCHED_FIFO {priority}: {exc}"
+            return False, f"thread {name!r} not set to SCHED_FIFO {priority}: {exc}", restore
+        previous.append((native_id, before[0], before[1].sched_priority))
         done.append(name)
-    return True, f"SCHED_FIFO priority {priority} for the other threads ({', '.join(done)})"
+    message = f"SCHED_FIFO priority {priority} for the other threads ({', '.join(done)})"
+    return True, message, restore
 
 
 def pin_cpu(cpu: int) -> tuple[bool, str]:

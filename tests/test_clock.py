@@ -80,17 +80,20 @@ def test_other_threads_run_just_below_the_loop_or_it_says_why_not() -> None:
     try:
         ready.wait(10.0)
         assert worker.native_id is not None
-        ok, message = fifo_for_threads({worker.native_id: "worker"}, 3)
+        before = os.sched_getscheduler(worker.native_id)
+        ok, message, restore = fifo_for_threads({worker.native_id: "worker"}, 3)
         if ok:  # root or CAP_SYS_NICE, as here
             assert os.sched_getscheduler(worker.native_id) == os.SCHED_FIFO
             assert os.sched_getparam(worker.native_id).sched_priority == 3
             assert "worker" in message
         else:
             assert message.startswith("thread 'worker' not set to SCHED_FIFO 3")
+        restore()
+        assert os.sched_getscheduler(worker.native_id) == before
     finally:
         done.set()
         worker.join()
-    ok, message = fifo_for_threads({2**30: "gone"}, 3)  # no such thread
+    ok, message, _ = fifo_for_threads({2**30: "gone"}, 3)  # no such thread
     assert not ok and "'gone'" in message
 
 
