@@ -3,6 +3,7 @@ wrap-arounds, refuses what does not fit without writing, and detects a head it c
 
 from __future__ import annotations
 
+import os
 import random
 from collections.abc import Iterator
 
@@ -13,11 +14,17 @@ from psmc_hil.log import ring
 
 @pytest.fixture
 def mapped() -> Iterator[ring.RingMap]:
-    path, capacity = ring.create(4096)
-    mapping = ring.open_ring(path, capacity)
-    ring.unlink(path)
+    fd, capacity = ring.create(4096)
+    mapping = ring.map_ring(fd, capacity)
+    os.close(fd)
     yield mapping
     mapping.close()
+
+
+def _copied(entry: tuple[int, int, int, memoryview] | None) -> tuple[int, int, int, bytes]:
+    """A taken entry with its data copied out of the ring (the view lasts until release)."""
+    assert entry is not None
+    return entry[0], entry[1], entry[2], bytes(entry[3])
 
 
 def test_entries_come_out_whole_and_in_order_across_many_wraps(mapped: ring.RingMap) -> None:
@@ -30,13 +37,11 @@ def test_entries_come_out_whole_and_in_order_across_many_wraps(mapped: ring.Ring
         data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 300)))
         entry = (i % 3, i % 7, i * 1_000_003, data)
         while not producer.try_put(*entry):
-            taken = consumer.take()
-            assert taken is not None  # full only while something is in it
-            got.append(taken)
+            got.append(_copied(consumer.take()))  # full only while something is in it
             consumer.release()
         sent.append(entry)
     while (taken := consumer.take()) is not None:
-        got.append(taken)
+        got.append(_copied(taken))
     consumer.release()
     assert got == sent
     assert producer.pending == 0 and consumer.empty
@@ -49,13 +54,13 @@ def test_a_full_ring_refuses_without_writing_until_space_is_released(
     consumer = ring.RingConsumer(mapped)
     assert all(producer.try_put(0, 1, k, b"abc") for k in range(3))
     assert not producer.try_put(0, 1, 3, b"abc")  # the entry count
-    assert consumer.take() == (0, 1, 0, b"abc")
+    assert _copied(consumer.take()) == (0, 1, 0, b"abc")
     assert not producer.try_put(0, 1, 3, b"abc")  # taken is not released yet
     consumer.release()
     assert producer.try_put(0, 1, 3, b"abc")
     with pytest.raises(ValueError, match="does not fit"):
         producer.try_put(0, 2, 5, bytes(mapped.capacity))
-    assert [consumer.take() for _ in range(3)] == [(0, 1, k, b"abc") for k in (1, 2, 3)]
+    assert [_copied(consumer.take()) for _ in range(3)] == [(0, 1, k, b"abc") for k in (1, 2, 3)]
 
 
 def test_a_ring_full_of_bytes_refuses_the_entry_that_does_not_fit(mapped: ring.RingMap) -> None:
@@ -64,7 +69,7 @@ def test_a_ring_full_of_bytes_refuses_the_entry_that_does_not_fit(mapped: ring.R
     assert all(producer.try_put(0, 1, k, block) for k in range(4))
     assert not producer.try_put(0, 1, 4, b"")
     consumer = ring.RingConsumer(mapped)
-    assert consumer.take() == (0, 1, 0, block)
+    assert _copied(consumer.take()) == (0, 1, 0, block)
     consumer.release()
     assert producer.try_put(0, 1, 4, block)  # wraps to the start
 
@@ -86,3 +91,25 @@ def test_a_head_the_producer_cannot_have_written_is_detected(mapped: ring.RingMa
     mapped.data[0:4] = (10_000).to_bytes(4, "little")  # a length past the published head
     with pytest.raises(ring.RingCorrupt):
         ring.RingConsumer(mapped).take()
+
+
+def test_a_taken_entry_is_a_view_of_the_ring_until_released(mapped: ring.RingMap) -> None:
+    producer = ring.RingProducer(mapped, 100)
+    assert producer.try_put(0, 1, 2, b"hello")
+    consumer = ring.RingConsumer(mapped)
+    entry = consumer.take()
+    assert entry is not None and isinstance(entry[3], memoryview) and entry[3] == b"hello"
+    mapped.data[16:21] = b"HELLO"  # the entry's bytes in the ring: no copy was taken
+    assert entry[3] == b"HELLO"
+
+
+def test_the_ring_has_no_name_anyone_could_leave_behind() -> None:
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm")
+    before = set(os.listdir("/dev/shm"))
+    fd, _capacity = ring.create(4096)
+    try:
+        assert set(os.listdir("/dev/shm")) == before
+        assert os.fstat(fd).st_nlink == 0  # no directory entry anywhere
+    finally:
+        os.close(fd)

@@ -1,6 +1,10 @@
 """A bounded single-producer, single-consumer byte ring in shared memory (the log's hand-off
 from the loop's process to the writer's).
 
+The ring is an anonymous shared file (``memfd_create``; where there is none, a file in
+``/dev/shm`` removed the moment it is created): it has no name that a killed process could
+leave behind, and reaches the writer's process as a file descriptor (:func:`create`).
+
 Layout of the mapping (little-endian, every word an aligned u64):
 
 - words 0-15, written by the producer only: ``HEAD`` (bytes ever put), ``HEAD_COUNT``
@@ -14,18 +18,23 @@ Layout of the mapping (little-endian, every word an aligned u64):
 
 The ring is full when ``HEAD - TAIL`` plus the entry exceeds ``capacity`` or when it holds
 ``max_entries`` entries; the producer then returns False and the caller decides (drop or wait).
+A put is one ``pack_into`` of the head and the data together (a struct per data length, kept);
+a take returns a view of the entry's bytes in the ring, valid until :meth:`RingConsumer.release`.
 
 Memory ordering (what the code relies on). Each side writes only its own words; positions
 only grow (u64 never wraps in practice). The producer copies the entry into the data area,
 then stores ``HEAD_COUNT`` and ``HEAD``; the consumer loads ``HEAD``, then reads the entry,
-and stores ``TAIL`` only once it has copied the entry's bytes out, after which the producer
-may overwrite them. That is correct when (1) the stores of one process become visible to
-the other in program order and a load is not reordered before an earlier load, and (2) an
-aligned 8-byte store is never seen half done. x86-64 (TSO) gives both in hardware: stores
-are not reordered with other stores, loads not with other loads, and aligned 8-byte accesses
-are atomic. On the Python side the copy (``memoryview`` slice assignment, a ``memcpy``) and
-the index store (a ``memoryview`` item assignment of format ``Q``, one aligned 8-byte store)
-are separate C calls in separate bytecodes, so the C compiler cannot reorder them either.
+and stores ``TAIL`` only once it is done with the entry's bytes (:meth:`RingConsumer.release`:
+after the writer copied out what it keeps), after which the producer may overwrite them. Each
+side caches the other's position and loads it again only when the cached one says full (the
+producer) or empty (the consumer): a stale position only understates the room or the entries.
+That is correct when (1) the stores of one process become visible to the other in program order
+and a load is not reordered before an earlier load, and (2) an aligned 8-byte store is never
+seen half done. x86-64 (TSO) gives both in hardware: stores are not reordered with other
+stores, loads not with other loads, and aligned 8-byte accesses are atomic. On the Python
+side the copy (``Struct.pack_into``, a ``memcpy`` of the data) and the index store (a
+``memoryview`` item assignment of format ``Q``, one aligned 8-byte store) are separate C
+calls, so the C compiler cannot reorder them either.
 No lock and no system call are involved: neither side can stall the other, and the two
 processes share no GIL. On a weakly ordered CPU (aarch64, POWER) (1) is not guaranteed
 without fences, which pure Python cannot issue; there the consumer's check of every head
@@ -45,7 +54,8 @@ from typing import Final
 
 #: Entry kind of the filler before the end of the data area.
 KIND_WRAP: Final = 0xFFFF
-_ENTRY = struct.Struct("<IHHQ")
+_ENTRY_FORMAT: Final = "<IHHQ"
+_ENTRY = struct.Struct(_ENTRY_FORMAT)
 _ENTRY_SIZE: Final = _ENTRY.size  # 16
 _HEADER_BYTES: Final = 512
 _HEAD, _HEAD_COUNT = 0, 1
@@ -54,6 +64,8 @@ _TAIL, _TAIL_COUNT = 16, 17
 PRODUCER_WORDS: Final = range(2, 16)
 #: Consumer-owned words free for the user: indexes into :attr:`RingConsumer.words`.
 CONSUMER_WORDS: Final = range(18, 64)
+#: Data lengths whose entry struct a producer keeps (the log's records have a few lengths).
+_KEPT_STRUCTS: Final = 64
 
 
 class RingCorrupt(Exception):
@@ -64,12 +76,13 @@ def _padded(n: int) -> int:
     return (n + _ENTRY_SIZE + 15) & ~15
 
 
-def _shm_dir() -> str:
-    return "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+def header_words() -> memoryview:
+    """Header words in this process's memory (:class:`LocalQueue`: nothing to share)."""
+    return memoryview(bytearray(_HEADER_BYTES)).cast("Q")
 
 
 class RingMap:
-    """The mapped ring file, its word view and its data view (:func:`open_ring`)."""
+    """The mapped ring, its word view and its data view (:func:`map_ring`)."""
 
     def __init__(self, fd: int, capacity: int) -> None:
         self.capacity = capacity
@@ -97,10 +110,22 @@ def _file_size_limit() -> int | None:
     return None if soft == resource.RLIM_INFINITY else soft
 
 
-def create(capacity: int) -> tuple[str, int]:
-    """A new zeroed ring file of ``capacity`` data bytes (a multiple of 16, rounded up; less
+def _anonymous_file() -> int:
+    """A shared file without a name: a memfd, else a file in /dev/shm removed at once."""
+    if hasattr(os, "memfd_create"):
+        return os.memfd_create("psmc-hil-log", os.MFD_CLOEXEC)
+    folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+    path = os.path.join(folder, f"psmc-hil-log-{os.getpid()}-{secrets.token_hex(6)}")
+    fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+    with contextlib.suppress(OSError):
+        os.unlink(path)
+    return fd
+
+
+def create(capacity: int) -> tuple[int, int]:
+    """A new zeroed ring of ``capacity`` data bytes (a multiple of 16, rounded up; less
     under an ``RLIMIT_FSIZE`` that would refuse it, which bounds every file, this one too);
-    returns its path and its capacity. The caller removes it (:func:`unlink`).
+    returns its file descriptor (the caller closes it) and its capacity.
 
     :raises OSError: the file cannot be created or sized.
     """
@@ -108,40 +133,27 @@ def create(capacity: int) -> tuple[str, int]:
     if limit is not None:
         capacity = min(capacity, limit - _HEADER_BYTES)
     capacity = max(capacity, 4 * _ENTRY_SIZE) & ~15
-    path = os.path.join(_shm_dir(), f"psmc-hil-log-{os.getpid()}-{secrets.token_hex(6)}")
-    fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+    fd = _anonymous_file()
     try:
         os.ftruncate(fd, _HEADER_BYTES + capacity)
     except OSError:
         os.close(fd)
-        unlink(path)
         raise
-    os.close(fd)
-    return path, capacity
+    return fd, capacity
 
 
-def unlink(path: str) -> None:
-    """Remove the ring's file (the mappings stay valid). Never raises."""
-    with contextlib.suppress(OSError):
-        os.unlink(path)
+def map_ring(fd: int, capacity: int) -> RingMap:
+    """Map the ring of file descriptor ``fd`` (``capacity`` data bytes); ``fd`` stays open.
 
-
-def open_ring(path: str, capacity: int) -> RingMap:
-    """Map the ring file at ``path`` (of ``capacity`` data bytes).
-
-    :raises OSError: it cannot be opened or mapped.
+    :raises OSError: it cannot be mapped.
     """
-    fd = os.open(path, os.O_RDWR)
-    try:
-        return RingMap(fd, capacity)
-    finally:
-        os.close(fd)
+    return RingMap(fd, capacity)
 
 
 class RingProducer:
     """The putting side. Not thread-safe: one thread puts at a time (the caller's lock).
 
-    :param ring: the mapped ring (:func:`open_ring`).
+    :param ring: the mapped ring (:func:`map_ring`).
     :param max_entries: entries the ring holds at most.
     """
 
@@ -154,39 +166,55 @@ class RingProducer:
         self._data = self._map.data
         #: The header words; the producer stores only :data:`PRODUCER_WORDS`.
         self.words = self._map.words
+        self._tail = self.words[_TAIL]  # the consumer's positions, as last loaded
+        self._tail_count = self.words[_TAIL_COUNT]
+        self._structs: dict[int, struct.Struct] = {}
+
+    def _struct(self, n: int) -> struct.Struct:
+        """The struct of an entry of ``n`` data bytes: its head and its data."""
+        packer = struct.Struct(f"{_ENTRY_FORMAT}{n}s")
+        if len(self._structs) < _KEPT_STRUCTS:
+            self._structs[n] = packer
+        return packer
+
+    def _full(self, end: int) -> bool:
+        """No room up to position ``end`` or no free entry, as of the consumer's words now."""
+        words = self.words
+        self._tail_count = words[_TAIL_COUNT]
+        self._tail = words[_TAIL]
+        return self._count - self._tail_count >= self._max or end - self._tail > self._cap
 
     def try_put(self, kind: int, channel: int, t_ns: int, data: bytes) -> bool:
         """Copy one entry in and publish it; False (nothing written) when the ring is full.
-        RT-safe: no lock, no system call, no allocation beyond the slice view.
+        RT-safe: no lock, no system call; one ``pack_into`` (two where it wraps).
 
         :raises ValueError: the entry could never fit (larger than the ring).
         """
         n = len(data)
-        need = _padded(n)
+        need = (n + _ENTRY_SIZE + 15) & ~15
         cap = self._cap
         if need > cap:
             raise ValueError(f"a log entry of {n} bytes does not fit a ring of {cap}")
-        words = self.words
-        if self._count - words[_TAIL_COUNT] >= self._max:
-            return False
         head = self._head
-        used = head - words[_TAIL]
         pos = head % cap
         gap = cap - pos
-        if gap < need:
-            if used + gap + need > cap:
-                return False
-            _ENTRY.pack_into(self._data, pos, 0, KIND_WRAP, 0, 0)
-            head += gap
-            pos = 0
-        elif used + need > cap:
+        end = head + need if gap >= need else head + gap + need
+        if (
+            self._count - self._tail_count >= self._max or end - self._tail > cap
+        ) and self._full(end):
             return False
-        _ENTRY.pack_into(self._data, pos, n, kind, channel, t_ns)
-        self._data[pos + _ENTRY_SIZE : pos + _ENTRY_SIZE + n] = data
-        self._head = head + need
+        if gap < need:
+            _ENTRY.pack_into(self._data, pos, 0, KIND_WRAP, 0, 0)
+            pos = 0
+        packer = self._structs.get(n)
+        if packer is None:
+            packer = self._struct(n)
+        packer.pack_into(self._data, pos, n, kind, channel, t_ns, data)
+        self._head = end
         self._count += 1
+        words = self.words
         words[_HEAD_COUNT] = self._count
-        words[_HEAD] = self._head  # last: publishes the entry
+        words[_HEAD] = end  # last: publishes the entry
         return True
 
     @property
@@ -209,7 +237,7 @@ class RingConsumer:
     """The taking side: :meth:`take` entries, then :meth:`release` them (one thread). It
     starts where the last consumer of the ring released.
 
-    :param ring: the mapped ring (:func:`open_ring`).
+    :param ring: the mapped ring (:func:`map_ring`).
     """
 
     def __init__(self, ring: RingMap) -> None:
@@ -220,17 +248,21 @@ class RingConsumer:
         self.words = ring.words
         self._tail = self.words[_TAIL]
         self._count = self.words[_TAIL_COUNT]
+        self._head = self._tail  # the producer's position, as last loaded
 
-    def take(self) -> tuple[int, int, int, bytes] | None:
+    def take(self) -> tuple[int, int, int, memoryview] | None:
         """The next entry ``(kind, channel, t_ns, data)``, or None when the ring is empty.
-        It stays in the ring (its bytes copied out) until :meth:`release`.
+        ``data`` is a view of the ring's bytes, valid until :meth:`release` (copy what is
+        kept).
 
         :raises RingCorrupt: a head the producer cannot have written.
         """
         tail = self._tail
-        head = self.words[_HEAD]
+        head = self._head
         if tail == head:
-            return None
+            head = self._head = self.words[_HEAD]
+            if tail == head:
+                return None
         cap = self._cap
         pos = tail % cap
         n, kind, channel, t_ns = _ENTRY.unpack_from(self._data, pos)
@@ -243,13 +275,14 @@ class RingConsumer:
         need = _padded(n)
         if kind == KIND_WRAP or pos + need > cap or tail + need > head:
             raise RingCorrupt(f"entry head at {tail} (length {n}, kind {kind}) is not valid")
-        data = bytes(self._data[pos + _ENTRY_SIZE : pos + _ENTRY_SIZE + n])
+        start = pos + _ENTRY_SIZE
         self._tail = tail + need
         self._count += 1
-        return kind, channel, t_ns, data
+        return kind, channel, t_ns, self._data[start : start + n]
 
     def release(self) -> None:
-        """Hand the space of every entry taken so far back to the producer."""
+        """Hand the space of every entry taken so far back to the producer (the views that
+        :meth:`take` returned must not be read after this)."""
         self.words[_TAIL_COUNT] = self._count
         self.words[_TAIL] = self._tail
 
@@ -262,20 +295,21 @@ class RingConsumer:
 class LocalQueue:
     """The ring's two sides for a writer in a thread of the same process: the entries go
     through a deque (a put and a take cost 0.08 µs against the shared ring's 1.4 µs), the
-    control words stay in the mapped ring's header, so both kinds of writer see the same words.
+    control words are in this process's memory (:func:`header_words`, the same indexes as a
+    ring's header), so the writer's code is the same for both and nothing is shared memory.
     One producer and one consumer thread (deque appends and pops are atomic in CPython).
 
-    :param ring: the mapped ring, for its words only. :param max_entries: entries it holds.
+    :param max_entries: entries it holds.
     """
 
-    def __init__(self, ring: RingMap, max_entries: int) -> None:
+    def __init__(self, max_entries: int) -> None:
         self._entries: collections.deque[tuple[int, int, int, bytes]] = collections.deque()
         self._max = max_entries
         self._put = 0
         self._taken = 0
         self._released = 0
-        #: The header words, as :class:`RingProducer` and :class:`RingConsumer` have them.
-        self.words = ring.words
+        #: The control words, as :class:`RingProducer` and :class:`RingConsumer` have them.
+        self.words = header_words()
 
     def try_put(self, kind: int, channel: int, t_ns: int, data: bytes) -> bool:
         """Queue one entry (``data`` is kept, not copied: the encoders return new bytes);

@@ -12,7 +12,8 @@ copied into a bounded single-producer ring in shared memory (``psmc_hil.log.ring
 and an index store, no system call, no lock or GIL shared with the writer; the
 memory-ordering argument is in that module); for a writer thread, appended to an in-process
 deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.43 µs through the ring; the
-control words stay in the mapped ring's header, so the writer's code is the same). A
+control words are in this process's memory at the ring header's indexes, so the writer's code
+is the same; no shared memory). A
 process-local lock serialises this process's producers (canopen's notifier thread logs
 frames during bring-up): uncontended in the cycle, a userspace atomic. In ``realtime`` mode
 a full ring drops the message and counts it (the loop never waits); in ``lockstep`` mode the
@@ -244,33 +245,40 @@ class McapLogger:
         self._put_lock = threading.Lock()
         self._barrier_interval_ns = settings.flush_interval_ns
         self._next_barrier_ns: int | None = None
+        self._map: shm_ring.RingMap | None = None
+        self._ring: shm_ring.RingProducer | shm_ring.LocalQueue
+        self._host: ProcessHost | ThreadHost
+        if writer == "process" or (
+            writer == "auto" and self._realtime and is_path and can_fork_writer()
+        ):
+            self._start_process(settings, queue_size, hold_writer)
+        else:  # no shared memory: the entries and the words stay in this process
+            self._ring = shm_ring.LocalQueue(queue_size)
+            self._ring.words[W_HOLD] = int(hold_writer)
+            stream = None if isinstance(path, (str, os.PathLike)) else path
+            self._host = ThreadHost(settings, self._ring, stream)
+        self._words: Any = self._ring.words
+
+    def _start_process(self, settings: WriterSettings, queue_size: int, hold: bool) -> None:
+        """The shared ring and the writer process that drains it.
+
+        :raises LogWriteError: the ring cannot be created, or the process cannot start.
+        """
         try:
-            ring_path, capacity = shm_ring.create(
+            fd, capacity = shm_ring.create(
                 min(max(queue_size * _RING_BYTES_PER_MESSAGE, _RING_MIN), _RING_MAX)
             )
         except OSError as exc:
             raise LogWriteError(f"cannot create the log ring: {exc.strerror or exc}") from None
-        self._ring_path = ring_path
         try:
-            self._map = shm_ring.open_ring(ring_path, capacity)
-            self._words: Any = self._map.words
-            self._words[W_HOLD] = int(hold_writer)
-            self._ring: shm_ring.RingProducer | shm_ring.LocalQueue
-            if writer == "process" or (
-                writer == "auto" and self._realtime and is_path and can_fork_writer()
-            ):
-                self._ring = shm_ring.RingProducer(self._map, queue_size)
-                self._host: ProcessHost | ThreadHost = ProcessHost(settings, ring_path, capacity)
-            else:
-                shm_ring.unlink(ring_path)  # at once: this mapping is the only one
-                stream = None if is_path else path
-                # A thread needs no shared memory for the entries (module docstring).
-                self._ring = shm_ring.LocalQueue(self._map, queue_size)
-                self._host = ThreadHost(
-                    settings, self._map, stream, self._ring  # type: ignore[arg-type]
-                )
+            self._map = shm_ring.map_ring(fd, capacity)
+            self._ring = shm_ring.RingProducer(self._map, queue_size)
+            self._map.words[W_HOLD] = int(hold)
+            self._host = ProcessHost(settings, fd, capacity)
+        except OSError as exc:
+            raise LogWriteError(f"cannot map the log ring: {exc.strerror or exc}") from None
         finally:
-            shm_ring.unlink(ring_path)  # mapped by both sides by now (or not needed)
+            os.close(fd)  # the mappings (and the writer's descriptor) keep the ring
 
     # ------------------------------------------------------------------ loop side
 
@@ -485,7 +493,8 @@ class McapLogger:
             )
             self._failed = self.failed
             self._words = list(self._words)  # the final values; the mapping goes
-            self._map.close()
+            if self._map is not None:
+                self._map.close()
             return self._stats
 
     def _result_of_dead_writer(self) -> WriterResult:

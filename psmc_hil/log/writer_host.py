@@ -10,11 +10,15 @@ Unlike a plain ``multiprocessing`` child it does not import the gateway's ``__ma
 (a script without a ``__main__`` guard would run twice, and the CLI would import everything):
 :class:`_Popen` is CPython's forkserver launch (identical in 3.11 to 3.13) with the main
 module left out of the preparation data; the writer needs only its own module.
+:func:`start_server` starts the forkserver ahead (its start, about 1 s here, then overlaps the
+caller's own start-up instead of delaying the first writer). The ring reaches the writer as a
+file descriptor sent with its arguments (:class:`RingFd`): it has no name in /dev/shm.
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
 import io
 import multiprocessing
 import os
@@ -25,8 +29,14 @@ from multiprocessing.context import ForkServerProcess, set_spawning_popen
 from typing import IO, Any, Final
 
 from psmc_hil.errors import LogWriteError
-from psmc_hil.log.ring import LocalQueue, RingMap
-from psmc_hil.log.writer_process import DiskWriter, WriterResult, WriterSettings, serve
+from psmc_hil.log.ring import LocalQueue
+from psmc_hil.log.writer_process import (
+    DiskWriter,
+    WriterResult,
+    WriterSettings,
+    inherited_fd,
+    serve,
+)
 
 #: Seconds a writer may take to start (the first one in a process starts the forkserver).
 START_TIMEOUT_S: Final = 120.0
@@ -44,6 +54,30 @@ def can_fork_writer() -> bool:
         not multiprocessing.current_process().daemon
         and "forkserver" in multiprocessing.get_all_start_methods()
     )
+
+
+def start_server() -> None:
+    """Start the forkserver of the writer processes now, if this process may have one (it
+    then preloads the writer while the caller goes on). Idempotent; never raises: a
+    forkserver that cannot start is reported when the writer starts."""
+    if can_fork_writer():
+        with contextlib.suppress(OSError):
+            forkserver.ensure_running()
+
+
+class RingFd:
+    """The ring's file descriptor as a writer process's argument: pickled for the process
+    being started, it is sent to it (with its pipe, the forkserver's way) and arrives as an
+    ``int`` of that process (``writer_process.inherited_fd``).
+
+    :param fd: the descriptor (this process keeps it and closes it).
+    """
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def __reduce__(self) -> tuple[Any, tuple[Any]]:
+        return inherited_fd, (reduction.DupFd(self.fd),)
 
 
 class _Popen(popen_forkserver.Popen):
@@ -89,11 +123,11 @@ class ProcessHost:
     :raises LogWriteError: the process did not start, or the file could not be started.
     """
 
-    def __init__(self, settings: WriterSettings, ring_path: str, capacity: int) -> None:
+    def __init__(self, settings: WriterSettings, ring_fd: int, capacity: int) -> None:
         self._conn, child = multiprocessing.Pipe(duplex=True)
         self._process = _WriterProcess(
             target=serve,
-            args=(settings, ring_path, capacity, child),
+            args=(settings, RingFd(ring_fd), capacity, child),
             name="psmc-hil-log-writer",
         )
         try:
@@ -174,17 +208,16 @@ class ProcessHost:
 class ThreadHost:
     """The writer in a thread of this process.
 
+    :param settings: the file's settings. :param entries: the queue the logger puts into.
+    :param stream: the stream to write when ``settings.path`` is None.
+
     :raises LogWriteError: the file could not be started.
     """
 
     def __init__(
-        self,
-        settings: WriterSettings,
-        ring: RingMap,
-        stream: IO[bytes] | None,
-        local: LocalQueue | None = None,
+        self, settings: WriterSettings, entries: LocalQueue, stream: IO[bytes] | None
     ) -> None:
-        writer = DiskWriter(settings, ring, stream, local)
+        writer = DiskWriter(settings, entries, stream)
         self._result: WriterResult | None = None
         self._wake = threading.Event()
 

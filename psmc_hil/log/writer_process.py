@@ -28,12 +28,13 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
-from typing import IO, Any, Final
+from typing import IO, Any, Final, Protocol
 
 from psmc_hil import __version__
 from psmc_hil.errors import LogWriteError
@@ -47,7 +48,7 @@ from psmc_hil.log.channels import (
     event_record,
 )
 from psmc_hil.log.mcapfile import ChunkedMcapFile
-from psmc_hil.log.ring import LocalQueue, RingConsumer, RingCorrupt, RingMap, open_ring
+from psmc_hil.log.ring import LocalQueue, RingConsumer, RingCorrupt, map_ring
 from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.sinks import RecordSink, SinkSpec
 
@@ -114,22 +115,22 @@ class WriterResult:
 class DiskWriter:
     """Writes the ring's entries to the file and the sinks (module docstring). One thread.
 
-    :param settings: the file's settings. :param ring: the mapped ring.
+    :param settings: the file's settings.
+    :param ring: where the entries and the control words come from: the shared ring's
+        consumer (a writer process) or a :class:`~psmc_hil.log.ring.LocalQueue` (a thread).
     :param stream: the stream to write when ``settings.path`` is None (not closed here).
-    :param local: a writer thread's entries (the ring's header still carries the words).
     :raises LogWriteError: the file cannot be created or its start written.
     """
 
     def __init__(
         self,
         settings: WriterSettings,
-        ring: RingMap,
+        ring: RingConsumer | LocalQueue,
         stream: IO[bytes] | None = None,
-        local: LocalQueue | None = None,
     ) -> None:
         self._settings = settings
-        self._ring: RingConsumer | LocalQueue = local if local is not None else RingConsumer(ring)
-        self._words = self._ring.words
+        self._ring = ring
+        self._words = ring.words
         self._path = settings.path or "<stream>"
         self._handled = dict.fromkeys(TOPICS, 0)
         self._lost = dict.fromkeys(TOPICS, 0)
@@ -297,14 +298,16 @@ class DiskWriter:
                 self._report_drops()
         return handled
 
-    def _metadata(self, blob: bytes) -> None:
-        name, data = json.loads(blob)
+    def _metadata(self, blob: bytes | memoryview) -> None:
+        name, data = json.loads(bytes(blob))
         try:
             self._file.add_metadata(name, data)
         except Exception as exc:
             self._fail(exc)
 
-    def _message(self, channel_id: int, t_ns: int, record: bytes) -> None:
+    def _message(self, channel_id: int, t_ns: int, data: bytes | memoryview) -> None:
+        """Write one record (``data``: a view of the ring is copied here, once, for the file;
+        a message not written is only counted)."""
         if self._failed or channel_id not in self._handled:
             self._lost[channel_id] = self._lost.get(channel_id, 0) + 1
             return
@@ -312,11 +315,13 @@ class DiskWriter:
             self._event_seq = (self._event_seq + 1) & _U32
             record = b"".join(
                 (
-                    record[: SEQUENCE_COLUMNS.start],
+                    data[: SEQUENCE_COLUMNS.start],
                     self._event_seq.to_bytes(4, "little"),
-                    record[SEQUENCE_COLUMNS.stop :],
+                    data[SEQUENCE_COLUMNS.stop :],
                 )
             )
+        else:
+            record = bytes(data)  # no copy when it is bytes already (a writer thread's)
         try:
             self._file.add_message(channel_id, t_ns, record)
         except Exception as exc:  # the loop must never see the writer die
@@ -382,9 +387,22 @@ class DiskWriter:
         self._file.cut_back()
 
 
-def serve(settings: WriterSettings, ring_path: str, capacity: int, conn: Connection) -> None:
-    """The writer process: map the ring, start the file, say so on ``conn``, drain until
-    closed or orphaned, send the :class:`WriterResult`.
+class InheritedFd(Protocol):
+    """A file descriptor sent along with a process's arguments (``multiprocessing``)."""
+
+    def detach(self) -> int:
+        """The descriptor, now this process's."""
+
+
+def inherited_fd(fd: InheritedFd) -> int:
+    """Unpickling the ring's descriptor in the writer's process (``writer_host.RingFd``)."""
+    return fd.detach()
+
+
+def serve(settings: WriterSettings, ring_fd: int, capacity: int, conn: Connection) -> None:
+    """The writer process: map the ring (its descriptor came with the arguments, and is
+    closed once mapped), start the file, say so on ``conn``, drain until closed or orphaned,
+    send the :class:`WriterResult`.
 
     SIGINT and SIGTERM are ignored: a Ctrl-C reaches the whole process group, and the
     gateway turns it into a stop that closes the log; a gateway that dies is noticed on
@@ -393,16 +411,19 @@ def serve(settings: WriterSettings, ring_path: str, capacity: int, conn: Connect
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
-        ring = open_ring(ring_path, capacity)
+        ring = map_ring(ring_fd, capacity)
     except OSError as exc:
-        conn.send(("failed", f"cannot map the log ring {ring_path}: {exc.strerror or exc}"))
+        conn.send(("failed", f"cannot map the log ring: {exc.strerror or exc}"))
         return
+    finally:
+        os.close(ring_fd)
     try:
-        writer = DiskWriter(settings, ring)
+        writer = DiskWriter(settings, RingConsumer(ring))
     except LogWriteError as exc:
         conn.send(("failed", str(exc)))
         return
-    conn.send(("started", None))
+    with contextlib.suppress(OSError):  # a gateway gone already: run() sees it as orphaned
+        conn.send(("started", None))
 
     def orphaned() -> bool:
         try:
