@@ -283,6 +283,64 @@ def test_the_writer_process_reports_start_errors_and_leaves_no_ring_file(tmp_pat
     assert rings() == []
 
 
+_STARTING = textwrap.dedent(
+    """
+    import sys
+    from psmc_hil.log.writer import McapLogger
+    McapLogger(sys.argv[1], n=2, m=2, channel_name="c", mode="realtime")
+    """
+)
+
+
+def _maps_ring(pid: int) -> bool:
+    with open(f"/proc/{pid}/maps", encoding="ascii", errors="replace") as f:
+        return "psmc-hil-log" in f.read()
+
+
+@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm")
+def test_a_gateway_killed_while_its_writer_starts_leaves_no_ring_file(tmp_path: Path) -> None:
+    """The log is a FIFO nobody reads: the writer process's start waits in its open, so the
+    gateway is held between mapping the ring and the writer's "started" (deterministically);
+    a kill -9 there leaves nothing in /dev/shm."""
+    fifo = tmp_path / "held.mcap"
+    os.mkfifo(fifo)
+    child = subprocess.Popen([sys.executable, "-c", _STARTING, str(fifo)], stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not _maps_ring(child.pid):
+            assert child.poll() is None and time.monotonic() < deadline, "never mapped a ring"
+            time.sleep(0.005)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(10)
+    left = [n for n in os.listdir("/dev/shm") if n.startswith(f"psmc-hil-log-{child.pid}-")]
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # lets the orphaned writer go on
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # to its end of file: the writer has finished
+            try:
+                if os.read(reader, 65536) == b"":
+                    break
+            except BlockingIOError:
+                time.sleep(0.01)
+    finally:
+        os.close(reader)
+        for name in left:
+            os.unlink(os.path.join("/dev/shm", name))
+    assert left == []
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_a_writer_thread_shares_no_memory(tmp_path: Path) -> None:
+    """Lockstep (a thread): the entries and the control words stay in this process; only a
+    writer process maps a ring."""
+    with McapLogger(str(tmp_path / "t.mcap"), n=2, m=2, channel_name="c") as logger:
+        assert logger.writer_pid is None and not _maps_ring(os.getpid())
+    with McapLogger(str(tmp_path / "p.mcap"), n=2, m=2, channel_name="c", writer="process"):
+        assert _maps_ring(os.getpid())
+    assert not _maps_ring(os.getpid())
+
+
 def test_after_close_calls_are_counted_not_raised(tmp_path: Path) -> None:
     logger = _write_run(str(tmp_path / "x.mcap"), 3)
     stats = logger.close()
