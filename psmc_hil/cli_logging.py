@@ -10,7 +10,8 @@ threads and notebooks never inherit it. Where a record goes:
   end-of-run summary; check-config's ``ok`` line): stdout, as it is.
 
 ``-q``/``-v`` move the level of ``psmc_hil``: ``-v`` DEBUG, none INFO, ``-q`` WARNING (no
-summary), ``-qq`` ERROR. Events are one step quieter (WARNING and up unless ``-v`` or a
+summary), ``-qq`` ERROR; ``psmc_hil.report.products`` (what the user asked for and can reach
+only by it: the live view's address) stays at INFO whatever ``-q``. Events are one step quieter (WARNING and up unless ``-v`` or a
 terminal). The streams are looked up when a record is written, so a replaced ``sys.stdout``
 (pytest, a notebook) gets it.
 """
@@ -24,6 +25,8 @@ from collections.abc import Iterator
 
 LOGGER_NAME = "psmc_hil"
 EVENTS = "psmc_hil.events"
+#: Lines shown whatever ``-q`` (module docstring).
+PRODUCTS = "psmc_hil.report.products"
 _LEVELS = (logging.ERROR, logging.WARNING, logging.INFO, logging.DEBUG)
 _DEFAULT = _LEVELS.index(logging.INFO)
 _PREFIX = "psmc-hil"
@@ -63,10 +66,12 @@ def console_logging(verbose: int = 0, quiet: int = 0, terminal: bool = False) ->
     :param terminal: stdout is a terminal: show INFO events too (as ``-v`` does).
     """
     root, events = logging.getLogger(LOGGER_NAME), logging.getLogger(EVENTS)
-    saved = root.level, events.level
+    products = logging.getLogger(PRODUCTS)
+    saved = root.level, events.level, products.level
     handler = _Console()
     root.setLevel(level_for(verbose, quiet))
     events.setLevel(level_for(max(verbose, 1 if terminal else 0) - 1, quiet))
+    products.setLevel(min(logging.INFO, root.level))
     root.addHandler(handler)
     try:
         yield
@@ -74,3 +79,4 @@ def console_logging(verbose: int = 0, quiet: int = 0, terminal: bool = False) ->
         root.removeHandler(handler)
         root.setLevel(saved[0])
         events.setLevel(saved[1])
+        products.setLevel(saved[2])

@@ -5,6 +5,7 @@ and the paced lockstep clock (simulated time at FACTOR × wall time, never caugh
 from __future__ import annotations
 
 import math
+import re
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -143,3 +144,19 @@ def test_the_python_api_takes_live_and_pace(tmp_path: Path) -> None:
     with pytest.raises(LiveOptionError, match="--pace"):
         psmc_hil.run(VIRTUAL, pace=-2.0, out=tmp_path / "x.mcap")
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("quiet", ["-q", "-qq"])
+def test_the_live_address_is_shown_even_when_quiet(
+    quiet: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The address is what ``--live 0`` asked for (the port is known by this line alone), so
+    ``-q`` hides the other lines but not this one."""
+    pytest.importorskip("foxglove")
+    out = tmp_path / "q.mcap"
+    argv = ["run", "--config", str(VIRTUAL), "--virtual", "--out", str(out), "--duration",
+            "0.05", "--live", "0", quiet]
+    assert main(argv) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and re.fullmatch(r"psmc-hil: live view: ws://127\.0\.0\.1:\d+ .*",
+                                            lines[0]), lines

@@ -1,7 +1,8 @@
 """What ``--live`` and ``--pace`` make of one run: the log's sinks and the lockstep pacing.
 
 Checked before anything moves (bad values: :class:`~psmc_hil.live.address.LiveOptionError`,
-exit 2); the address served is reported on ``psmc_hil.report`` (stdout at the CLI).
+exit 2); the address served is reported on ``psmc_hil.report.products`` (stdout at the CLI,
+also with ``-q``: it is what ``--live`` asked for, and a port 0 is known by it alone).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+from psmc_hil.cli_logging import PRODUCTS
 from psmc_hil.clock import Clock
 from psmc_hil.live.address import (
     LiveOptionError,
@@ -22,7 +24,7 @@ from psmc_hil.live.server import FoxgloveServerSpec
 from psmc_hil.log.sinks import SinkSpec
 from psmc_hil.options import RunOptions
 
-_REPORT = logging.getLogger("psmc_hil.report")
+_REPORT = logging.getLogger(PRODUCTS)
 #: Lockstep with ``--live`` and no ``--pace``: simulated time at wall-clock speed.
 DEFAULT_PACE = 1.0
 
