@@ -50,6 +50,7 @@ from psmc_hil.log.schemas import LogLevel
 from psmc_hil.log.sinks import SinkSpec
 from psmc_hil.log.tap import TappedBus
 from psmc_hil.log.writer import LogStats, McapLogger
+from psmc_hil.log.writer_host import start_server as start_log_writer
 from psmc_hil.log_target import log_target
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
@@ -318,6 +319,8 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     lockstep = config.is_virtual and not options.realtime
     live = live_view(options, lockstep)  # checked before anything moves
     first = trajectory.position(config.scenario.t0)
+    if not lockstep:
+        start_log_writer()  # the writer process's forkserver starts while the rig does
     rig = _open_rig(config, lockstep, (first[0], first[1]))
     clock = rig.clock = live.paced(rig.clock)
     offset = rig.stamp_offset_ns
