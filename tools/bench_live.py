@@ -2,14 +2,22 @@
 every topic, against the same run without ``--live`` (issue 13: ratio of the p99 ≤ 1.1).
 
 Alternates the two kinds of run (``psmc-hil run --virtual --realtime``, each in its own
-process) ``--repeat`` times; the client (tests/live_client.py, the Foxglove WebSocket protocol)
-reads everything as it comes. Prints per run the lateness p50/p99 (µs, from the log's
-``/psmc/state``), the cycles logged and the exit code, then the medians of the p99 and their
-ratio over the runs that ended whole (exit 0), and over the runs that logged at least
-``--min-cycles`` cycles before a safe stop (on this machine most real-time runs trip early:
-issue 13).
+process; the live view's server runs in the log writer's process) ``--repeat`` times; the
+client (tests/live_client.py, the Foxglove WebSocket protocol) reads everything as it comes.
+Prints per run the exit code, the cycles logged, the lateness p50/p99 of the window below (µs,
+from the log's ``/psmc/state``) and the messages the client got, then the medians of the p99
+and their ratio over two sets of runs, each compared on equal terms:
 
-Usage: ``python tools/bench_live.py [--repeat 3] [--duration 10]
+- whole runs (exit 0), the lateness of every cycle;
+- every run that reached the window's end, whether or not it tripped later: cycles
+  ``--skip`` to ``--skip + --window`` (the start-up transient left out, the same cycles in
+  every run). A real-time run on this machine may trip early (issue 13); a run that trips
+  before the window's end is listed and left out, so the figure never mixes run lengths.
+
+A live run whose client got no message did not measure the live view and is left out too.
+Lockstep is no substitute: its lateness is simulated time, the same with and without a client.
+
+Usage: ``python tools/bench_live.py [--repeat 3] [--duration 10] [--skip 100] [--window 2000]
 [--config configs/virtual-realtime.yaml]``
 """
 
@@ -71,24 +79,30 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--config", default=str(ROOT / "configs" / "virtual-realtime.yaml"))
-    parser.add_argument("--min-cycles", type=int, default=1000)
+    parser.add_argument("--skip", type=int, default=100, help="start-up cycles left out")
+    parser.add_argument("--window", type=int, default=2000, help="cycles compared")
     args = parser.parse_args()
-    p99: dict[bool, list[float]] = {False: [], True: []}
-    long_p99: dict[bool, list[float]] = {False: [], True: []}
+    end = args.skip + args.window
+    whole: dict[bool, list[float]] = {False: [], True: []}
+    window: dict[bool, list[float]] = {False: [], True: []}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeat):
             for live in (False, True):
                 code, late, got = one_run(args.config, args.duration, Path(tmp) / "r.mcap", live)
-                q50, q99 = (np.percentile(late, [50, 99]) / 1e3) if late.size else (0.0, 0.0)
+                measured = not live or got > 0
+                part = late[args.skip : end] if late.size >= end else late[:0]
+                q50, q99 = (np.percentile(part, [50, 99]) / 1e3) if part.size else (0.0, 0.0)
                 name = "live" if live else "plain"
-                print(f"run {i} {name:<5} exit {code}  cycles {late.size:6d}  lateness p50 "
-                      f"{q50:7.1f} us  p99 {q99:7.1f} us" + (f"  client got {got}" if live else ""))
-                if code == 0:
-                    p99[live].append(float(q99))
-                if late.size >= args.min_cycles:
-                    long_p99[live].append(float(q99))
-    _ratio("whole runs", p99)
-    _ratio(f"runs of >= {args.min_cycles} cycles", long_p99)
+                print(f"run {i} {name:<5} exit {code}  cycles {late.size:6d}  window p50 "
+                      f"{q50:7.1f} us  p99 {q99:7.1f} us"
+                      + ("" if part.size else "  (tripped before the window's end)")
+                      + (f"  client got {got}" if live else ""), flush=True)
+                if code == 0 and late.size and measured:
+                    whole[live].append(float(np.percentile(late, 99) / 1e3))
+                if part.size and measured:
+                    window[live].append(float(q99))
+    _ratio("whole runs, every cycle", whole)
+    _ratio(f"runs that reached cycle {end}, cycles {args.skip}-{end}", window)
 
 
 def _ratio(what: str, p99: dict[bool, list[float]]) -> None:
