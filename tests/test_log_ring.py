@@ -113,3 +113,27 @@ def test_the_ring_has_no_name_anyone_could_leave_behind() -> None:
         assert os.fstat(fd).st_nlink == 0  # no directory entry anywhere
     finally:
         os.close(fd)
+
+
+def test_a_batch_ends_before_a_bad_head_and_the_next_take_reports_it(
+    mapped: ring.RingMap,
+) -> None:
+    producer = ring.RingProducer(mapped, 100)
+    for k in range(3):
+        assert producer.try_put(0, 1, k, b"abc")
+    mapped.data[64:68] = (10_000).to_bytes(4, "little")  # the third entry's length
+    consumer = ring.RingConsumer(mapped)
+    assert [_copied(e) for e in consumer.take_many(10)] == [(0, 1, k, b"abc") for k in (0, 1)]
+    with pytest.raises(ring.RingCorrupt):
+        consumer.take_many(10)
+
+
+def test_a_local_queue_takes_in_order_and_counts_what_is_released() -> None:
+    queue = ring.LocalQueue(3)
+    assert all(queue.try_put(0, 1, k, b"x") for k in range(3))
+    assert not queue.try_put(0, 1, 3, b"x")
+    assert queue.take_many(2) == [(0, 1, 0, b"x"), (0, 1, 1, b"x")]
+    assert not queue.try_put(0, 1, 3, b"x")  # taken, not released
+    queue.release()
+    assert queue.try_put(0, 1, 3, b"x") and queue.pending == 2
+    assert queue.leftovers() == [(0, 1), (0, 1)]

@@ -280,6 +280,25 @@ class RingConsumer:
         self._count += 1
         return kind, channel, t_ns, self._data[start : start + n]
 
+    def take_many(self, limit: int) -> list[tuple[int, int, int, memoryview]]:
+        """Up to ``limit`` entries (:meth:`take`'s, in order; empty when there are none).
+
+        :raises RingCorrupt: the first head is not valid (one after a valid entry ends the
+            batch instead, and the next call raises).
+        """
+        entries: list[tuple[int, int, int, memoryview]] = []
+        while len(entries) < limit:
+            try:
+                entry = self.take()
+            except RingCorrupt:
+                if entries:
+                    break
+                raise
+            if entry is None:
+                break
+            entries.append(entry)
+        return entries
+
     def release(self) -> None:
         """Hand the space of every entry taken so far back to the producer (the views that
         :meth:`take` returned must not be read after this)."""
@@ -335,6 +354,13 @@ class LocalQueue:
             return None
         self._taken += 1
         return self._entries.popleft()
+
+    def take_many(self, limit: int) -> list[tuple[int, int, int, bytes]]:
+        """Up to ``limit`` entries, in order (empty when there are none)."""
+        entries = self._entries
+        count = min(limit, len(entries))
+        self._taken += count
+        return [entries.popleft() for _ in range(count)]
 
     def release(self) -> None:
         """Count every entry taken so far as handled (the producer may fill their places)."""

@@ -247,13 +247,16 @@ class McapLogger:
         self._next_barrier_ns: int | None = None
         self._map: shm_ring.RingMap | None = None
         self._ring: shm_ring.RingProducer | shm_ring.LocalQueue
+        # The same queue, by its own type: a compiled call of a union's method is a generic one.
+        self._local: shm_ring.LocalQueue | None = None
+        self._shared: shm_ring.RingProducer | None = None
         self._host: ProcessHost | ThreadHost
         if writer == "process" or (
             writer == "auto" and self._realtime and is_path and can_fork_writer()
         ):
             self._start_process(settings, queue_size, hold_writer)
         else:  # no shared memory: the entries and the words stay in this process
-            self._ring = shm_ring.LocalQueue(queue_size)
+            self._ring = self._local = shm_ring.LocalQueue(queue_size)
             self._ring.words[W_HOLD] = int(hold_writer)
             stream = None if isinstance(path, (str, os.PathLike)) else path
             self._host = ThreadHost(settings, self._ring, stream)
@@ -272,7 +275,7 @@ class McapLogger:
             raise LogWriteError(f"cannot create the log ring: {exc.strerror or exc}") from None
         try:
             self._map = shm_ring.map_ring(fd, capacity)
-            self._ring = shm_ring.RingProducer(self._map, queue_size)
+            self._ring = self._shared = shm_ring.RingProducer(self._map, queue_size)
             self._map.words[W_HOLD] = int(hold)
             self._host = ProcessHost(settings, fd, capacity)
         except OSError as exc:
@@ -315,7 +318,7 @@ class McapLogger:
     def _put(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
         with self._put_lock:
             try:
-                if self._ring.try_put(kind, channel_id, t_ns, record):
+                if self._try_put(kind, channel_id, t_ns, record):
                     return True
                 if not self._realtime and self._wait_for_room(kind, channel_id, t_ns, record):
                     return True
@@ -324,13 +327,21 @@ class McapLogger:
             self._count_drop(channel_id)
             return False
 
+    def _try_put(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
+        """One put into the queue the writer drains (caller holds the put lock)."""
+        local = self._local
+        if local is not None:
+            return local.try_put(kind, channel_id, t_ns, record)
+        assert self._shared is not None
+        return self._shared.try_put(kind, channel_id, t_ns, record)
+
     def _wait_for_room(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
         """Lockstep: put once the writer has made room; False if it failed or died."""
         last_check = time.monotonic()
         while not self._failed and not self._closing:
             self._host.wake()
             time.sleep(_WAIT_S)
-            if self._ring.try_put(kind, channel_id, t_ns, record):
+            if self._try_put(kind, channel_id, t_ns, record):
                 return True
             if self.failed:
                 return False
@@ -442,7 +453,7 @@ class McapLogger:
         blob = json.dumps([name, checked]).encode()
         with self._put_lock:
             try:
-                if self._ring.try_put(KIND_METADATA, 0, 0, blob) or (
+                if self._try_put(KIND_METADATA, 0, 0, blob) or (
                     not self._realtime and self._wait_for_room(KIND_METADATA, 0, 0, blob)
                 ):
                     return

@@ -31,7 +31,7 @@ import json
 import os
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import IO, Any, Final, Protocol
@@ -276,22 +276,21 @@ class DiskWriter:
     def _drain(self, limit: int) -> int:
         """Handle up to ``limit`` entries, then publish; the number handled."""
         ring = self._ring
-        handled = 0
-        while handled < limit and not self._corrupt:
-            try:
-                entry = ring.take()
-            except RingCorrupt as exc:  # nothing after it can be trusted: stop taking
-                self._corrupt = True
-                self._fail(exc)
-                break
-            if entry is None:
-                break
-            handled += 1
-            kind, channel_id, t_ns, data = entry
+        if self._corrupt:
+            return 0
+        try:
+            entries: Sequence[tuple[int, int, int, bytes | memoryview]] = ring.take_many(limit)
+        except RingCorrupt as exc:  # nothing after it can be trusted: stop taking
+            self._corrupt = True
+            self._fail(exc)
+            return 0
+        message = self._message
+        for kind, channel_id, t_ns, data in entries:
             if kind == KIND_MESSAGE:
-                self._message(channel_id, t_ns, data)
+                message(channel_id, t_ns, data)
             elif not self._failed:
                 self._metadata(data)
+        handled = len(entries)
         if handled:
             self._publish()
             if ring.empty:
