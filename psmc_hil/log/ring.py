@@ -316,7 +316,8 @@ class LocalQueue:
     through a deque (a put and a take cost 0.08 µs against the shared ring's 1.4 µs), the
     control words are in this process's memory (:func:`header_words`, the same indexes as a
     ring's header), so the writer's code is the same for both and nothing is shared memory.
-    One producer and one consumer thread (deque appends and pops are atomic in CPython).
+    Producers may put from several threads without a lock (a deque's appends and pops are
+    atomic in CPython, and only the consumer keeps counts); one consumer thread.
 
     :param max_entries: entries it holds.
     """
@@ -324,7 +325,6 @@ class LocalQueue:
     def __init__(self, max_entries: int) -> None:
         self._entries: collections.deque[tuple[int, int, int, bytes]] = collections.deque()
         self._max = max_entries
-        self._put = 0
         self._taken = 0
         self._released = 0
         #: The control words, as :class:`RingProducer` and :class:`RingConsumer` have them.
@@ -332,17 +332,18 @@ class LocalQueue:
 
     def try_put(self, kind: int, channel: int, t_ns: int, data: bytes) -> bool:
         """Queue one entry (``data`` is kept, not copied: the encoders return new bytes);
-        False when ``max_entries`` are pending."""
-        if self._put - self._released >= self._max:
+        False when ``max_entries`` are pending (two threads putting at once may both pass
+        that check: one entry more, never a lost one)."""
+        if len(self._entries) + self._taken - self._released >= self._max:
             return False
         self._entries.append((kind, channel, t_ns, data))
-        self._put += 1
         return True
 
     @property
     def pending(self) -> int:
-        """Entries put and not yet released by the consumer."""
-        return self._put - self._released
+        """Entries put and not yet released by the consumer (never less: the consumer counts
+        an entry taken before it leaves the deque)."""
+        return len(self._entries) + self._taken - self._released
 
     def leftovers(self) -> list[tuple[int, int]]:
         """``(kind, channel)`` of every entry not taken; once the consumer has stopped."""

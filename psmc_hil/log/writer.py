@@ -14,8 +14,9 @@ memory-ordering argument is in that module); for a writer thread, appended to an
 deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.43 µs through the ring; the
 control words are in this process's memory at the ring header's indexes, so the writer's code
 is the same; no shared memory). A
-process-local lock serialises this process's producers (canopen's notifier thread logs
-frames during bring-up): uncontended in the cycle, a userspace atomic. In ``realtime`` mode
+process-local lock serialises this process's producers into the shared ring (canopen's
+notifier thread logs frames during bring-up): uncontended in the cycle, a userspace atomic;
+the deque needs it only when full (the wait and the drop count). In ``realtime`` mode
 a full ring drops the message and counts it (the loop never waits); in ``lockstep`` mode the
 call waits for room, so a lockstep log never loses anything and is byte-identical for
 identical input. The ring holds ``queue_size`` messages and ``queue_size`` × 256 bytes
@@ -316,6 +317,9 @@ class McapLogger:
         self._words[W_HOLD] = 0
 
     def _put(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
+        local = self._local
+        if local is not None and local.try_put(kind, channel_id, t_ns, record):
+            return True  # a writer thread's deque takes several producers without the lock
         with self._put_lock:
             try:
                 if self._try_put(kind, channel_id, t_ns, record):

@@ -319,8 +319,8 @@ class DiskWriter:
                     data[SEQUENCE_COLUMNS.stop :],
                 )
             )
-        else:
-            record = bytes(data)  # no copy when it is bytes already (a writer thread's)
+        else:  # a view of the ring is copied; a writer thread's bytes are kept as they are
+            record = data if isinstance(data, bytes) else bytes(data)
         try:
             self._file.add_message(channel_id, t_ns, record)
         except Exception as exc:  # the loop must never see the writer die
