@@ -11,9 +11,9 @@ threads and notebooks never inherit it. Where a record goes:
 
 ``-q``/``-v`` move the level of ``psmc_hil``: ``-v`` DEBUG, none INFO, ``-q`` WARNING (no
 summary), ``-qq`` ERROR; ``psmc_hil.report.products`` (what the user asked for and can reach
-only by it: the live view's address) stays at INFO whatever ``-q``. Events are one step quieter (WARNING and up unless ``-v`` or a
-terminal). The streams are looked up when a record is written, so a replaced ``sys.stdout``
-(pytest, a notebook) gets it.
+only by it: the live view's address) stays at INFO whatever ``-q``. Events are one step
+quieter (WARNING and up unless ``-v`` or a terminal). The streams are looked up when a record
+is written, so a replaced ``sys.stdout`` (pytest, a notebook) gets it.
 """
 
 from __future__ import annotations
