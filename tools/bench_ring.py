@@ -1,13 +1,14 @@
 """Benchmark: the log ring's put and take per message (``psmc_hil.log.ring``), this tree's code
-against an earlier revision's, both loaded from source in this process, alternated.
+against an earlier revision's, both in this process, alternated: both from source, and with
+``--compiled`` both compiled by mypyc (as the install compiles the ring) into a temporary folder.
 
 The messages are a lockstep cycle's: seven ``/can/rx`` frames and one ``/psmc/state`` record,
 packed by the log's encoders. A round puts a cycle's eight entries, then takes them (for this
 tree also copied to bytes, as the writer does for the file: the take is a view) and releases;
-the figure is the median over batches of the time per message, put plus take, µs. The
-installed module (compiled by the install, if it was) is timed too, for reference.
+the figure is the median over batches of the time per message, put plus take, µs.
 
-Usage: ``python tools/bench_ring.py [--base 4deaee8] [--batches 31] [--cycles 2000]``
+Usage: ``python tools/bench_ring.py [--base 4deaee8] [--batches 31] [--cycles 2000]
+[--compiled]``
 """
 
 from __future__ import annotations
@@ -29,24 +30,28 @@ import can
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from psmc_hil.log import ring as installed  # noqa: E402
 from psmc_hil.log.cdr import CycleStateEncoder, FrameEncoder  # noqa: E402
 from psmc_hil.log.records import CycleRecord  # noqa: E402
 
 
-def _load(name: str, source: str) -> ModuleType:
-    """``source`` as a module of its own (interpreted)."""
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(source)
-    try:
-        spec = importlib.util.spec_from_file_location(name, f.name)
+def _load(sources: dict[str, str], folder: Path, compiled: bool) -> list[ModuleType]:
+    """Each ``{name: source}`` as a module of its own, from source or compiled by mypyc."""
+    for name, source in sources.items():
+        (folder / f"{name}.py").write_text(source)
+    if compiled:
+        subprocess.run([sys.executable, "-m", "mypyc", *(f"{n}.py" for n in sources)],
+                       cwd=folder, check=True, capture_output=True)
+        sys.path.insert(0, str(folder))
+        return [importlib.import_module(name) for name in sources]
+    modules = []
+    for name in sources:
+        spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module  # dataclasses and annotations look it up
         spec.loader.exec_module(module)
-        return module
-    finally:
-        os.unlink(f.name)
+        modules.append(module)
+    return modules
 
 
 def _sides(module: ModuleType) -> tuple[Any, Any]:
@@ -97,23 +102,25 @@ def main() -> None:
     parser.add_argument("--base", default="4deaee8", help="the earlier revision (git)")
     parser.add_argument("--batches", type=int, default=31)
     parser.add_argument("--cycles", type=int, default=2000)
+    parser.add_argument("--compiled", action="store_true", help="both compiled by mypyc")
     args = parser.parse_args()
     old_source = subprocess.run(
         ["git", "-C", str(ROOT), "show", f"{args.base}:psmc_hil/log/ring.py"],
         check=True, capture_output=True, text=True,
     ).stdout
-    old = _load("ring_base", old_source)
-    new = _load("ring_here", (ROOT / "psmc_hil" / "log" / "ring.py").read_text())
-    figures: dict[str, list[float]] = {"base": [], "here": []}
-    for _ in range(3):
-        figures["base"].append(us_per_message(old, args.cycles, args.batches))
-        figures["here"].append(us_per_message(new, args.cycles, args.batches))
+    here_source = (ROOT / "psmc_hil" / "log" / "ring.py").read_text()
+    with tempfile.TemporaryDirectory() as tmp:
+        old, new = _load(
+            {"ring_base": old_source, "ring_here": here_source}, Path(tmp), args.compiled
+        )
+        figures: dict[str, list[float]] = {"base": [], "here": []}
+        for _ in range(3):
+            figures["base"].append(us_per_message(old, args.cycles, args.batches))
+            figures["here"].append(us_per_message(new, args.cycles, args.batches))
     base, here = statistics.median(figures["base"]), statistics.median(figures["here"])
-    print(f"ring put + take per message, from source: {args.base} {base:.3f} us, "
+    kind = "compiled" if args.compiled else "from source"
+    print(f"ring put + take per message, {kind}: {args.base} {base:.3f} us, "
           f"this tree {here:.3f} us; ratio {here / base:.2f}")
-    kind = "compiled" if installed.__file__.endswith(".so") else "source"
-    print(f"  installed module ({kind}): "
-          f"{us_per_message(installed, args.cycles, args.batches):.3f} us")
 
 
 if __name__ == "__main__":
