@@ -313,7 +313,7 @@ class RingConsumer:
 
 class LocalQueue:
     """The ring's two sides for a writer in a thread of the same process: the entries go
-    through a deque (a put and a take cost 0.08 µs against the shared ring's 1.4 µs), the
+    through a deque (a put and a take cost 0.08 µs against the shared ring's 1.0-1.4 µs), the
     control words are in this process's memory (:func:`header_words`, the same indexes as a
     ring's header), so the writer's code is the same for both and nothing is shared memory.
     Producers may put from several threads without a lock (a deque's appends and pops are

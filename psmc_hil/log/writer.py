@@ -11,7 +11,7 @@ each message is packed into a complete MCAP Message record by one precompiled
 copied into a bounded single-producer ring in shared memory (``psmc_hil.log.ring``: a copy
 and an index store, no system call, no lock or GIL shared with the writer; the
 memory-ordering argument is in that module); for a writer thread, appended to an in-process
-deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.43 µs through the ring; the
+deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.0-1.4 µs through the ring; the
 control words are in this process's memory at the ring header's indexes, so the writer's code
 is the same; no shared memory). A
 process-local lock serialises this process's producers into the shared ring (canopen's
