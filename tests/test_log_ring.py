@@ -137,3 +137,26 @@ def test_a_local_queue_takes_in_order_and_counts_what_is_released() -> None:
     queue.release()
     assert queue.try_put(0, 1, 3, b"x") and queue.pending == 2
     assert queue.leftovers() == [(0, 1), (0, 1)]
+
+
+def test_a_local_queue_takes_two_producers_without_a_lock() -> None:
+    """What the logger relies on when it puts without its lock: every entry of two threads
+    arrives, each thread's in order, and nothing stays pending."""
+    import threading
+
+    queue = ring.LocalQueue(1 << 20)
+    n = 20_000
+
+    def produce(channel: int) -> None:
+        for k in range(n):
+            assert queue.try_put(0, channel, k, b"")
+
+    threads = [threading.Thread(target=produce, args=(c,)) for c in (1, 2)]
+    got: dict[int, list[int]] = {1: [], 2: []}
+    for thread in threads:
+        thread.start()
+    while any(t.is_alive() for t in threads) or not queue.empty:
+        for _kind, channel, t_ns, _data in queue.take_many(256):
+            got[channel].append(t_ns)
+        queue.release()
+    assert got == {1: list(range(n)), 2: list(range(n))} and queue.pending == 0
