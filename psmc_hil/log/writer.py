@@ -11,10 +11,12 @@ each message is packed into a complete MCAP Message record by one precompiled
 copied into a bounded single-producer ring in shared memory (``psmc_hil.log.ring``: a copy
 and an index store, no system call, no lock or GIL shared with the writer; the
 memory-ordering argument is in that module); for a writer thread, appended to an in-process
-deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.43 µs through the ring; the
-control words stay in the mapped ring's header, so the writer's code is the same). A
-process-local lock serialises this process's producers (canopen's notifier thread logs
-frames during bring-up): uncontended in the cycle, a userspace atomic. In ``realtime`` mode
+deque (``ring.LocalQueue``: 0.08 µs a put and a take, against 1.0-1.4 µs through the ring; the
+control words are in this process's memory at the ring header's indexes, so the writer's code
+is the same; no shared memory). A
+process-local lock serialises this process's producers into the shared ring (canopen's
+notifier thread logs frames during bring-up): uncontended in the cycle, a userspace atomic;
+the deque needs it only when full (the wait and the drop count). In ``realtime`` mode
 a full ring drops the message and counts it (the loop never waits); in ``lockstep`` mode the
 call waits for room, so a lockstep log never loses anything and is byte-identical for
 identical input. The ring holds ``queue_size`` messages and ``queue_size`` × 256 bytes
@@ -244,33 +246,43 @@ class McapLogger:
         self._put_lock = threading.Lock()
         self._barrier_interval_ns = settings.flush_interval_ns
         self._next_barrier_ns: int | None = None
+        self._map: shm_ring.RingMap | None = None
+        self._ring: shm_ring.RingProducer | shm_ring.LocalQueue
+        # The same queue, by its own type: a compiled call of a union's method is a generic one.
+        self._local: shm_ring.LocalQueue | None = None
+        self._shared: shm_ring.RingProducer | None = None
+        self._host: ProcessHost | ThreadHost
+        if writer == "process" or (
+            writer == "auto" and self._realtime and is_path and can_fork_writer()
+        ):
+            self._start_process(settings, queue_size, hold_writer)
+        else:  # no shared memory: the entries and the words stay in this process
+            self._ring = self._local = shm_ring.LocalQueue(queue_size)
+            self._ring.words[W_HOLD] = int(hold_writer)
+            stream = None if isinstance(path, (str, os.PathLike)) else path
+            self._host = ThreadHost(settings, self._ring, stream)
+        self._words: Any = self._ring.words
+
+    def _start_process(self, settings: WriterSettings, queue_size: int, hold: bool) -> None:
+        """The shared ring and the writer process that drains it.
+
+        :raises LogWriteError: the ring cannot be created, or the process cannot start.
+        """
         try:
-            ring_path, capacity = shm_ring.create(
+            fd, capacity = shm_ring.create(
                 min(max(queue_size * _RING_BYTES_PER_MESSAGE, _RING_MIN), _RING_MAX)
             )
         except OSError as exc:
             raise LogWriteError(f"cannot create the log ring: {exc.strerror or exc}") from None
-        self._ring_path = ring_path
         try:
-            self._map = shm_ring.open_ring(ring_path, capacity)
-            self._words: Any = self._map.words
-            self._words[W_HOLD] = int(hold_writer)
-            self._ring: shm_ring.RingProducer | shm_ring.LocalQueue
-            if writer == "process" or (
-                writer == "auto" and self._realtime and is_path and can_fork_writer()
-            ):
-                self._ring = shm_ring.RingProducer(self._map, queue_size)
-                self._host: ProcessHost | ThreadHost = ProcessHost(settings, ring_path, capacity)
-            else:
-                shm_ring.unlink(ring_path)  # at once: this mapping is the only one
-                stream = None if is_path else path
-                # A thread needs no shared memory for the entries (module docstring).
-                self._ring = shm_ring.LocalQueue(self._map, queue_size)
-                self._host = ThreadHost(
-                    settings, self._map, stream, self._ring  # type: ignore[arg-type]
-                )
+            self._map = shm_ring.map_ring(fd, capacity)
+            self._ring = self._shared = shm_ring.RingProducer(self._map, queue_size)
+            self._map.words[W_HOLD] = int(hold)
+            self._host = ProcessHost(settings, fd, capacity)
+        except OSError as exc:
+            raise LogWriteError(f"cannot map the log ring: {exc.strerror or exc}") from None
         finally:
-            shm_ring.unlink(ring_path)  # mapped by both sides by now (or not needed)
+            os.close(fd)  # the mappings (and the writer's descriptor) keep the ring
 
     # ------------------------------------------------------------------ loop side
 
@@ -305,9 +317,12 @@ class McapLogger:
         self._words[W_HOLD] = 0
 
     def _put(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
+        local = self._local
+        if local is not None and local.try_put(kind, channel_id, t_ns, record):
+            return True  # a writer thread's deque takes several producers without the lock
         with self._put_lock:
             try:
-                if self._ring.try_put(kind, channel_id, t_ns, record):
+                if self._try_put(kind, channel_id, t_ns, record):
                     return True
                 if not self._realtime and self._wait_for_room(kind, channel_id, t_ns, record):
                     return True
@@ -316,13 +331,21 @@ class McapLogger:
             self._count_drop(channel_id)
             return False
 
+    def _try_put(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
+        """One put into the queue the writer drains (caller holds the put lock)."""
+        local = self._local
+        if local is not None:
+            return local.try_put(kind, channel_id, t_ns, record)
+        assert self._shared is not None
+        return self._shared.try_put(kind, channel_id, t_ns, record)
+
     def _wait_for_room(self, kind: int, channel_id: int, t_ns: int, record: bytes) -> bool:
         """Lockstep: put once the writer has made room; False if it failed or died."""
         last_check = time.monotonic()
         while not self._failed and not self._closing:
             self._host.wake()
             time.sleep(_WAIT_S)
-            if self._ring.try_put(kind, channel_id, t_ns, record):
+            if self._try_put(kind, channel_id, t_ns, record):
                 return True
             if self.failed:
                 return False
@@ -434,7 +457,7 @@ class McapLogger:
         blob = json.dumps([name, checked]).encode()
         with self._put_lock:
             try:
-                if self._ring.try_put(KIND_METADATA, 0, 0, blob) or (
+                if self._try_put(KIND_METADATA, 0, 0, blob) or (
                     not self._realtime and self._wait_for_room(KIND_METADATA, 0, 0, blob)
                 ):
                     return
@@ -485,7 +508,8 @@ class McapLogger:
             )
             self._failed = self.failed
             self._words = list(self._words)  # the final values; the mapping goes
-            self._map.close()
+            if self._map is not None:
+                self._map.close()
             return self._stats
 
     def _result_of_dead_writer(self) -> WriterResult:
