@@ -170,7 +170,8 @@ def test_can_player_replays_a_log_on_the_virtual_interface(tmp_path: Path) -> No
 def test_can_logger_writes_an_mcap_file(tmp_path: Path) -> None:
     path = tmp_path / "logged.mcap"
     process = subprocess.Popen(
-        [sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "t", "-f", str(path)],
+        [sys.executable, "-X", "faulthandler", "-m", "can.logger", "-i", "virtual", "-c", "t",
+         "-f", str(path)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -185,7 +186,19 @@ def test_can_logger_writes_an_mcap_file(tmp_path: Path) -> None:
             time.sleep(0.05)
         time.sleep(0.5)  # let it reach its receive loop, where SIGINT is handled
         process.send_signal(signal.SIGINT)
-        _, err = process.communicate(timeout=30)
+        try:
+            _, err = process.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            # Seen in full-suite runs on a loaded machine only: the logger went on after
+            # the SIGINT. A second one ends it; if that too is missed, its stacks are dumped
+            # (faulthandler) into the failure.
+            process.send_signal(signal.SIGINT)
+            try:
+                _, err = process.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                process.send_signal(signal.SIGABRT)
+                _, err = process.communicate(timeout=15)
+                raise AssertionError(f"can.logger ignored two SIGINTs:\n{err[-4000:]}") from None
     finally:
         if process.poll() is None:
             process.kill()

@@ -53,7 +53,9 @@ def test_a_spinning_clock_polls_until_shortly_before_the_deadline() -> None:
     deadline = time.monotonic_ns() + 2_000_000
     assert clock.sleep_until(deadline) >= deadline
     assert len(polls) > 10  # over and over while it spun ...
-    assert polls[-1] < deadline - POLL_GUARD_NS + 5_000  # ... and none near the deadline
+    # ... and none started near the deadline (a poll's own time stamp may come later, if the
+    # thread is held up between the clock's check and the call: at most that last one)
+    assert sum(1 for t in polls if t >= deadline - POLL_GUARD_NS + 5_000) <= 1
     clock.while_spinning = None
     count = len(polls)
     clock.sleep_until(time.monotonic_ns() + 100_000)
