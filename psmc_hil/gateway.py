@@ -58,7 +58,13 @@ from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.process_settings import no_gc, switch_interval
 from psmc_hil.rig_seam import LockstepMedium, LockstepRig, virtual_rig
-from psmc_hil.rtos import apply_realtime, fifo_for_threads, set_timer_slack, unlock_memory
+from psmc_hil.rtos import (
+    apply_realtime,
+    fifo_for_threads,
+    lock_memory,
+    set_timer_slack,
+    unlock_memory,
+)
 from psmc_hil.scenario import Jump, JumpingTrajectory
 from psmc_hil.sdo_abort_keys import explain_bringup_error
 from psmc_hil.stop import StopRequest
@@ -319,25 +325,23 @@ def _realtime_process(config: Config) -> tuple[list[tuple[bool, str]], Callable[
     loop = config.loop
     me = threading.get_native_id()
     before = os.sched_getscheduler(me), os.sched_getparam(me)
-    results = apply_realtime(loop.priority, loop.mlockall, loop.cpu)
+    locked = lock_memory() if loop.mlockall else None
+    results = ([locked] if locked else []) + apply_realtime(loop.priority, False, loop.cpu)
     others = {
         t.native_id: t.name
         for t in threading.enumerate()
         if t is not threading.current_thread() and t.native_id is not None
     }
     restore_others: Callable[[], None] = _nothing
-    # the SCHED_FIFO result is the last one when a priority was asked for
-    if loop.priority is not None and results[-1][0] and others:
+    if loop.priority is not None and os.sched_getscheduler(me) == os.SCHED_FIFO and others:
         ok, message, restore_others = fifo_for_threads(others, max(1, loop.priority - 1))
         results.append((ok, message))
-
-    locked = loop.mlockall and any(m == "memory locked (mlockall)" for _, m in results)
 
     def restore() -> None:
         restore_others()
         with contextlib.suppress(OSError):
             os.sched_setscheduler(me, before[0], before[1])
-        if locked:
+        if locked is not None and locked[0]:
             unlock_memory()
 
     return results, restore
