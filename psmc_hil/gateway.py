@@ -365,7 +365,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     live = live_view(options, lockstep)  # checked before anything moves
     first = trajectory.position(config.scenario.t0)
     if not lockstep:
-        start_log_writer()  # the writer process's forkserver starts while the rig does
+        start_log_writer()  # before the rig pins this process to the loop's CPUs (writer_host)
     rig = _open_rig(config, lockstep, (first[0], first[1]))
     clock = rig.clock = live.paced(rig.clock)
     offset = rig.stamp_offset_ns

@@ -10,8 +10,11 @@ Unlike a plain ``multiprocessing`` child it does not import the gateway's ``__ma
 (a script without a ``__main__`` guard would run twice, and the CLI would import everything):
 :class:`_Popen` is CPython's forkserver launch (identical in 3.11 to 3.13) with the main
 module left out of the preparation data; the writer needs only its own module.
-:func:`start_server` starts the forkserver ahead (its start, about 1 s here, then overlaps the
-caller's own start-up instead of delaying the first writer). The ring reaches the writer as a
+:func:`start_server` starts the forkserver ahead: a real-time gateway calls it before it opens
+the rig, so the forkserver (and the writer it starts) keeps every CPU of the process, not only
+the loop's. Its start (about 0.3 s here) then overlaps the rig's; on two CPUs the time to the
+first cycle did not shorten (``tools/bench_first_cycle.py``: 1.29 against 1.48 s, then 1.21
+against 1.18 s). The ring reaches the writer as a
 file descriptor sent with its arguments (:class:`RingFd`): it has no name in /dev/shm.
 """
 
