@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import can
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -29,9 +31,18 @@ def test_drives_exit_when_the_broker_dies(tmp_path: Path) -> None:
             assert time.monotonic() < deadline and broker.poll() is None
             time.sleep(0.02)
         time.sleep(0.2)  # listening
-        drives = spawn("drives", "--config", str(ROOT / "configs" / "virtual.yaml"),
-                       "--socket", str(sock))
-        time.sleep(2.0)
+        with can.Bus(interface="virtual_bus", channel=str(sock)) as watcher:
+            drives = spawn("drives", "--config", str(ROOT / "configs" / "virtual.yaml"),
+                           "--socket", str(sock))
+            # Serving once both have booted (a fixed wait let a loaded machine kill the broker
+            # while the drives were still attaching: exit 2, "cannot reach the broker").
+            booted: set[int] = set()
+            deadline = time.monotonic() + 30
+            while booted != {0x701, 0x702} and time.monotonic() < deadline:
+                msg = watcher.recv(0.5)
+                if msg is not None and msg.arbitration_id in (0x701, 0x702):
+                    booted.add(msg.arbitration_id)
+        assert booted == {0x701, 0x702}, drives.stderr.read() if drives.stderr else ""
         assert drives.poll() is None, drives.stderr.read() if drives.stderr else ""
         os.kill(broker.pid, signal.SIGKILL)
         broker.wait(timeout=10)
