@@ -57,6 +57,7 @@ from psmc_hil.log_target import log_target
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.process_settings import no_gc, switch_interval
+from psmc_hil.rig_behind import RunSpan, behind_events
 from psmc_hil.rig_seam import LockstepMedium, LockstepRig, virtual_rig
 from psmc_hil.rtos import (
     apply_realtime,
@@ -223,6 +224,8 @@ class _Rig:
     medium: LockstepMedium | None = None
     rig: LockstepRig | None = None
     close: Callable[[], None] = lambda: None
+    #: when the real-time virtual rig fell behind real time (:mod:`psmc_hil.rig_behind`).
+    behind: Callable[[], Sequence[tuple[int, int]]] = lambda: ()
 
 
 def _lockstep_rig(config: Config, start: tuple[float, float]) -> _Rig:
@@ -273,7 +276,13 @@ def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
         opened.shutdown()
         processes.stop()
 
-    return _Rig(opened, clock, time.time_ns() - clock.now_ns(), close=close)
+    return _Rig(
+        opened,
+        clock,
+        time.time_ns() - clock.now_ns(),
+        close=close,
+        behind=lambda: virtual_rig().read_behind(processes.behind_log),
+    )
 
 
 def _hardware_rig(config: Config) -> _Rig:
@@ -403,6 +412,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         )
         at_stop = len(request.received)
         code = _finish(result, group, events, config.scenario.t0, stop)
+        _rig_behind(rig, result, config, events)
     except DriveError as exc:
         reason = explain_bringup_error(exc, config)
         events.event(LogLevel.FATAL, _EVENT_SOURCE, f"bring-up failed: {reason}")
@@ -617,6 +627,18 @@ def _finish(
         reason = stop.reason if stop is not None else "request"
         events.event(LogLevel.INFO, _EVENT_SOURCE, f"stopped by {reason}: orderly shutdown")
     return EXIT_OK
+
+
+def _rig_behind(rig: _Rig, result: LoopResult, config: Config, events: _Events) -> None:
+    """The times the real-time virtual rig fell behind, and whether the stop came of one."""
+    run = RunSpan(
+        result.t_start_ns,
+        config.scenario.t0,
+        round(config.loop.period * 1e9),
+        config.watchdogs.feedback_missing_cycles + 1,
+    )
+    for source, text in behind_events(rig.behind(), run, result.trip):
+        events.event(LogLevel.WARN, source, text)
 
 
 def _report(out: Path, result: LoopResult | None, stats: LogStats, rig: _Rig) -> None:

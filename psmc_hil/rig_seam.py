@@ -139,6 +139,12 @@ class RigProvider(Protocol):
         """The argv prefix of the rig's own CLI (``serve``, ``drives``): the real-time rig."""
         ...
 
+    def read_behind(self, path: str) -> list[tuple[int, int]]:
+        """When the real-time rig fell behind real time: ``(start, length)`` ns on
+        ``time.monotonic_ns()``, each a millisecond or more, from the file its broker wrote
+        (``serve --behind-log``)."""
+        ...
+
 
 class RigUnavailableError(ConfigError):
     """The configuration asks for the virtual rig, and none is installed (no entry point)."""

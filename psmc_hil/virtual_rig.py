@@ -38,6 +38,8 @@ import yaml
 from cia402.objects import COB_HEARTBEAT
 from psmc_hil.errors import HilError
 
+#: The broker's ``--behind-log`` in the rig's directory.
+_BEHIND_LOG = "behind.txt"
 #: How long the broker and the drives get to come up, s (wall clock).
 _START_TIMEOUT_S = 15.0
 #: SCHED_FIFO priority of the broker hosting the simulated drives: above every normal task
@@ -127,6 +129,8 @@ class RealtimeRig:
         self._config.write_text(resolved_yaml, encoding="utf-8")
         #: the broker's Unix socket: the python-can channel of the gateway's bus.
         self.socket = os.path.join(self._dir, "bus.sock")
+        #: where the broker notes each time it fell behind its bus (``serve --behind-log``).
+        self.behind_log = os.path.join(self._dir, _BEHIND_LOG)
         self._procs: list[subprocess.Popen[bytes]] = []
         self._broker: subprocess.Popen[bytes]
 
@@ -173,7 +177,7 @@ class RealtimeRig:
 
         :raises RigStartError: it exited or its socket did not appear in time.
         """
-        args = ["serve", "--socket", self.socket]
+        args = ["serve", "--socket", self.socket, "--behind-log", self.behind_log]
         if self._hosted:
             args += ["--drives", str(self._config), *self._start_args()]
         if self._priority is not None:
@@ -254,7 +258,7 @@ class RealtimeRig:
             if proc.stderr:
                 proc.stderr.close()
         self._procs.clear()
-        for name in ("bus.sock", "config.yaml"):
+        for name in ("bus.sock", "config.yaml", _BEHIND_LOG):
             path = os.path.join(self._dir, name)
             if os.path.exists(path):
                 os.unlink(path)

@@ -7,7 +7,8 @@ simulated drives and the plant hosted in the broker's process, the gateway on th
 everything logged) runs for the same time; ``--drives-process`` runs the older layout instead
 (the drives in a second process, a client of the broker). It also prints how many cycles missed
 the feedback deadline and the exit code (3: a watchdog ended the run early; the figures then
-cover the cycles run).
+cover the cycles run), and when the virtual rig fell behind real time (its broker was not run for a
+millisecond or more: ``psmc_hil.rig_behind``), with the safe stops that came of it.
 Both report wake-up lateness p50/p99/p99.9/max and missed cycles
 (a cycle whose commands went out after the next SYNC; for the bare loop, a wake-up a whole
 period late). Target: the gateway's p99 within 1.5× of the bare loop's, and no missed cycle
@@ -43,6 +44,7 @@ from psmc_hil.gateway import run_gateway
 from psmc_hil.log.schemas import CycleFlag, LogLevel
 from psmc_hil.options import RunOptions
 from psmc_hil.replay.reader import read_log
+from psmc_hil.rig_behind import SUMMARY_SOURCE, TRIP_SOURCE
 from psmc_hil.rtos import set_fifo_priority
 from psmc_hil.virtual_rig import split_cpus
 
@@ -137,8 +139,9 @@ def one_round(config: Config, seconds: float) -> dict[str, float]:
     print(f"  gateway exit code {code}, {len(late)} cycles logged ({skipped} skipped after a "
           f"late wake-up), wall {wall:.1f} s")
     for _, level, name, msg in log.events:
-        if level == LogLevel.FATAL:  # why the run ended early
-            print(f"  {name}: {msg}")
+        if level == LogLevel.FATAL or name in (SUMMARY_SOURCE, TRIP_SOURCE):
+            print(f"  {name}: {msg}")  # why the run ended early; when the rig fell behind
+    figures["rig_stop"] = float(any(name == TRIP_SOURCE for _, _, name, _ in log.events))
     if len(late):
         fb50, fb99 = np.percentile(feedback_us, [50, 99])
         figures["fb50"], figures["fb99"] = float(fb50), float(fb99)
@@ -179,6 +182,9 @@ def main() -> None:
     ended = [f"{r['cycles'] / 1000:.1f}" for r in rounds if r["code"] != 0]
     if ended:
         print(f"  the runs that ended early did so after (s): {', '.join(ended)}")
+        rig = sum(1 for r in rounds if r["code"] != 0 and r["rig_stop"])
+        print(f"  {rig} of those {len(ended)} stopped as the virtual rig had fallen behind real "
+              f"time (its broker was not run: the machine)")
 
 
 if __name__ == "__main__":

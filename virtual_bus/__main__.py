@@ -1,7 +1,8 @@
 """``python -m virtual_bus``: run the cross-process broker, or simulated drives against one.
 
 - ``serve --socket PATH [--bitrate N] [--frame-timing exact|worst] [--faults FILE] [--seed N]
-  [--drives FILE [--start X Y]] [--priority N] [--mlockall] [--cpu N] [--spin S]``
+  [--drives FILE [--start X Y]] [--priority N] [--mlockall] [--cpu N] [--spin S]
+  [--behind-log FILE]``
 - ``drives ...`` (arguments defined by :mod:`virtual_bus.rig_cli`, imported only when used)
 
 ``serve --drives FILE`` hosts the simulated drives and the plant of a gateway YAML file inside
@@ -12,6 +13,9 @@ The medium then carries the file's ``rig.bus_faults`` (unless ``--faults`` is gi
 ``scenario.seed`` (unless ``--seed`` is). ``--priority N`` runs the broker under SCHED_FIFO at
 N, ``--mlockall`` locks its memory (no page faults while it serves), ``--cpu N`` pins it to one
 CPU; each, when refused, is one warning line and the broker runs without it.
+``--behind-log FILE`` writes a line for each time the broker handled a bus event a millisecond
+or more late (:mod:`virtual_bus.behind`: the simulated bus stood still; the machine did not
+run the broker).
 
 Exit codes: 0 done (SIGINT/SIGTERM is a clean stop), 2 usage or setup error, one line on stderr.
 """
@@ -31,8 +35,9 @@ from typing import Any
 import yaml
 
 from psmc_hil.rtos import apply_realtime
+from virtual_bus.behind import BEHIND_NS, BehindLog
 from virtual_bus.broker import Broker
-from virtual_bus.errors import SpecError, VirtualBusError
+from virtual_bus.errors import SpecError, VirtualBusError, VirtualBusInitializationError
 from virtual_bus.faults import FaultSpec, faults_from_sequence
 from virtual_bus.medium import Medium
 from virtual_bus.serving import without_collector
@@ -90,7 +95,13 @@ def _serve(args: argparse.Namespace) -> int:
     rig = None
     broker = None
     try:
-        broker = Broker(args.socket, medium, spin_ns=round(args.spin * 1e9))
+        behind = BehindLog(args.behind_log)
+    except OSError as exc:
+        medium.close()
+        raise VirtualBusInitializationError(
+            f"--behind-log {args.behind_log}: {exc.strerror or exc}") from None
+    try:
+        broker = Broker(args.socket, medium, spin_ns=round(args.spin * 1e9), behind=behind)
         if hosted is not None:
             start = (args.start[0], args.start[1]) if args.start else None
             try:
@@ -104,6 +115,7 @@ def _serve(args: argparse.Namespace) -> int:
         if broker is not None:
             broker.close()
         medium.close()
+        behind.close()
         raise
     stop = threading.Event()
 
@@ -114,8 +126,14 @@ def _serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     _realtime_settings(args.priority, args.mlockall, args.cpu)
-    with without_collector():
-        return _serve_until_signal(broker, medium, rig, stop, args, len(faults))
+    try:
+        with without_collector():
+            return _serve_until_signal(broker, medium, rig, stop, args, len(faults))
+    finally:
+        behind.close()
+        if behind.count:
+            LOG.info("the broker fell behind its bus %d time(s) by %.1f ms or more "
+                     "(longest %.1f ms)", behind.count, BEHIND_NS / 1e6, behind.longest_ns / 1e6)
 
 
 def _serve_until_signal(broker: Broker, medium: Medium, rig: Any, stop: threading.Event,
@@ -198,6 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--spin", type=_spin_seconds, default=0.0, metavar="S",
                        help="poll instead of sleeping for the last S s before each bus event "
                             "(0..0.001; default 0: sleep)")
+    serve.add_argument("--behind-log", metavar="FILE", default=None,
+                       help="write a line 'START_NS LENGTH_NS' (CLOCK_MONOTONIC) for each time a "
+                            "bus event was handled 1 ms or more late (default: not watched)")
     sub.add_parser("drives", add_help=False,
                    help="run simulated drives and the plant against a broker (see drives -h)")
     return parser

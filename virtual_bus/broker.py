@@ -43,6 +43,7 @@ from typing import Final
 import can
 
 from cia402.frames import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+from virtual_bus.behind import BEHIND_NS, BehindLog
 from virtual_bus.errors import VirtualBusInitializationError, VirtualBusOperationError
 from virtual_bus.medium import Medium
 from virtual_bus.port import Port
@@ -237,7 +238,8 @@ class Broker:
     """
 
     def __init__(self, path: str, medium: Medium, *, max_backlog: int = 1 << 20,
-                 max_clients: int = 64, spin_ns: int = 0) -> None:
+                 max_clients: int = 64, spin_ns: int = 0,
+                 behind: BehindLog | None = None) -> None:
         if medium.clock != "wall":
             raise VirtualBusInitializationError("the broker needs a wall-clock medium")
         self.path = path
@@ -245,6 +247,7 @@ class Broker:
         self._max_backlog = max_backlog
         self._max_clients = max_clients
         self._spin_ns = max(0, spin_ns)
+        self._behind = behind
         self._poll_from = 0  # poll_window(): monotonic ns
         self._poll_until = 0
         self._listener = listen_unix(path)
@@ -347,11 +350,16 @@ class Broker:
         monotonic_ns = time.monotonic_ns
         by_fd = self._by_fd
         spin_ns = self._spin_ns
+        behind = self._behind
+        due: int | None = None  # the medium's next event, as of the last turn
         while not self._stop:
             next_ns = run_due()
             if self._to_flush:
                 self._flush_queued()
             now = monotonic_ns()
+            if behind is not None and due is not None and now - due >= BEHIND_NS:
+                behind.note(due, now)  # the bus stood still that long (virtual_bus.behind)
+            due = next_ns
             wait = None if next_ns is None else next_ns - now - spin_ns
             if self._poll_until > now:  # a poll window is open or ahead
                 ahead = self._poll_from - now
@@ -430,6 +438,8 @@ class Broker:
         port = client.port
         assert port is not None
         view = memoryview(buf)
+        if whole and self._behind is not None:
+            self._note_waiting(buf)
         try:
             for used in range(0, whole, RECORD_SIZE):
                 with view[used:used + RECORD_SIZE] as record:
@@ -452,6 +462,14 @@ class Broker:
         finally:
             view.release()
         del buf[:whole]
+
+    def _note_waiting(self, buf: bytearray) -> None:
+        """The oldest record just read was sent :data:`BEHIND_NS` or more ago: it was due on
+        the bus then (its send time), and the broker's thread was not run meanwhile."""
+        sent_ns = _T_NS.unpack_from(buf, _T_NS_OFFSET)[0]
+        now = time.monotonic_ns()
+        if sent_ns and now - sent_ns >= BEHIND_NS and self._behind is not None:
+            self._behind.note(sent_ns, now)
 
     def _flush_queued(self) -> None:
         queued = self._to_flush

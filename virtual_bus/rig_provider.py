@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from virtual_bus.behind import read_behind
 from virtual_bus.channel import is_broker_channel
 from virtual_bus.spec import RigSpec
 
@@ -95,6 +96,10 @@ class VirtualRigProvider:
     def command(self) -> list[str]:
         """``python -m virtual_bus`` with this interpreter."""
         return [sys.executable, "-m", "virtual_bus"]
+
+    def read_behind(self, path: str) -> list[tuple[int, int]]:
+        """:func:`virtual_bus.behind.read_behind`."""
+        return read_behind(path)
 
 
 #: The object the entry point names.
