@@ -1,14 +1,16 @@
-"""When a wall-clock broker fell behind its bus: a due event handled a millisecond or more late.
+"""When a wall-clock broker fell behind its bus: a millisecond or more late with its events.
 
 A broker on the wall clock handles each bus event (a frame's end, a drive's timer) when it is
-due. When it handles one :data:`BEHIND_NS` or more late, the simulated bus and drives stood
-still meanwhile: the machine did not run the broker's thread (another process, a virtual
-machine's host), or its own work took that long. A gateway then sees its drives answer late
-or not at all, which on real drives would be a fault of the drives or the bus; here it is the
-simulation's. :class:`BehindLog` writes each such interval as one line, ``START_NS LENGTH_NS``
-(``time.monotonic_ns()``, shared by every process of the machine), and :func:`read_behind`
-reads a file of them back, so a gateway can tell its user which of its drives' silences were
-the rig's (``python -m virtual_bus serve --behind-log FILE``).
+due, and reads a client's frame when it was sent. When it is done with the events due at a
+time :data:`BEHIND_NS` or more after that time, or reads a frame that long after its send,
+the simulated bus and drives stood still meanwhile: the machine did not run the broker's
+thread (another process, a virtual machine's host), or its own work took that long. A
+gateway then sees its drives answer late or not at all, which on real drives would be a fault
+of the drives or the bus; here it is the simulation's. :class:`BehindLog` writes each such
+interval as one line, ``START_NS LENGTH_NS`` (``time.monotonic_ns()``, shared by every
+process of the machine), and :func:`read_behind` reads a file of them back, so a gateway can
+tell its user which of its drives' silences were the rig's (``python -m virtual_bus serve
+--behind-log FILE``).
 """
 
 from __future__ import annotations
@@ -43,8 +45,7 @@ class BehindLog:
         self._lines = 0
 
     def note(self, due_ns: int, handled_ns: int) -> None:
-        """An event due at ``due_ns`` was handled at ``handled_ns`` (≥ :data:`BEHIND_NS`
-        later)."""
+        """What was due at ``due_ns`` was done at ``handled_ns`` (≥ :data:`BEHIND_NS` later)."""
         length = handled_ns - due_ns
         self.count += 1
         self.longest_ns = max(self.longest_ns, length)

@@ -233,6 +233,9 @@ class Broker:
         sleep starts tens of µs late on a virtual machine (about 30 µs here), a frame's end
         is then handled that late. 0 (default): always sleep. Costs up to ``spin_ns`` of
         CPU per event.
+    :param behind: where to note each time the events due at a time were done, or a client's
+        frame read, :data:`BEHIND_NS` or more after it (:mod:`virtual_bus.behind`); ``None``:
+        not watched.
     :raises VirtualBusInitializationError: lockstep medium, the socket cannot be created, or
         this process already has descriptors beyond what ``select()`` can watch.
     """

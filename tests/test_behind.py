@@ -1,0 +1,130 @@
+"""A wall-clock broker notes when it fell behind its bus (virtual_bus.behind): a due event
+handled, or a client's frame read, a millisecond or more late; nothing when it keeps up."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+from bus_helpers import std, wait_for
+
+import virtual_bus.behind as behind_module
+from virtual_bus.behind import BEHIND_NS, BehindLog, read_behind
+from virtual_bus.broker import Broker, encode_record
+from virtual_bus.medium import Medium
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[tuple[Broker, Medium, BehindLog, Path]]:
+    sock = tmp_path / "bus.sock"
+    log_path = tmp_path / "behind.txt"
+    medium = Medium(clock="wall", name=str(sock))
+    behind = BehindLog(str(log_path))
+    broker = Broker(str(sock), medium, behind=behind)
+    broker.start()
+    yield broker, medium, behind, log_path
+    broker.close()
+    medium.close()
+    behind.close()
+
+
+def test_a_busy_event_makes_the_next_one_late_and_is_noted(
+    served: tuple[Broker, Medium, BehindLog, Path],
+) -> None:
+    """A timer that holds the broker's thread 4 ms: the bus stands still from its due time
+    until the turn that ran it (and the timer due 1 ms after it) ends: one line."""
+    _, medium, behind, log_path = served
+    t = time.monotonic_ns() + 20_000_000
+    done: list[int] = []
+
+    def hold() -> None:
+        end = time.monotonic_ns() + 4_000_000
+        while time.monotonic_ns() < end:
+            pass
+
+    medium.schedule(t, hold)
+    medium.schedule(t + 1_000_000, lambda: done.append(time.monotonic_ns()))
+    assert wait_for(lambda: bool(done))
+    assert behind.count == 1
+    spans = read_behind(str(log_path))
+    assert len(spans) == 1
+    start, length = spans[0]
+    assert start == t  # the first event of the turn that ended late
+    assert 4_000_000 <= length <= done[0] - t + 1_000_000
+
+
+def test_a_frame_that_waited_to_be_read_is_noted_and_a_fresh_one_is_not(
+    served: tuple[Broker, Medium, BehindLog, Path],
+) -> None:
+    broker, _, behind, log_path = served
+    sock = broker.path
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as raw, can.Bus(
+        interface="virtual_bus", channel=sock
+    ) as rx:
+        raw.connect(sock)
+        assert wait_for(lambda: broker.client_count == 2)
+        raw.sendall(encode_record(std(0x100), time.monotonic_ns()))  # sent now
+        assert rx.recv(timeout=5.0) is not None
+        assert behind.count == 0
+        sent = time.monotonic_ns() - 5_000_000  # as if the broker had not run for 5 ms
+        raw.sendall(encode_record(std(0x101), sent))
+        assert rx.recv(timeout=5.0) is not None
+    assert behind.count == 1
+    ((start, length),) = read_behind(log_path.as_posix())
+    assert start == sent and length >= 5_000_000
+
+
+def test_a_broker_that_keeps_up_notes_nothing(
+    served: tuple[Broker, Medium, BehindLog, Path],
+) -> None:
+    """Timers every 0.2 ms for 50 ms: each handled when due (well within 1 ms)."""
+    _, medium, behind, log_path = served
+    t = time.monotonic_ns() + 5_000_000
+    ran: list[int] = []
+    for k in range(250):
+        medium.schedule(t + k * 200_000, lambda: ran.append(1))
+    assert wait_for(lambda: len(ran) == 250)
+    assert behind.count == 0
+    assert read_behind(str(log_path)) == []
+
+
+def test_the_file_merges_overlaps_skips_cut_lines_and_may_be_missing(tmp_path: Path) -> None:
+    path = tmp_path / "behind.txt"
+    assert read_behind(str(path)) == []
+    path.write_text("100 50\n120 100\n400 10\ngarbage\n-5 3\n500\n900 1")
+    assert read_behind(str(path)) == [(100, 120), (400, 10), (900, 1)]
+
+
+def test_the_file_is_bounded_and_counting_goes_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(behind_module, "MAX_LINES", 3)
+    path = tmp_path / "behind.txt"
+    log = BehindLog(str(path))
+    for k in range(5):
+        log.note(k * 10 * BEHIND_NS, k * 10 * BEHIND_NS + (k + 1) * BEHIND_NS)
+    log.close()
+    assert log.count == 5 and log.longest_ns == 5 * BEHIND_NS
+    assert len(path.read_text().splitlines()) == 3
+    counting = BehindLog()
+    counting.note(0, 2 * BEHIND_NS)
+    assert counting.count == 1
+
+
+def test_serve_with_an_unwritable_behind_log_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "virtual_bus", "serve", "--socket", str(tmp_path / "s.sock"),
+         "--behind-log", str(tmp_path / "no" / "such" / "dir" / "behind.txt")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines[-1].startswith("python -m virtual_bus serve: --behind-log ")
+    assert "No such file or directory" in lines[-1]
+    assert not (tmp_path / "s.sock").exists()
