@@ -57,7 +57,7 @@ from psmc_hil.log_target import log_target
 from psmc_hil.loop import ControlLoop, LoopResult, LoopSettings
 from psmc_hil.options import RunOptions
 from psmc_hil.process_settings import no_gc, switch_interval
-from psmc_hil.rig_behind import RunSpan, behind_events
+from psmc_hil.rig_behind import TRIP_SOURCE, RunSpan, behind_events
 from psmc_hil.rig_seam import LockstepMedium, LockstepRig, virtual_rig
 from psmc_hil.rtos import (
     apply_realtime,
@@ -638,7 +638,9 @@ def _rig_behind(rig: _Rig, result: LoopResult, config: Config, events: _Events) 
         config.watchdogs.feedback_missing_cycles + 1,
     )
     for source, text in behind_events(rig.behind(), run, result.trip):
-        events.event(LogLevel.WARN, source, text)
+        # The line that explains a safe stop is as loud as the stop's own (shown with -q).
+        level = LogLevel.ERROR if source == TRIP_SOURCE else LogLevel.WARN
+        events.event(level, source, text)
 
 
 def _report(out: Path, result: LoopResult | None, stats: LogStats, rig: _Rig) -> None:

@@ -51,9 +51,9 @@ def test_a_busy_event_makes_the_next_one_late_and_is_noted(
     medium.schedule(t, hold)
     medium.schedule(t + 1_000_000, lambda: done.append(time.monotonic_ns()))
     assert wait_for(lambda: bool(done))
-    assert behind.count == 1
+    assert wait_for(lambda: bool(read_behind(str(log_path))))  # noted after the turn ends
     spans = read_behind(str(log_path))
-    assert len(spans) == 1
+    assert behind.count == len(spans) == 1
     start, length = spans[0]
     assert start == t  # the first event of the turn that ended late
     assert 4_000_000 <= length <= done[0] - t + 1_000_000
@@ -71,7 +71,10 @@ def test_a_frame_that_waited_to_be_read_is_noted_and_a_fresh_one_is_not(
         assert wait_for(lambda: broker.client_count == 2)
         raw.sendall(encode_record(std(0x100), time.monotonic_ns()))  # sent now
         assert rx.recv(timeout=5.0) is not None
+        raw.sendall(encode_record(std(0x100), 1))  # not a send time of this machine's clock
+        assert rx.recv(timeout=5.0) is not None
         assert behind.count == 0
+        time.sleep(0.01)  # the broker started over 5 ms ago (an older time is not a send's)
         sent = time.monotonic_ns() - 5_000_000  # as if the broker had not run for 5 ms
         raw.sendall(encode_record(std(0x101), sent))
         assert rx.recv(timeout=5.0) is not None

@@ -251,6 +251,7 @@ class Broker:
         self._max_clients = max_clients
         self._spin_ns = max(0, spin_ns)
         self._behind = behind
+        self._started_ns = time.monotonic_ns()  # a client's send time before it is not one
         self._poll_from = 0  # poll_window(): monotonic ns
         self._poll_until = 0
         self._listener = listen_unix(path)
@@ -370,12 +371,10 @@ class Broker:
                     wait = ahead
             timeout = None if wait is None else max(0.0, wait / 1e9)
             readable, writable, _ = select.select(self._read_fds, self._write_fds, (), timeout)
-            if readable:
-                # The events that fell due while this thread waited or was not on a CPU run
-                # first: a frame that ended meanwhile frees the bus at its end time, so a frame
-                # read now enters arbitration now, not at that earlier end (the medium starts
-                # the next pending frame at the end time of the last one).
-                run_due()
+            # What the clients sent is read before the events that fell due meanwhile run (at
+            # the loop's top): each frame takes its place among them at its send time, so a
+            # broker that was not run for a while replays that stretch of the bus in order
+            # (Medium.submit) instead of pushing it into the time after.
             for fd in readable:
                 client = by_fd.get(fd)
                 if client is not None:
@@ -471,7 +470,7 @@ class Broker:
         the bus then (its send time), and the broker's thread was not run meanwhile."""
         sent_ns = _T_NS.unpack_from(buf, _T_NS_OFFSET)[0]
         now = time.monotonic_ns()
-        if sent_ns and now - sent_ns >= BEHIND_NS and self._behind is not None:
+        if sent_ns > self._started_ns and now - sent_ns >= BEHIND_NS and self._behind is not None:
             self._behind.note(sent_ns, now)
 
     def _flush_queued(self) -> None:

@@ -61,9 +61,10 @@ DEFAULT_BITRATE: Final = 1_000_000
 # How far (simulated ns) one send may run frame chains before it returns.
 SETTLE_HORIZON_NS: Final = 10_000_000
 #: A frame handed to a wall-clock medium with its sender's send time enters arbitration at
-#: most this long before it was handed over, ns (:meth:`Medium.submit`): a broker that was
-#: held up longer does not rewrite that much of the bus's past.
-MAX_BACKDATE_NS: Final = 500_000
+#: most this long before it was handed over, ns (:meth:`Medium.submit`): a broker held up for
+#: up to this long replays that stretch of the bus as it would have run; one held up longer
+#: does not rewrite more of the bus's past.
+MAX_BACKDATE_NS: Final = 10_000_000
 
 
 class Timer:
@@ -202,12 +203,15 @@ class Medium:
         :meth:`advance_to`, or created the medium): in :meth:`advance_to`; when a receive
         returns a frame (to its end time); when a send finds the bus simulated beyond the
         clock (to the time the frame enters arbitration). The frame chain a send starts is
-        simulated at once without moving the clock. Wall mode: ``time.monotonic_ns()``.
+        simulated at once without moving the clock. Wall mode: inside a medium callback, the
+        time of the event being processed too (a medium run late, by a broker that fell
+        behind, replays its events at their own times: a device's reply and its timers follow
+        the event, not the moment it was run); elsewhere ``time.monotonic_ns()``.
         """
-        if self._wall:
-            return time.monotonic_ns()
         if self._depth and threading.get_ident() == self._dispatcher:
             return self._now
+        if self._wall:
+            return time.monotonic_ns()
         return self._clock
 
     @property
@@ -220,9 +224,12 @@ class Medium:
 
         Lockstep: the time up to which the bus has been simulated, which may be ahead of the
         clock after a send; device callbacks have run up to it, so a device never sees time go
-        back. Wall mode: ``time.monotonic_ns()``.
+        back. Wall mode: in a medium callback, the time of its event (see :meth:`now_ns`);
+        elsewhere ``time.monotonic_ns()``.
         """
-        return time.monotonic_ns() if self._wall else self._now
+        if self._wall and not (self._depth and threading.get_ident() == self._dispatcher):
+            return time.monotonic_ns()
+        return self._now
 
     def advance_to(self, t_ns: int) -> None:
         """Lockstep: process every frame and timer event up to and including ``t_ns``.
@@ -421,7 +428,9 @@ class Medium:
         when the frame reached the sender's controller; it enters arbitration then rather
         than when it was handed to the medium (a broker reads a client's frame some µs after
         the client sent it): never before the last event the medium handled, never more
-        than :data:`MAX_BACKDATE_NS` ago, never in the future.
+        than :data:`MAX_BACKDATE_NS` ago, never in the future; in order with the events due
+        before that time that the medium has not run yet. A frame sent from a medium
+        callback (a device's reply) enters at the event's time.
 
         Lockstep, called from outside a medium callback: the frame chain it starts is then
         simulated at once (see :meth:`_settle`) without moving the clock, so the next send of
@@ -451,9 +460,16 @@ class Medium:
                     raise VirtualBusOperationError(f"bus {self.name!r} is bus-off")
                 self._meter.lost_frames += 1
                 return
-            now = time.monotonic_ns() if self._wall else self._now
-            if sent_ns and self._wall and sent_ns < now:
-                now = max(sent_ns, self._now, now - MAX_BACKDATE_NS)
+            in_callback = self._depth > 0 and threading.get_ident() == self._dispatcher
+            ahead = False  # wall: the frame's time lies after the last event handled
+            if not self._wall or in_callback:
+                now = self._now  # lockstep, or a device answering an event: at the event's time
+            else:
+                now = time.monotonic_ns()
+                if sent_ns and sent_ns < now:
+                    now = max(sent_ns, now - MAX_BACKDATE_NS)
+                ahead = now > self._now
+                now = max(now, self._now)
             if not self._depth and self._clock < now and threading.get_ident() == self._owner:
                 self._clock = now  # the frame cannot go out before the bus activity simulated
             delay: int | None = 0
@@ -462,7 +478,9 @@ class Medium:
             if delay is None:
                 self._meter.lost_frames += 1
                 return
-            if delay > 0:
+            if delay > 0 or ahead:
+                # At its time, in order with the events due before it (a broker that fell
+                # behind reads a frame after events that came later on the bus).
                 self._delayed += 1
                 self._push(now + delay, _DELAYED, frame)
             elif (not self._busy and not self._pending and not self._depth and not self._wall

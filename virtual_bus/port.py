@@ -89,7 +89,9 @@ class Port:
     def now_ns(self) -> int:
         """The device's time: :meth:`Medium.device_now_ns`, ns. RT-safe."""
         medium = self.medium
-        return time.monotonic_ns() if medium._wall else medium._now
+        if medium._wall and not (medium._depth and threading.get_ident() == medium._dispatcher):
+            return time.monotonic_ns()
+        return medium._now
 
     def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
         """Call ``callback()`` at medium time ``t_ns`` (with the medium lock held).
