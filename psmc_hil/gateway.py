@@ -631,10 +631,12 @@ def _finish(
 
 def _rig_behind(rig: _Rig, result: LoopResult, config: Config, events: _Events) -> None:
     """The times the real-time virtual rig fell behind, and whether the stop came of one."""
+    period = round(config.loop.period * 1e9)
     run = RunSpan(
         result.t_start_ns,
+        result.t_start_ns + (result.cycles + 1) * period,
         config.scenario.t0,
-        round(config.loop.period * 1e9),
+        period,
         config.watchdogs.feedback_missing_cycles + 1,
     )
     for source, text in behind_events(rig.behind(), run, result.trip):

@@ -25,6 +25,8 @@ class RunSpan:
     """The loop's run on the experiment's time axis.
 
     :param t_start_ns: loop-clock time of the first cycle, ns.
+    :param end_ns: loop-clock time the last cycle ended, ns (what the rig did in the safe
+        stop after it is not the run's).
     :param t0: experiment time of the first cycle, s.
     :param period_ns: T, ns.
     :param trip_window_cycles: a rig that fell behind within this many cycles before a safe
@@ -32,6 +34,7 @@ class RunSpan:
     """
 
     t_start_ns: int
+    end_ns: int
     t0: float
     period_ns: int
     trip_window_cycles: int
@@ -50,7 +53,7 @@ def behind_events(
     :param run: the loop's time axis.
     :param trip: what stopped the run, if anything.
     """
-    during = [(s, n) for s, n in spans if s + n > run.t_start_ns]
+    during = [(s, n) for s, n in spans if s + n > run.t_start_ns and s < run.end_ns]
     if not during:
         return []
     start, longest = max(during, key=lambda span: span[1])

@@ -22,14 +22,18 @@ from psmc_hil.watchdogs import Trip
 
 ROOT = Path(__file__).resolve().parent.parent
 MS = 1_000_000
-# The loop's first cycle at 10 s of the clock = t -1 s; 1 ms cycles; tie within 4 cycles.
-RUN = RunSpan(t_start_ns=10_000 * MS, t0=-1.0, period_ns=MS, trip_window_cycles=4)
+# The loop's first cycle at 10 s of the clock = t -1 s, its last ended 3 s later; 1 ms
+# cycles; tie within 4 cycles.
+RUN = RunSpan(
+    t_start_ns=10_000 * MS, end_ns=13_000 * MS, t0=-1.0, period_ns=MS, trip_window_cycles=4
+)
 
 
 def test_a_rig_that_kept_up_says_nothing() -> None:
     assert behind_events([], RUN, None) == []
     before_the_loop = [(9_000 * MS, 5 * MS)]  # bring-up: not the run's
-    assert behind_events(before_the_loop, RUN, None) == []
+    after_it = [(13_001 * MS, 5 * MS)]  # the safe stop: not the run's either
+    assert behind_events(before_the_loop + after_it, RUN, None) == []
 
 
 def test_the_summary_counts_the_runs_stalls_and_names_the_longest() -> None:

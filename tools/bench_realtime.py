@@ -20,7 +20,7 @@ of 60 s: whole runs >= 8 of 10, feedback after SYNC p99 <= 450 us, lateness p99 
 loop's.
 
 Usage: ``python tools/bench_realtime.py [--runs 1] [--seconds 60] [--config
-configs/virtual.yaml] [--drives-process]``
+configs/virtual.yaml] [--drives-process] [--keep-logs DIR]``
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import contextlib
 import functools
 import io
 import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -107,8 +108,11 @@ def describe(name: str, late_ns: np.ndarray, missed: int) -> tuple[str, float]:
     return line, float(p99)
 
 
-def one_round(config: Config, seconds: float) -> dict[str, float]:
-    """A bare loop, then the gateway; prints their lines; returns the round's figures."""
+def one_round(config: Config, seconds: float, keep: Path | None = None) -> dict[str, float]:
+    """A bare loop, then the gateway; prints their lines; returns the round's figures.
+
+    :param keep: copy the gateway's log here when its run ended early (for ``replay``).
+    """
     print(f"bare loop, {seconds:g} s ...", file=sys.stderr)
     bare, bare_missed = bare_loop_like_the_gateway(seconds, config)
     print(f"psmc-hil --virtual --realtime, {seconds:g} s ...", file=sys.stderr)
@@ -120,6 +124,11 @@ def one_round(config: Config, seconds: float) -> dict[str, float]:
         wall = time.perf_counter() - started
         log = read_log(out)
         states = log.states
+        if keep is not None and code != 0:
+            keep.mkdir(parents=True, exist_ok=True)
+            kept = keep / f"round-{time.strftime('%Y%m%dT%H%M%S')}.mcap"
+            shutil.copyfile(out, kept)
+            print(f"  log kept: {kept}")
     late = np.asarray(states["lateness_ns"], dtype=np.int64)
     flags = np.asarray(states["flags"])
     cycle = np.asarray(states["cycle"], dtype=np.int64)
@@ -158,6 +167,8 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "virtual.yaml")
     parser.add_argument("--drives-process", action="store_true",
                         help="the drives in their own process, not hosted in the broker")
+    parser.add_argument("--keep-logs", type=Path, metavar="DIR",
+                        help="copy the log of each run that ended early into DIR")
     args = parser.parse_args()
     if args.drives_process:
         import psmc_hil.gateway as gateway
@@ -169,7 +180,7 @@ def main() -> None:
     rounds = []
     for n in range(args.runs):
         print(f"round {n + 1}:")
-        rounds.append(one_round(config, args.seconds))
+        rounds.append(one_round(config, args.seconds, args.keep_logs))
     if args.runs < 2:
         return
     whole = sum(1 for r in rounds if r["code"] == 0)
