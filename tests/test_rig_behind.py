@@ -1,5 +1,5 @@
 """What a real-time run says of its virtual rig falling behind real time: the events
-(psmc_hil.rig_behind), and end to end, a broker stopped for 40 ms in a run."""
+(psmc_hil.rig_behind), and end to end, a broker stopped for 60 ms in a run."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import pytest
 import psmc_hil.gateway as gateway
 from psmc_hil.config import load_config
 from psmc_hil.options import RunOptions
+from psmc_hil.overrides import parse_assignments
 from psmc_hil.replay.reader import read_log
 from psmc_hil.rig_behind import SUMMARY_SOURCE, TRIP_SOURCE, RunSpan, behind_events
 from psmc_hil.watchdogs import Trip
@@ -64,11 +65,13 @@ def test_a_stop_long_after_a_stall_or_before_it_is_not_tied() -> None:
         assert [s for s, _ in behind_events(spans, RUN, trip)] == [SUMMARY_SOURCE]
 
 
-def test_a_broker_stopped_for_40_ms_is_named_as_the_cause_of_the_safe_stop(
+def test_a_broker_stopped_for_60_ms_is_named_as_the_cause_of_the_safe_stop(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The real rig, with its broker process stopped (SIGSTOP) for 40 ms one second into
-    the loop: the feedback watchdog stops the run, and the log says why."""
+    """The real rig, with its broker process stopped (SIGSTOP) for 60 ms one second into
+    the loop: the feedback watchdog stops the run, and the log says why. The watchdog waits
+    20 cycles here, so that the stalls of a loaded machine (the test suite's own) do not
+    stop the run before the broker is held."""
 
     held_at: list[int] = []
 
@@ -80,19 +83,21 @@ def test_a_broker_stopped_for_40_ms_is_named_as_the_cause_of_the_safe_stop(
             def hold() -> None:
                 time.sleep(2.0)  # bring-up (~0.2 s), then about a second of the loop
                 held_at.append(time.time_ns())
-                os.kill(pid, signal.SIGSTOP)
-                time.sleep(0.04)
-                os.kill(pid, signal.SIGCONT)
+                with contextlib.suppress(ProcessLookupError):  # the run ended before
+                    os.kill(pid, signal.SIGSTOP)
+                    time.sleep(0.06)
+                    os.kill(pid, signal.SIGCONT)
 
             threading.Thread(target=hold, daemon=True).start()
 
     monkeypatch.setattr(gateway, "RealtimeRig", StoppedRig)
     config = load_config(ROOT / "configs" / "virtual-realtime.yaml", virtual=True)
     out = tmp_path / "rt.mcap"
+    patient = config.with_overrides(
+        duration=4.0, settings=parse_assignments(["watchdogs.feedback_missing_cycles=20"])
+    )
     with contextlib.redirect_stdout(io.StringIO()):
-        code = gateway.run_gateway(
-            config.with_overrides(duration=4.0), RunOptions(virtual=True, realtime=True, out=out)
-        )
+        code = gateway.run_gateway(patient, RunOptions(virtual=True, realtime=True, out=out))
     assert code == 3
     log = read_log(out)
     stops = [t for t, _, source, _ in log.events if source.startswith("watchdog.")]
@@ -102,4 +107,4 @@ def test_a_broker_stopped_for_40_ms_is_named_as_the_cause_of_the_safe_stop(
     assert SUMMARY_SOURCE in events
     assert TRIP_SOURCE in events, events.get("watchdog.feedback_missing")
     longest = float(events[SUMMARY_SOURCE].split("longest ")[1].split(" ms")[0])
-    assert longest >= 35.0
+    assert longest >= 55.0
