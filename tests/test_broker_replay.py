@@ -49,26 +49,34 @@ def _start(medium: Medium, msg: can.Message) -> int:
     return round(msg.timestamp * 1e9) - medium._epoch_offset_ns - medium.frame_time_ns(msg)
 
 
-def _sleep_until(t_ns: int) -> None:
-    while time.monotonic_ns() < t_ns:
-        time.sleep(0.0002)
-
-
-def test_frames_sent_while_the_broker_was_held_go_out_at_their_send_times(
-    served: tuple[Broker, Medium],
-) -> None:
-    broker, medium = served
+def _sent_during_a_hold(
+    broker: Broker, records: list[tuple[can.Message, int]], count: int
+) -> tuple[int, list[can.Message]]:
+    """Hold the broker's thread 4 ms from ``held``; 2 ms into it, send ``records`` (a frame
+    and its send time after ``held``, ns) as a raw client; return ``held`` and the first
+    ``count`` frames another client received."""
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as raw, can.Bus(
         interface="virtual_bus", channel=broker.path
     ) as rx:
         raw.connect(broker.path)
         assert wait_for(lambda: broker.client_count == 2)
         held = time.monotonic_ns() + 30 * MS
-        _hold(medium, held, 4 * MS)
-        _sleep_until(held + 2 * MS)  # both sent during the hold, 1 ms apart
-        raw.sendall(encode_record(std(0x080), held + MS) + encode_record(std(0x081), held + 2 * MS))
-        first, second = rx.recv(timeout=5.0), rx.recv(timeout=5.0)
-    assert first is not None and second is not None
+        _hold(broker.medium, held, 4 * MS)
+        while time.monotonic_ns() < held + 2 * MS:
+            time.sleep(0.0002)
+        raw.sendall(b"".join(encode_record(msg, held + after) for msg, after in records))
+        got = [rx.recv(timeout=5.0) for _ in range(count)]
+    assert all(msg is not None for msg in got)
+    return held, [msg for msg in got if msg is not None]
+
+
+def test_frames_sent_while_the_broker_was_held_go_out_at_their_send_times(
+    served: tuple[Broker, Medium],
+) -> None:
+    broker, medium = served
+    held, (first, second) = _sent_during_a_hold(
+        broker, [(std(0x080), MS), (std(0x081), 2 * MS)], 2
+    )
     assert abs(_start(medium, first) - (held + MS)) < 5_000
     assert abs(_start(medium, second) - (held + 2 * MS)) < 5_000
 
@@ -88,17 +96,8 @@ def test_a_devices_reply_follows_its_event_not_the_moment_it_was_run(
             port.schedule(port.now_ns() + REPLY_AFTER_NS, lambda: port.send(std(0x181)))
 
     device.append(Port(medium, answer, name="device"))
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as raw, can.Bus(
-        interface="virtual_bus", channel=broker.path
-    ) as rx:
-        raw.connect(broker.path)
-        assert wait_for(lambda: broker.client_count == 2)
-        held = time.monotonic_ns() + 30 * MS
-        _hold(medium, held, 4 * MS)
-        _sleep_until(held + MS)
-        raw.sendall(encode_record(std(0x080), held + MS // 2))
-        got = [rx.recv(timeout=5.0) for _ in range(2)]
-    sync, reply = (m for m in got if m is not None)
+    held, got = _sent_during_a_hold(broker, [(std(0x080), MS // 2)], 2)
+    sync, reply = got
     assert sync.arbitration_id == 0x080 and reply.arbitration_id == 0x181
     sync_end = _start(medium, sync) + medium.frame_time_ns(sync)
     assert abs(_start(medium, sync) - (held + MS // 2)) < 5_000

@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import can
 import pytest
 
 import psmc_hil.gateway as gateway
@@ -68,25 +69,29 @@ def test_a_stop_long_after_a_stall_or_before_it_is_not_tied() -> None:
 def test_a_broker_stopped_for_60_ms_is_named_as_the_cause_of_the_safe_stop(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The real rig, with its broker process stopped (SIGSTOP) for 60 ms one second into
-    the loop: the feedback watchdog stops the run, and the log says why. The watchdog waits
-    20 cycles here, so that the stalls of a loaded machine (the test suite's own) do not
-    stop the run before the broker is held."""
+    """The real rig, with its broker process stopped (SIGSTOP) for 60 ms after 300 cycles of
+    the loop (SYNCs counted by a second client of the broker): the feedback watchdog stops the
+    run, and the log says why. The watchdog waits 20 cycles here, so that the stalls of a
+    loaded machine (the test suite's own) do not stop the run before the broker is held."""
 
     held_at: list[int] = []
 
     class StoppedRig(gateway.RealtimeRig):
         def start_broker(self) -> None:
             super().start_broker()
-            pid = self._broker.pid
+            pid, channel = self._broker.pid, self.socket
 
             def hold() -> None:
-                time.sleep(2.0)  # bring-up (~0.2 s), then about a second of the loop
-                held_at.append(time.time_ns())
-                with contextlib.suppress(ProcessLookupError):  # the run ended before
-                    os.kill(pid, signal.SIGSTOP)
-                    time.sleep(0.06)
-                    os.kill(pid, signal.SIGCONT)
+                with can.Bus(interface="virtual_bus", channel=channel) as watch:
+                    syncs, deadline = 0, time.monotonic() + 30.0
+                    while syncs < 300 and time.monotonic() < deadline:
+                        msg = watch.recv(0.5)
+                        syncs += msg is not None and msg.arbitration_id == 0x80
+                    held_at.append(time.time_ns())
+                    with contextlib.suppress(ProcessLookupError):  # the run ended before
+                        os.kill(pid, signal.SIGSTOP)
+                        time.sleep(0.06)
+                        os.kill(pid, signal.SIGCONT)
 
             threading.Thread(target=hold, daemon=True).start()
 
@@ -102,7 +107,8 @@ def test_a_broker_stopped_for_60_ms_is_named_as_the_cause_of_the_safe_stop(
     log = read_log(out)
     stops = [t for t, _, source, _ in log.events if source.startswith("watchdog.")]
     if not held_at or stops[0] < held_at[0]:
-        pytest.skip("a busy machine stopped the run before the broker was held")
+        first = next(text for _, _, source, text in log.events if source.startswith("watchdog."))
+        pytest.skip(f"a busy machine stopped the run before the broker was held: {first}")
     events = {source: text for _, _, source, text in log.events}
     assert SUMMARY_SOURCE in events
     assert TRIP_SOURCE in events, events.get("watchdog.feedback_missing")
