@@ -74,6 +74,11 @@ from psmc_hil.virtual_rig import RealtimeRig
 from psmc_hil.watchdogs import WatchdogLimits, Watchdogs
 
 _EVENT_SOURCE = "gateway"
+_SHARED_CPU = (
+    "the virtual rig's broker shares the loop's only CPU: the loop waits for feedback "
+    "without spinning (a spinning loop would keep the drives from answering until the "
+    "deadline); give the run two CPUs for the latencies in the README"
+)
 #: Simulated time the lockstep rig runs on after the gateway's shutdown, ns.
 _SETTLE_AFTER_NS = 200_000_000
 #: GIL switch interval while the real-time loop runs, s.
@@ -226,6 +231,9 @@ class _Rig:
     close: Callable[[], None] = lambda: None
     #: when the real-time virtual rig fell behind real time (:mod:`psmc_hil.rig_behind`).
     behind: Callable[[], Sequence[tuple[int, int]]] = lambda: ()
+    #: the loop may spin while it waits for feedback (``loop.spin``): not when the real-time
+    #: rig's broker shares the loop's CPU (it would not run until the deadline).
+    may_spin: bool = True
 
 
 def _lockstep_rig(config: Config, start: tuple[float, float]) -> _Rig:
@@ -282,6 +290,7 @@ def _realtime_virtual_rig(config: Config, start: tuple[float, float]) -> _Rig:
         time.time_ns() - clock.now_ns(),
         close=close,
         behind=lambda: virtual_rig().read_behind(processes.behind_log),
+        may_spin=processes.beside_loop,
     )
 
 
@@ -403,6 +412,8 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
             results, restore_scheduling = _realtime_process(config)
             for ok, message in results:
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
+        if not rig.may_spin:
+            events.event(LogLevel.WARN, "realtime", _SHARED_CPU)
         group.bring_up()
         REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
         logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
@@ -567,7 +578,7 @@ def _loop(
         produce_sync=not kernel_sync,
         t_start_ns=t_start,
         stamp_offset_ns=rig.stamp_offset_ns,
-        spin_feedback=isinstance(clock, RealTimeClock) and config.loop.spin,
+        spin_feedback=isinstance(clock, RealTimeClock) and config.loop.spin and rig.may_spin,
     )
     progress = (
         _Progress(config.scenario.t0, config.scenario.duration) if options.progress else None

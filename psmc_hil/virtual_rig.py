@@ -124,6 +124,10 @@ class RealtimeRig:
         self._pin = pin_cpus and drives_in_broker and hasattr(os, "sched_getaffinity")
         self._gateway_cpu = _configured_cpu(resolved_yaml)
         self._affinity_before: set[int] | None = None
+        #: the broker can run while the gateway's loop spins: on a CPU of its own
+        #: (:func:`split_cpus`), or free to use a second one. False (one CPU for everything):
+        #: a loop that spins there starves it.
+        self.beside_loop = False
         self._dir = tempfile.mkdtemp(prefix="psmc-hil-")
         self._config = Path(self._dir) / "config.yaml"
         self._config.write_text(resolved_yaml, encoding="utf-8")
@@ -192,6 +196,7 @@ class RealtimeRig:
             # A woken SCHED_FIFO broker on the gateway's CPU would preempt the loop there.
             self._affinity_before = os.sched_getaffinity(0)
             os.sched_setaffinity(0, gateway_cpus)
+        self.beside_loop = split is not None or len(os.sched_getaffinity(0)) >= 2
         broker = self._spawn(*args)
         self._broker = broker
         deadline = time.monotonic() + _START_TIMEOUT_S

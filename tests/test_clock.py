@@ -66,7 +66,11 @@ def test_realtime_helpers_report_instead_of_raising() -> None:
     ok, message = pin_cpu(10_000)
     assert not ok and "CPU affinity 10000" in message
     assert apply_realtime(None, False, None) == []
-    results = apply_realtime(None, False, 0)
+    allowed = os.sched_getaffinity(0)
+    try:
+        results = apply_realtime(None, False, 0)
+    finally:  # the rest of the suite runs on every CPU (a real-time rig needs two)
+        os.sched_setaffinity(0, allowed)
     assert len(results) == 1 and isinstance(results[0][1], str)
 
 
