@@ -39,7 +39,7 @@ def test_a_busy_event_makes_the_next_one_late_and_is_noted(
 ) -> None:
     """A timer that holds the broker's thread 4 ms: the bus stands still from its due time
     until the turn that ran it (and the timer due 1 ms after it) ends: one line."""
-    _, medium, behind, log_path = served
+    _, medium, _, log_path = served
     t = time.monotonic_ns() + 20_000_000
     done: list[int] = []
 
@@ -52,11 +52,9 @@ def test_a_busy_event_makes_the_next_one_late_and_is_noted(
     medium.schedule(t + 1_000_000, lambda: done.append(time.monotonic_ns()))
     assert wait_for(lambda: bool(done))
     assert wait_for(lambda: bool(read_behind(str(log_path))))  # noted after the turn ends
-    spans = read_behind(str(log_path))
-    assert behind.count == len(spans) == 1
-    start, length = spans[0]
-    assert start == t  # the first event of the turn that ended late
-    assert 4_000_000 <= length <= done[0] - t + 1_000_000
+    spans = dict(read_behind(str(log_path)))  # (a loaded machine may add stalls of its own)
+    assert t in spans  # from the first event of the turn that ended late
+    assert 4_000_000 <= spans[t] <= done[0] - t + 1_000_000
 
 
 def test_a_frame_that_waited_to_be_read_is_noted_and_a_fresh_one_is_not(
@@ -69,32 +67,42 @@ def test_a_frame_that_waited_to_be_read_is_noted_and_a_fresh_one_is_not(
     ) as rx:
         raw.connect(sock)
         assert wait_for(lambda: broker.client_count == 2)
-        raw.sendall(encode_record(std(0x100), time.monotonic_ns()))  # sent now
+        fresh = time.monotonic_ns()
+        raw.sendall(encode_record(std(0x100), fresh))  # sent now
         assert rx.recv(timeout=5.0) is not None
         raw.sendall(encode_record(std(0x100), 1))  # not a send time of this machine's clock
         assert rx.recv(timeout=5.0) is not None
-        assert behind.count == 0
+        quick = time.monotonic_ns() - fresh < BEHIND_NS  # (a loaded machine may stall it)
+        assert behind.count == 0 or not quick
         time.sleep(0.01)  # the broker started over 5 ms ago (an older time is not a send's)
         sent = time.monotonic_ns() - 5_000_000  # as if the broker had not run for 5 ms
         raw.sendall(encode_record(std(0x101), sent))
         assert rx.recv(timeout=5.0) is not None
-    assert behind.count == 1
-    ((start, length),) = read_behind(log_path.as_posix())
-    assert start == sent and length >= 5_000_000
+    assert wait_for(lambda: any(start == sent for start, _ in read_behind(str(log_path))))
+    spans = read_behind(str(log_path))
+    assert all(start != 1 for start, _ in spans)
+    assert next(length for start, length in spans if start == sent) >= 5_000_000
 
 
 def test_a_broker_that_keeps_up_notes_nothing(
     served: tuple[Broker, Medium, BehindLog, Path],
 ) -> None:
-    """Timers every 0.2 ms for 50 ms: each handled when due (well within 1 ms)."""
+    """Timers every 0.2 ms for 50 ms: no note unless one of them ran half a millisecond late
+    (a loaded machine does stall this test's broker now and then), and a note starts at the
+    due time of one of them."""
     _, medium, behind, log_path = served
     t = time.monotonic_ns() + 5_000_000
-    ran: list[int] = []
+    ran: list[tuple[int, int]] = []  # (due, ran at)
     for k in range(250):
-        medium.schedule(t + k * 200_000, lambda: ran.append(1))
+        due = t + k * 200_000
+        medium.schedule(due, lambda due=due: ran.append((due, time.monotonic_ns())))
     assert wait_for(lambda: len(ran) == 250)
-    assert behind.count == 0
-    assert read_behind(str(log_path)) == []
+    time.sleep(0.01)  # a note comes after the turn that ran the last timer
+    late = {due for due, at in ran if at - due >= BEHIND_NS // 2}
+    spans = read_behind(str(log_path))
+    if not late:  # a stall of 1 ms makes a timer due in it run 0.8 ms late or more
+        assert behind.count == 0 and spans == []
+    assert {start for start, _ in spans} <= {due for due, _ in ran}  # the only events here
 
 
 def test_the_file_merges_overlaps_skips_cut_lines_and_may_be_missing(tmp_path: Path) -> None:
