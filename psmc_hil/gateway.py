@@ -650,7 +650,7 @@ def _rig_behind(rig: _Rig, result: LoopResult, config: Config, events: _Events) 
         period,
         config.watchdogs.feedback_missing_cycles + 1,
     )
-    for source, text in behind_events(rig.behind(), run, result.trip):
+    for source, text in behind_events(rig.behind(), run, result.trip, not rig.may_spin):
         # The line that explains a safe stop is as loud as the stop's own (shown with -q).
         level = LogLevel.ERROR if source == TRIP_SOURCE else LogLevel.WARN
         events.event(level, source, text)

@@ -45,14 +45,17 @@ class RunSpan:
 
 
 def behind_events(
-    spans: Sequence[tuple[int, int]], run: RunSpan, trip: Trip | None
+    spans: Sequence[tuple[int, int]], run: RunSpan, trip: Trip | None, shared_cpu: bool = False
 ) -> list[tuple[str, str]]:
     """``(source, text)`` of the events to log: none when the rig kept up.
 
     :param spans: ``(start_ns, length_ns)`` of each time the rig fell behind, in order.
     :param run: the loop's time axis.
     :param trip: what stopped the run, if anything.
+    :param shared_cpu: the rig shares the loop's CPU: then the gateway's own threads may
+        have kept it from running, and the texts do not blame the machine alone.
     """
+    who = "the gateway's threads on its CPU or the machine" if shared_cpu else "the machine"
     during = [(s, n) for s, n in spans if s + n > run.t_start_ns and s < run.end_ns]
     if not during:
         return []
@@ -63,7 +66,7 @@ def behind_events(
             SUMMARY_SOURCE,
             f"the virtual rig fell behind real time {len(during)} time(s) by 1 ms or more "
             f"(longest {longest / 1e6:.1f} ms at t={run.t(start):.3f} s, {total / 1e6:.1f} ms "
-            f"in all): the simulated drives stood still then (the machine did not run them); "
+            f"in all): the simulated drives stood still then ({who} did not let them run); "
             f"the cycles they missed count against the watchdogs as on hardware",
         )
     ]
@@ -77,7 +80,12 @@ def behind_events(
                     TRIP_SOURCE,
                     f"the safe stop at t={run.t(trip.t_ns):.3f} s ({trip.name}) came as the "
                     f"virtual rig had fallen {n / 1e6:.1f} ms behind real time (from "
-                    f"t={run.t(s):.3f} s): the machine stalled the simulation, not the gateway",
+                    f"t={run.t(s):.3f} s): "
+                    + (
+                        f"the simulation was not run ({who})"
+                        if shared_cpu
+                        else "the machine stalled the simulation, not the gateway"
+                    ),
                 )
             )
     return events

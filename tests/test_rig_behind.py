@@ -58,6 +58,16 @@ def test_a_stop_during_or_just_after_a_stall_is_tied_to_it() -> None:
     assert [s for s, _ in behind_events(spans, RUN, after)][-1] == TRIP_SOURCE
 
 
+def test_a_rig_on_the_loops_cpu_does_not_blame_the_machine_alone() -> None:
+    spans = [(11_500 * MS, 24 * MS)]
+    trip = Trip("feedback_missing", 11_503 * MS, "")
+    (_, summary), (_, tied) = behind_events(spans, RUN, trip, shared_cpu=True)
+    assert "the gateway's threads on its CPU or the machine did not let them run" in summary
+    assert tied.endswith("the simulation was not run (the gateway's threads on its CPU or the "
+                         "machine)")
+    assert "not the gateway" not in tied
+
+
 def test_a_stop_long_after_a_stall_or_before_it_is_not_tied() -> None:
     spans = [(11_500 * MS, 24 * MS)]
     later = Trip("feedback_missing", 11_530 * MS, "")  # 6 cycles after its end
