@@ -16,6 +16,7 @@ from pathlib import Path
 
 import can
 import pytest
+from realtime_helpers import LAX_WATCHDOGS
 
 from psmc_hil.config import load_config
 from psmc_hil.gateway import build_trajectory
@@ -24,11 +25,8 @@ from psmc_hil.replay.reader import read_log
 ROOT = Path(__file__).resolve().parent.parent
 VIRTUAL = ROOT / "configs" / "virtual.yaml"
 CLI = [sys.executable, "-c", "import sys; from psmc_hil.cli import main; sys.exit(main())"]
-#: Generous watchdogs: this shared machine may be loaded; the tests are about the bus.
-RELAXED = (
-    "watchdogs: {feedback_missing_cycles: 100000, overrun_streak: 100000}\n"
-    "drives: {heartbeat_timeout: 30.0}\n"
-)
+#: The tests are about the bus, not timing (realtime_helpers).
+RELAXED = f"{LAX_WATCHDOGS}drives: {{heartbeat_timeout: 30.0}}\n"
 
 
 @pytest.fixture

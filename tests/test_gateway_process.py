@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from mcap.reader import make_reader
+from realtime_helpers import LAX_WATCHDOGS
 
 from psmc_hil.replay.reader import read_log
 
@@ -52,10 +53,9 @@ def test_sigint_is_an_orderly_shutdown_with_exit_0(tmp_path: Path) -> None:
 
 def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
     config = tmp_path / "rt.yaml"
-    # Generous watchdogs: this shared machine may be loaded; the test is about the log.
+    # The test is about the log, not timing (realtime_helpers).
     config.write_text(
-        f"base: {VIRTUAL}\n"
-        "watchdogs: {feedback_missing_cycles: 100000, overrun_streak: 100000}\n"
+        f"base: {VIRTUAL}\n{LAX_WATCHDOGS}"
         "drives: {heartbeat_timeout: 30.0}\n"
         "rig:\n  drives:\n"
         "    - {sync_timeout: 0, command_timeout: 0}\n"
