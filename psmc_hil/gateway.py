@@ -19,6 +19,7 @@ of the loop are shared by concurrent runs (:mod:`psmc_hil.process_settings`).
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import socket
@@ -399,9 +400,9 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     code = EXIT_SAFE_STOP
     result: LoopResult | None = None
     group: DriveGroup | None = None
+    stop_failed = 0
     request = stop if stop is not None else StopRequest()
     signals = contextlib.ExitStack()  # armed from the loop until the log is closed
-    at_stop = 0  # requests (signals) received before the stop began
     restore_scheduling: Callable[[], None] = _nothing
     try:
         group = DriveGroup(bus, joint_configs(config), drive_settings(config), events, clock)
@@ -418,11 +419,11 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
         logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
         signals.enter_context(request.armed())
-        result = _loop(
-            config, options, rig, bus, group, kinematics, trajectory, law, logger, request
+        result, stop_failed = _loop_and_stop(
+            config, options, rig, bus, group, kinematics, trajectory, law, logger, events,
+            request,
         )
-        at_stop = len(request.received)
-        code = _finish(result, group, events, config.scenario.t0, stop)
+        code = _finish(result, group, events, config.scenario.t0)
         _rig_behind(rig, result, config, events)
     except DriveError as exc:
         reason = explain_bringup_error(exc, config)
@@ -431,8 +432,9 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
         code = EXIT_SAFE_STOP
     finally:
         # Each step on its own: a failing one never skips the others; the log is always closed.
-        failed = _teardown_step("safe stop", group.shutdown if group is not None else None, events)
-        for name in request.received[at_stop:]:
+        failed = stop_failed  # the stop of the loop's end, or here if the loop never ran
+        failed += _teardown_step("safe stop", group.shutdown if group is not None else None, events)
+        for name in request.during_shutdown:
             text = f"{name} during the shutdown: recorded, the stop went on"
             events.event(LogLevel.WARN, _EVENT_SOURCE, text)
         log_loss.report_in_log(logger, events)
@@ -540,7 +542,7 @@ def _drive_metadata(constants: list[dict[str, Any]]) -> dict[str, str]:
     return flat
 
 
-def _loop(
+def _loop_and_stop(
     config: Config,
     options: RunOptions,
     rig: _Rig,
@@ -550,8 +552,11 @@ def _loop(
     trajectory: JumpingTrajectory,
     law: Psmc,
     logger: McapLogger,
+    events: _Events,
     stop: StopRequest,
-) -> LoopResult:
+) -> tuple[LoopResult, int]:
+    """Run the loop, then stop the drives at once (:func:`_stop_drives`); the loop's result,
+    and 1 if the stop raised (reported as a teardown step is), else 0."""
     period_ns = round(config.loop.period * 1e9)
     cycles = round(config.scenario.duration / config.loop.period)
     clock = rig.clock
@@ -613,18 +618,36 @@ def _loop(
         finally:
             if spinning is not None:
                 spinning.while_spinning = None
+        failed = _teardown_step(
+            "safe stop",
+            functools.partial(_stop_drives, result, group, events, config.scenario.t0, stop),
+            events,
+        )
     if progress is not None:
         progress.done()
-    return result
+    return result, failed
 
 
-def _finish(
-    result: LoopResult, group: DriveGroup, events: _Events, t0: float, stop: StopRequest | None
-) -> int:
+def _stop_drives(
+    result: LoopResult, group: DriveGroup, events: _Events, t0: float, stop: StopRequest
+) -> None:
+    """The drives' stop, the moment the loop ends: still at the loop's priority, before the
+    collector runs (``no_gc``'s exit took 20-30 ms) or the run is reported. A drive holds its
+    last torque until it hears from the stop, and its SYNC and RPDO watchdogs (20 ms on the
+    virtual rig) fault it if the stop comes later than that."""
+    stop.loop_ended()
     if result.trip is not None:
-        # First: with a kernel SYNC the drives still run. The time the drivers' event names
-        # is the trip's in experiment time, as on every other line of the run.
+        # The time the drivers' event names is the trip's in experiment time, as on every
+        # other line of the run.
         group.safe_stop(round(t0 * 1e9) + result.trip.t_ns - result.t_start_ns)
+        return
+    if result.interrupted:
+        text = f"stopped by {stop.reason or 'request'}: orderly shutdown"
+        events.event(LogLevel.INFO, _EVENT_SOURCE, text)
+    group.shutdown()
+
+
+def _finish(result: LoopResult, group: DriveGroup, events: _Events, t0: float) -> int:
     for line in _timing_lines(result.timing):
         events.event(LogLevel.INFO, "timing", line)
     counters = ", ".join(f"{name} {count}" for name, count in group.counters.items())
@@ -634,9 +657,6 @@ def _finish(
         events.event(LogLevel.FATAL, f"watchdog.{result.trip.name}", line)
         _LOG.error("psmc-hil: %s", line)
         return EXIT_SAFE_STOP
-    if result.interrupted:
-        reason = stop.reason if stop is not None else "request"
-        events.event(LogLevel.INFO, _EVENT_SOURCE, f"stopped by {reason}: orderly shutdown")
     return EXIT_OK
 
 

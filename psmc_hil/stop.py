@@ -22,6 +22,7 @@ class StopRequest:
         #: every request source seen while armed, in order (e.g. ``"SIGINT"``); those after the
         #: loop ended are reported as events: they do not interrupt the stop
         self.received: list[str] = []
+        self._at_loop_end = 0
 
     def set(self, reason: str = "request") -> None:
         """Ask the loop to stop at its next cycle; ``reason`` goes into the log's event."""
@@ -31,6 +32,15 @@ class StopRequest:
 
     def __call__(self) -> bool:
         return self._event.is_set()
+
+    def loop_ended(self) -> None:
+        """The loop is over: the requests from now on came during the shutdown."""
+        self._at_loop_end = len(self.received)
+
+    @property
+    def during_shutdown(self) -> list[str]:
+        """The request sources received since :meth:`loop_ended` (all, if it was not called)."""
+        return self.received[self._at_loop_end:]
 
     @contextlib.contextmanager
     def armed(self) -> Iterator[None]:

@@ -1,0 +1,65 @@
+"""The drives hear from the stop the moment the loop ends, in real time.
+
+Measured: the stop's first frame went out 21-30 ms after the loop's last torque command (the
+collector ran first, then the run's reports), so each drive held its last torque that long
+without control, and the virtual drives' SYNC and RPDO watchdogs (20 ms) faulted them: every
+real-time run ended with the drives in fault (0x6041 = 0x0218), after a trip as after an
+orderly end. Here the collector is made slow (50 ms, a large heap) to show the order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cia402.objects import COB_EMCY, COB_RPDO1, Command
+from psmc_hil.config import load_config
+from psmc_hil.gateway import run_gateway
+from psmc_hil.options import RunOptions
+from psmc_hil.overrides import parse_assignments
+from psmc_hil.replay.reader import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+#: The virtual drives' SYNC and RPDO watchdogs (``rig.drives[].sync_timeout``), ns.
+DRIVE_WATCHDOG_NS = 20_000_000
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [[], ["scenario.events=[{kind: silent, start: 0.15, end: 10.0, joint: 1}]"]],
+    ids=["orderly end", "safe stop after a trip"],
+)
+def test_the_stop_reaches_the_drives_before_their_watchdogs_fire(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, settings: list[str]
+) -> None:
+    collect = gc.collect
+
+    def slow_collect(*args: int) -> int:
+        time.sleep(0.05)
+        return collect(*args)
+
+    monkeypatch.setattr(gc, "collect", slow_collect)
+    config = load_config(ROOT / "configs" / "virtual-realtime.yaml", virtual=True)
+    out = tmp_path / "rt.mcap"
+    run = config.with_overrides(duration=0.3, settings=parse_assignments(settings))
+    with contextlib.redirect_stdout(io.StringIO()):
+        run_gateway(run, RunOptions(virtual=True, realtime=True, out=out))
+    log = read_log(out)
+    tx, rx = log.frames_tx, log.frames_rx
+    rpdo = tx[(tx["id"] > COB_RPDO1) & (tx["id"] <= COB_RPDO1 + 0x7F)]
+    controlword = rpdo["data"][:, 0].astype(int) | (rpdo["data"][:, 1].astype(int) << 8)
+    last_command = int(rpdo["t_ns"][controlword == Command.ENABLE_OPERATION].max())
+    stop = rpdo["t_ns"][(controlword == Command.QUICK_STOP) & (rpdo["t_ns"] > last_command)]
+    assert stop.size, "no RPDO quick stop after the loop"
+    assert int(stop.min()) - last_command < DRIVE_WATCHDOG_NS
+    emcy = rx["t_ns"][(rx["id"] > COB_EMCY) & (rx["id"] <= COB_EMCY + 0x7F)]
+    if not np.any(emcy < stop.min()):  # node 1 was healthy when the stop began (not a stall)
+        node1 = next(text for _, _, source, text in log.events
+                     if source == "cia402.safe_stop" and text.startswith("node 1:"))
+        assert "0x6041 = 0x0250 (switch on disabled)" in node1, node1
