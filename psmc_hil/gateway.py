@@ -423,7 +423,7 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
             config, options, rig, bus, group, kinematics, trajectory, law, logger, events,
             request,
         )
-        code = _finish(result, group, events, config.scenario.t0)
+        code = _finish(result, group, events)
         _rig_behind(rig, result, config, events)
     except DriveError as exc:
         reason = explain_bringup_error(exc, config)
@@ -447,7 +447,9 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
     code = _final_code(EXIT_SAFE_STOP if failed else code, group, logger.failed, stats)
     code = log_loss.exit_code(code, stats)
     _report(out, result, stats, rig)
-    if group is not None:  # the run's last lines: what the stop confirmed, per node
+    if result is not None and result.trip is not None:  # the run's last lines: why it stopped
+        _LOG.error("psmc-hil: %s", result.trip.line(result.t_start_ns, config.scenario.t0))
+    if group is not None:  # and what the stop confirmed, per node
         for outcome in group.stop_outcomes:
             if code == EXIT_SAFE_STOP:
                 _LOG.error("psmc-hil: safe stop: %s", outcome.text)
@@ -636,10 +638,12 @@ def _stop_drives(
     last torque until it hears from the stop, and its SYNC and RPDO watchdogs (20 ms on the
     virtual rig) fault it if the stop comes later than that."""
     stop.loop_ended()
-    if result.trip is not None:
-        # The time the drivers' event names is the trip's in experiment time, as on every
-        # other line of the run.
-        group.safe_stop(round(t0 * 1e9) + result.trip.t_ns - result.t_start_ns)
+    trip = result.trip
+    if trip is not None:
+        # The cause first (the event's echo to stderr never waits); the time the drivers'
+        # event names is the trip's in experiment time, as on every other line of the run.
+        events.event(LogLevel.FATAL, f"watchdog.{trip.name}", trip.line(result.t_start_ns, t0))
+        group.safe_stop(round(t0 * 1e9) + trip.t_ns - result.t_start_ns)
         return
     if result.interrupted:
         text = f"stopped by {stop.reason or 'request'}: orderly shutdown"
@@ -647,17 +651,13 @@ def _stop_drives(
     group.shutdown()
 
 
-def _finish(result: LoopResult, group: DriveGroup, events: _Events, t0: float) -> int:
+def _finish(result: LoopResult, group: DriveGroup, events: _Events) -> int:
+    """The loop's figures to ``/events``; the run's exit code so far."""
     for line in _timing_lines(result.timing):
         events.event(LogLevel.INFO, "timing", line)
     counters = ", ".join(f"{name} {count}" for name, count in group.counters.items())
     events.event(LogLevel.INFO, "cia402.group", f"counters: {counters}")
-    if result.trip is not None:
-        line = result.trip.line(result.t_start_ns, t0)
-        events.event(LogLevel.FATAL, f"watchdog.{result.trip.name}", line)
-        _LOG.error("psmc-hil: %s", line)
-        return EXIT_SAFE_STOP
-    return EXIT_OK
+    return EXIT_OK if result.trip is None else EXIT_SAFE_STOP
 
 
 def _rig_behind(rig: _Rig, result: LoopResult, config: Config, events: _Events) -> None:
