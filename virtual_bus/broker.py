@@ -440,8 +440,6 @@ class Broker:
         port = client.port
         assert port is not None
         view = memoryview(buf)
-        if whole and self._behind is not None:
-            self._note_waiting(buf)
         try:
             for used in range(0, whole, RECORD_SIZE):
                 with view[used:used + RECORD_SIZE] as record:
@@ -456,6 +454,8 @@ class Broker:
                     port.receive_own = bool(option)
                     continue
                 sent_ns = _T_NS.unpack_from(buf, used + _T_NS_OFFSET)[0]
+                if used == 0 and self._behind is not None:
+                    self._note_waiting(sent_ns, self._behind)
                 try:
                     port.send(msg, sent_ns)
                 except VirtualBusOperationError as exc:
@@ -465,13 +465,12 @@ class Broker:
             view.release()
         del buf[:whole]
 
-    def _note_waiting(self, buf: bytearray) -> None:
+    def _note_waiting(self, sent_ns: int, behind: BehindLog) -> None:
         """The oldest record just read was sent :data:`BEHIND_NS` or more ago: it was due on
         the bus then (its send time), and the broker's thread was not run meanwhile."""
-        sent_ns = _T_NS.unpack_from(buf, _T_NS_OFFSET)[0]
         now = time.monotonic_ns()
-        if sent_ns > self._started_ns and now - sent_ns >= BEHIND_NS and self._behind is not None:
-            self._behind.note(sent_ns, now)
+        if sent_ns > self._started_ns and now - sent_ns >= BEHIND_NS:
+            behind.note(sent_ns, now)
 
     def _flush_queued(self) -> None:
         queued = self._to_flush

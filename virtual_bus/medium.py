@@ -208,11 +208,15 @@ class Medium:
         behind, replays its events at their own times: a device's reply and its timers follow
         the event, not the moment it was run); elsewhere ``time.monotonic_ns()``.
         """
-        if self._depth and threading.get_ident() == self._dispatcher:
+        if self._in_callback():
             return self._now
         if self._wall:
             return time.monotonic_ns()
         return self._clock
+
+    def _in_callback(self) -> bool:
+        """The calling thread is inside a callback of an event this medium is processing."""
+        return self._depth > 0 and threading.get_ident() == self._dispatcher
 
     @property
     def event_time_ns(self) -> int:
@@ -227,7 +231,7 @@ class Medium:
         back. Wall mode: in a medium callback, the time of its event (see :meth:`now_ns`);
         elsewhere ``time.monotonic_ns()``.
         """
-        if self._wall and not (self._depth and threading.get_ident() == self._dispatcher):
+        if self._wall and not self._in_callback():
             return time.monotonic_ns()
         return self._now
 
@@ -460,9 +464,8 @@ class Medium:
                     raise VirtualBusOperationError(f"bus {self.name!r} is bus-off")
                 self._meter.lost_frames += 1
                 return
-            in_callback = self._depth > 0 and threading.get_ident() == self._dispatcher
             ahead = False  # wall: the frame's time lies after the last event handled
-            if not self._wall or in_callback:
+            if not self._wall or self._in_callback():
                 now = self._now  # lockstep, or a device answering an event: at the event's time
             else:
                 now = time.monotonic_ns()

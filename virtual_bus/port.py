@@ -88,10 +88,7 @@ class Port:
 
     def now_ns(self) -> int:
         """The device's time: :meth:`Medium.device_now_ns`, ns. RT-safe."""
-        medium = self.medium
-        if medium._wall and not (medium._depth and threading.get_ident() == medium._dispatcher):
-            return time.monotonic_ns()
-        return medium._now
+        return self.medium.device_now_ns()
 
     def schedule(self, t_ns: int, callback: Callable[[], None]) -> Timer:
         """Call ``callback()`` at medium time ``t_ns`` (with the medium lock held).
