@@ -5,9 +5,9 @@ One cycle of period T (DESIGN.md "How data flows"):
 1. sleep to the absolute deadline t_k (overruns are counted and skipped, never caught up);
 2. drain frames that arrived since the last cycle (heartbeats, EMCY, late TPDOs), then SYNC
    (when the gateway produces it);
-3. read: feedback from every drive until a deadline inside the cycle (which frames belong to
-   which phase is the frame reader's business, ``psmc_hil.frame_reader``), then the drives'
-   snapshot (``DriveGroup.read``);
+3. read: feedback from every drive until the feedback deadline after the SYNC as sent, never
+   past the next cycle's start (which frames belong to which phase is the frame reader's
+   business, ``psmc_hil.frame_reader``), then the drives' snapshot (``DriveGroup.read``);
 4. update: :class:`~psmc_hil.cycle.PsmcCycle` (kinematics, differences, the law: eq. 29 with
    the allowable set of eq. 30/31, τ = Jᵀf), pure;
 5. write: RPDOs sent (``DriveGroup.write_torques``); the cycle's state handed to the logger
@@ -75,7 +75,8 @@ class LoopSettings:
     """Cycle timing and the experiment's time axis.
 
     :param period_ns: T, ns.
-    :param feedback_deadline_ns: how long after SYNC the loop waits for TPDOs, ns.
+    :param feedback_deadline_ns: how long after the SYNC (as sent, or the period's start with a
+        kernel SYNC) the loop waits for TPDOs, ns; never past the next cycle's start.
     :param t0: experiment time of the first cycle, s (the trajectory's time axis).
     :param cycles: number of cycles to run.
     :param produce_sync: the gateway sends SYNC itself (``loop.sync: gateway``).
@@ -282,11 +283,15 @@ class ControlLoop:
         if trip is not None:
             return trip
         drives.begin_cycle()
+        sync_ns = t_k  # a kernel SYNC goes out on the period's phase
         if s.produce_sync:
+            sync_ns = clock.now_ns()
             trip = self._send(drives.sync_message, wake)
             if trip is not None:
                 return trip
-        trip = self._collect(t_k + s.feedback_deadline_ns)
+        # The feedback deadline counts from the SYNC as sent (a cycle that woke late waits as
+        # long for its drives' answer), never past the next cycle's start.
+        trip = self._collect(min(sync_ns + s.feedback_deadline_ns, t_k + s.period_ns))
         if trip is not None:
             return trip
         t_fb = clock.now_ns()

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 from test_driver_bringup import PERIOD_NS, SimRig, make_rig
 
-from psmc_hil.clock import SimulatedClock
+from psmc_hil.clock import SimulatedClock, SimulatedMedium
 from psmc_hil.control import JointTorqueBox, Psmc, PsmcParams
 from psmc_hil.cycle import PsmcCycle
 from psmc_hil.frame_reader import LockstepFrames
@@ -40,17 +40,37 @@ class Collect:
         return self.fail_after is not None and len(self.rows) >= self.fail_after
 
 
+class LateWake:
+    """The simulated clock, waking late at the given deadlines (a real-time loop that the
+    machine held), once each."""
+
+    kind = "simulated"
+
+    def __init__(self, medium: SimulatedMedium, late_ns: dict[int, int]) -> None:
+        self._clock = SimulatedClock(medium)
+        self.late_ns = late_ns
+
+    def now_ns(self) -> int:
+        return self._clock.now_ns()
+
+    def sleep_until(self, deadline_ns: int) -> int:
+        return self._clock.sleep_until(deadline_ns + self.late_ns.pop(deadline_ns, 0))
+
+
 def run(
     rig: SimRig, cycles: int, logger: Collect, stop: Callable[[], bool] = lambda: False,
-    built: list[ControlLoop] | None = None,
+    built: list[ControlLoop] | None = None, late: dict[int, int] | None = None,
 ) -> LoopResult:
-    clock = SimulatedClock(rig.medium)
+    """``late``: cycle index → how late that cycle wakes, ns."""
     watchdogs = Watchdogs(WatchdogLimits(3, (0.5, 0.5), 5, 0.0))
     law = Psmc(PsmcParams(K=800.0, B=4.0, L=0.05, H=0.04, T=1e-3), JointTorqueBox([5.0] * 2), 2)
     cycle = PsmcCycle(
         law, Serial2Link(0.5, 0.5), Hold(), watchdogs, ("j0", "j1"), CycleRecord(2, 2), 0.0, 1e-3
     )
-    t_start = (clock.now_ns() // PERIOD_NS + 2) * PERIOD_NS
+    t_start = (rig.medium.now_ns() // PERIOD_NS + 2) * PERIOD_NS
+    clock = LateWake(
+        rig.medium, {t_start + k * PERIOD_NS: ns for k, ns in (late or {}).items()}
+    )
     settings = LoopSettings(PERIOD_NS, 700_000, 0.0, cycles, True, t_start)
     loop = ControlLoop(
         settings, clock, rig.bus, LockstepFrames(rig.bus, clock), rig.group, cycle, watchdogs,
@@ -96,6 +116,28 @@ def test_a_silent_drive_trips_the_feedback_watchdog_after_its_cycles() -> None:
         assert result.trip.detail == "joint j1: no feedback for 3 cycles"
         missing = [row for row in logger.rows if row[2] & CycleFlag.FEEDBACK_MISSING]
         assert len(missing) == 2  # the third cycle without feedback trips before it is logged
+    finally:
+        rig.close()
+
+
+def test_a_cycle_that_woke_late_waits_the_feedback_deadline_after_its_sync() -> None:
+    """Measured in real time: a cycle woken 354 µs late sent its SYNC then and waited for
+    feedback only until 550 µs after its planned start, less than the bus needs (~290 µs), so
+    it had none, however healthy the drives; three such cycles in a row stopped a run. The
+    deadline is ``loop.feedback_deadline`` after the SYNC as sent (docs/configuration.md),
+    never past the next cycle's start."""
+    rig = started()
+    try:
+        logger = Collect()
+        # the feedback deadline is 700 µs; late 500 µs: feedback ~790 µs after the planned start
+        result = run(rig, 10, logger, late={4: 500_000, 7: 990_000})
+        assert result.trip is None
+        flags = {row[0]: row[2] for row in logger.rows}
+        assert not flags[4] & CycleFlag.FEEDBACK_MISSING
+        assert flags[7] & CycleFlag.FEEDBACK_MISSING  # 10 µs before the next cycle: none
+        assert [row[1] for row in logger.rows] == [  # and no cycle started late for it
+            result.t_start_ns + k * PERIOD_NS for k in range(10)
+        ]
     finally:
         rig.close()
 
