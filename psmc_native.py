@@ -7,11 +7,13 @@ the selection runs before any compiled module is imported however the project is
 forkserver worker), and no package imports another just to start.
 
 ``setup.py`` compiles :data:`NATIVE_MODULES` with mypyc (one extension group; the sources stay
-the only implementation) and records each source's SHA-256 in ``native_build.json``. The
-compiled modules call each other directly, so they run all compiled or all from source;
-:func:`select` decides once per process, before any of them is imported:
+the only implementation) and records in ``native_build.json`` the SHA-256 of each source the
+compilation read (:func:`compile_inputs`: those modules and the project modules they import,
+whose constants mypyc inlines). The compiled modules call each other directly, so they run
+all compiled or all from source; :func:`select` decides once per process, before any of them
+is imported:
 
-- compiled when every module has its extension file and every source still has the recorded
+- compiled when every module has its extension file and every recorded source still has its
   hash;
 - from source when ``PSMC_HIL_INTERPRETED`` is set to anything but ``""``/``0``, when nothing
   was compiled (a pure-Python install), or when a source changed since it was compiled (then
@@ -78,11 +80,40 @@ INTERPRETED_ENV = "PSMC_HIL_INTERPRETED"
 MANIFEST_NAME = "native_build.json"
 
 _ROOT = Path(__file__).resolve().parent
+#: The project's packages (a native module's imports among them are inputs of its compilation).
+_PACKAGES = frozenset({"psmc_hil", "drivers", "virtual_bus", "cia402"})
 
 
 def source_path(module: str, root: Path = _ROOT) -> Path:
     """The ``.py`` file of ``module`` under ``root``."""
     return root.joinpath(*module.split(".")).with_suffix(".py")
+
+
+def module_file(module: str, root: Path = _ROOT) -> Path | None:
+    """The source of a project module or package under ``root``, or None (not the project's)."""
+    if module.split(".")[0] not in _PACKAGES:
+        return None
+    for path in (source_path(module, root), root.joinpath(*module.split("."), "__init__.py")):
+        if path.is_file():
+            return path
+    return None
+
+
+def compile_inputs(root: Path = _ROOT) -> list[str]:
+    """The native modules and the project modules they import: mypyc inlines the ``Final``
+    constants it imports from them (an object index of ``cia402.objects``, a poll period), so
+    a change to any of them makes the extensions stale."""
+    import ast  # at build time only: not on every start
+
+    found = set(NATIVE_MODULES)
+    for module in NATIVE_MODULES:
+        path = source_path(module, root)
+        for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+            if isinstance(node, ast.Import):
+                found.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.update([node.module, *(f"{node.module}.{a.name}" for a in node.names)])
+    return sorted(m for m in found if module_file(m, root) is not None)
 
 
 def source_digest(path: Path) -> str:
@@ -109,11 +140,11 @@ def _decide() -> tuple[bool, str]:
         manifest = json.loads(manifest_file.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         manifest = {}
-    stale = [
-        m
-        for m in NATIVE_MODULES
-        if not _extension_exists(m) or manifest.get(m) != source_digest(source_path(m))
-    ]
+    stale = [m for m in NATIVE_MODULES if not _extension_exists(m) or m not in manifest]
+    for module, digest in manifest.items():
+        path = module_file(module)
+        if path is None or source_digest(path) != digest:
+            stale.append(module)
     if stale:
         return False, f"changed since compiled: {', '.join(stale)}"
     return True, ""

@@ -6,7 +6,7 @@ repository, where the README's ``configs/...`` paths point) carried in the wheel
 data ``psmc_hil/configs/`` (:mod:`psmc_hil.package_data` finds either). Everything else is in
 pyproject.toml. The compiled modules are the same sources, type-checked
 and translated to C; ``PSMC_HIL_PURE=1`` at build time (or no C compiler) installs pure
-Python. ``native_build.json`` records each compiled source's SHA-256, so that
+Python. ``native_build.json`` records the SHA-256 of each source the compilation read, so that
 ``psmc_native`` can tell a stale extension from a current one.
 """
 
@@ -28,6 +28,14 @@ NATIVE = runpy.run_path(str(ROOT / "psmc_native.py"), run_name="psmc_native_buil
 #: build runs then differs from its record, and runs from source with a warning (a digest taken
 #: after compiling recorded the edited file for the old code).
 DIGESTS: dict[str, str] = {}
+
+
+def _digests() -> dict[str, str]:
+    """SHA-256 of every source the compilation reads (``psmc_native.compile_inputs``)."""
+    return {
+        module: NATIVE["source_digest"](NATIVE["module_file"](module, ROOT))
+        for module in NATIVE["compile_inputs"](ROOT)
+    }
 
 
 def _want_native() -> bool:
@@ -57,10 +65,7 @@ class BuildExtWithManifest(build_ext):
             target.unlink(missing_ok=True)
             print("psmc-hil: compiling the hot path failed: installed pure Python (slower)")
             return
-        manifest = dict(DIGESTS) or {
-            module: NATIVE["source_digest"](NATIVE["source_path"](module, ROOT))
-            for module in NATIVE["NATIVE_MODULES"]
-        }
+        manifest = dict(DIGESTS) or _digests()
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n", encoding="utf-8")
 
@@ -82,7 +87,7 @@ def _extensions() -> list[Extension]:
 
     modules = NATIVE["NATIVE_MODULES"]
     sources = [str(NATIVE["source_path"](m, ROOT).relative_to(ROOT)) for m in modules]
-    DIGESTS.update({m: NATIVE["source_digest"](NATIVE["source_path"](m, ROOT)) for m in modules})
+    DIGESTS.update(_digests())
     # The same translation wherever it is built (an isolated build environment has no runtime
     # dependencies installed; a development one may): installed packages are not read, so
     # python-can, canopen and numpy are Any to the compiler, never checked at run time.

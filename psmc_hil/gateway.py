@@ -415,14 +415,17 @@ def run_gateway(config: Config, options: RunOptions, stop: StopRequest | None = 
                 events.event(LogLevel.INFO if ok else LogLevel.WARN, "realtime", message)
         if not rig.may_spin:
             events.event(LogLevel.WARN, "realtime", _SHARED_CPU)
-        group.bring_up()
-        REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
-        logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
-        signals.enter_context(request.armed())
-        result, stop_failed = _loop_and_stop(
-            config, options, rig, bus, group, kinematics, trajectory, law, logger, events,
-            request,
-        )
+        # The collector's full passes (20-30 ms each) before the drives are enabled and after
+        # they are stopped, none while they are enabled: an enabled drive holds its torque.
+        with no_gc():
+            group.bring_up()
+            REPORT_LOG.info("psmc-hil: drive-side protection: %s", group.protection_line())
+            logger.add_metadata("psmc_hil.drives", _drive_metadata(group.constants()))
+            signals.enter_context(request.armed())
+            result, stop_failed = _loop_and_stop(
+                config, options, rig, bus, group, kinematics, trajectory, law, logger, events,
+                request,
+            )
         code = _finish(result, group, events)
         _rig_behind(rig, result, config, events)
     except DriveError as exc:
@@ -609,7 +612,7 @@ def _loop_and_stop(
     # Spinning to each deadline, the real-time clock reads the bus for the loop (not during
     # the safe stop, which reads the bus itself).
     spinning = clock if isinstance(clock, RealTimeClock) and settings.spin_feedback else None
-    with no_gc(), _prompt_wakeups(clock.kind == "realtime"):
+    with _prompt_wakeups(clock.kind == "realtime"):
         if kernel_sync:
             clock.sleep_until(t_start - period_ns)
             group.start_kernel_sync(config.loop.period)
@@ -634,7 +637,7 @@ def _stop_drives(
     result: LoopResult, group: DriveGroup, events: _Events, t0: float, stop: StopRequest
 ) -> None:
     """The drives' stop, the moment the loop ends: still at the loop's priority, before the
-    collector runs (``no_gc``'s exit took 20-30 ms) or the run is reported. A drive holds its
+    collector runs (``no_gc``'s exit took 20-30 ms) and the run is reported. A drive holds its
     last torque until it hears from the stop, and its SYNC and RPDO watchdogs (20 ms on the
     virtual rig) fault it if the stop comes later than that."""
     stop.loop_ended()

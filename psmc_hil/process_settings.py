@@ -22,8 +22,8 @@ _switch_previous = 0.0
 
 @contextlib.contextmanager
 def no_gc() -> Iterator[None]:
-    """No collector pause inside the loop: freeze what bring-up built, collect afterwards
-    (when the last concurrent run leaves)."""
+    """No collector pause while the drives are enabled: collect and freeze what set-up built,
+    collect again afterwards (when the last concurrent run leaves)."""
     global _gc_users
     with _LOCK:
         if _gc_users == 0:

@@ -96,6 +96,24 @@ def test_a_changed_source_is_run_from_source_with_a_warning(tmp_path: Path) -> N
     assert "virtual_bus.plant" in why and "rebuild" in stderr
 
 
+def test_a_changed_constant_of_an_imported_module_is_run_from_source(tmp_path: Path) -> None:
+    """Measured: ``drivers.cia402.listener.NOTIFIER_POLL_S`` changed from 20 to 2 ms, and the
+    compiled ``drivers.cia402.group`` went on using 20 ms (mypyc had inlined the constant)
+    while the sources' check found nothing changed. An imported module is an input too."""
+    copy = copy_packages(tmp_path)
+    for lib in ROOT.glob("psmc_hil_native__mypyc*"):
+        shutil.copy2(lib, copy / lib.name)
+    if not probe({}, copy)[0]:
+        pytest.skip("pure-Python install: nothing compiled")
+    listener = copy / "drivers" / "cia402" / "listener.py"
+    text = listener.read_text(encoding="utf-8")
+    listener.write_text(text.replace("NOTIFIER_POLL_S: Final = ", "NOTIFIER_POLL_S: Final = 1 + "),
+                        encoding="utf-8")
+    compiled, from_source, why, stderr = probe({}, copy)
+    assert (compiled, from_source) == (False, True)
+    assert "drivers.cia402.listener" in why and "rebuild" in stderr
+
+
 def test_a_missing_or_broken_manifest_means_source(tmp_path: Path) -> None:
     copy = copy_packages(tmp_path)
     manifest = copy / "psmc_hil" / native.MANIFEST_NAME
@@ -105,13 +123,14 @@ def test_a_missing_or_broken_manifest_means_source(tmp_path: Path) -> None:
     assert probe({}, copy)[:2] == (False, True)
 
 
-def test_the_manifest_lists_every_native_module() -> None:
+def test_the_manifest_lists_every_source_the_compilation_read() -> None:
     manifest = ROOT / "psmc_hil" / native.MANIFEST_NAME
     if not manifest.is_file():
         pytest.skip("pure-Python install: no manifest")
-    assert sorted(json.loads(manifest.read_text(encoding="utf-8"))) == sorted(
-        native.NATIVE_MODULES
-    )
+    recorded = json.loads(manifest.read_text(encoding="utf-8"))
+    assert sorted(recorded) == native.compile_inputs()
+    assert set(native.NATIVE_MODULES) <= set(recorded)
+    assert "cia402.objects" in recorded  # the object dictionary's indexes, inlined
 
 
 def _run_log(tmp: Path, name: str, env_extra: dict[str, str]) -> list[tuple[str, int, bytes]]:

@@ -15,9 +15,11 @@ import can
 
 from cia402.frames import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 
-#: Notifier poll period during SDO phases (bounds how long stopping it takes), and the pause
-#: after a receive error, s.
-NOTIFIER_POLL_S: Final = 0.02
+#: Notifier poll period during SDO phases, s: bounds how long stopping it takes, and bring-up
+#: stops it after the drives are enabled (at 20 ms their first command came up to 20 ms later).
+NOTIFIER_POLL_S: Final = 0.002
+#: The pause after a receive error, s.
+RECEIVE_ERROR_PAUSE_S: Final = 0.02
 
 
 class ReceiveErrors(can.Listener):
@@ -25,7 +27,8 @@ class ReceiveErrors(can.Listener):
 
     python-can's Notifier re-raises an unhandled receive error on its thread (a traceback on
     stderr) and retries at once when it is handled; this handles it, remembers the first one
-    for the events, and waits one poll period so a dead bus is not polled in a busy loop.
+    for the events, and pauses (:data:`RECEIVE_ERROR_PAUSE_S`) so that a dead bus is not polled
+    in a busy loop.
     """
 
     def __init__(self) -> None:
@@ -38,7 +41,7 @@ class ReceiveErrors(can.Listener):
         """Remember the first receive error; pause before the Notifier retries."""
         if self.error is None:
             self.error = exc
-        time.sleep(NOTIFIER_POLL_S)
+        time.sleep(RECEIVE_ERROR_PAUSE_S)
 
 
 class BusOffWatch(can.Listener):

@@ -1,10 +1,13 @@
-"""The drives hear from the stop the moment the loop ends, in real time.
+"""No enabled drive waits for the gateway, in real time: the first torque command follows the
+enabling at once, and the stop the last command.
 
 Measured: the stop's first frame went out 21-30 ms after the loop's last torque command (the
 collector ran first, then the run's reports), so each drive held its last torque that long
 without control, and the virtual drives' SYNC and RPDO watchdogs (20 ms) faulted them: every
 real-time run ended with the drives in fault (0x6041 = 0x0218), after a trip as after an
-orderly end. Here the collector is made slow (50 ms, a large heap) to show the order.
+orderly end. At the start the drives were enabled 35-53 ms before their first command (the
+SDO phase's Notifier took up to its 20 ms poll to stop, then the collector ran). Here the
+collector is made slow (50 ms, a large heap) to show the order.
 """
 
 from __future__ import annotations
@@ -23,21 +26,18 @@ from psmc_hil.config import load_config
 from psmc_hil.gateway import run_gateway
 from psmc_hil.options import RunOptions
 from psmc_hil.overrides import parse_assignments
-from psmc_hil.replay.reader import read_log
+from psmc_hil.replay.reader import LogData, read_log
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The virtual drives' SYNC and RPDO watchdogs (``rig.drives[].sync_timeout``), ns.
 DRIVE_WATCHDOG_NS = 20_000_000
 
 
-@pytest.mark.parametrize(
-    "settings",
-    [[], ["scenario.events=[{kind: silent, start: 0.15, end: 10.0, joint: 1}]"]],
-    ids=["orderly end", "safe stop after a trip"],
-)
-def test_the_stop_reaches_the_drives_before_their_watchdogs_fire(
+def run_slow_collector(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, settings: list[str]
-) -> None:
+) -> tuple[LogData, np.ndarray, np.ndarray]:
+    """A 0.3 s real-time run whose collector takes 50 ms more per pass: its log, and its RPDO1
+    frames with their controlwords."""
     collect = gc.collect
 
     def slow_collect(*args: int) -> int:
@@ -51,9 +51,32 @@ def test_the_stop_reaches_the_drives_before_their_watchdogs_fire(
     with contextlib.redirect_stdout(io.StringIO()):
         run_gateway(run, RunOptions(virtual=True, realtime=True, out=out))
     log = read_log(out)
-    tx, rx = log.frames_tx, log.frames_rx
+    tx = log.frames_tx
     rpdo = tx[(tx["id"] > COB_RPDO1) & (tx["id"] <= COB_RPDO1 + 0x7F)]
     controlword = rpdo["data"][:, 0].astype(int) | (rpdo["data"][:, 1].astype(int) << 8)
+    return log, rpdo, controlword
+
+
+def test_the_first_command_follows_the_enabling_before_the_drives_watchdogs_would_fire(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    log, rpdo, controlword = run_slow_collector(tmp_path, monkeypatch, [])
+    enabled = [t for t, _, _, text in log.events if text == "operation enabled"]
+    assert len(enabled) == 2
+    first_command = int(rpdo["t_ns"][controlword == Command.ENABLE_OPERATION].min())
+    assert first_command - enabled[0] < DRIVE_WATCHDOG_NS
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [[], ["scenario.events=[{kind: silent, start: 0.15, end: 10.0, joint: 1}]"]],
+    ids=["orderly end", "safe stop after a trip"],
+)
+def test_the_stop_reaches_the_drives_before_their_watchdogs_fire(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, settings: list[str]
+) -> None:
+    log, rpdo, controlword = run_slow_collector(tmp_path, monkeypatch, settings)
+    rx = log.frames_rx
     last_command = int(rpdo["t_ns"][controlword == Command.ENABLE_OPERATION].max())
     stop = rpdo["t_ns"][(controlword == Command.QUICK_STOP) & (rpdo["t_ns"] > last_command)]
     assert stop.size, "no RPDO quick stop after the loop"
