@@ -3,6 +3,7 @@ in real time, counts drops, survives a full disk and a kill -9."""
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import os
@@ -297,32 +298,62 @@ def _maps_ring(pid: int) -> bool:
         return "psmc-hil-log" in f.read()
 
 
+def _parent(pid: int) -> int:
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def _writer_of(gateway: int) -> int | None:
+    """The log writer process of ``gateway`` (its forkserver's child) once it maps the ring."""
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        pid = int(entry)
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            if _parent(_parent(pid)) == gateway and _maps_ring(pid):
+                return pid
+    return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 @pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm")
 def test_a_gateway_killed_while_its_writer_starts_leaves_no_ring_file(tmp_path: Path) -> None:
     """The log is a FIFO nobody reads: the writer process's start waits in its open, so the
     gateway is held between mapping the ring and the writer's "started" (deterministically);
-    a kill -9 there leaves nothing in /dev/shm."""
+    a kill -9 there leaves nothing in /dev/shm. Measured: killed before its writer reached
+    the open, the writer later blocked in it for good (the test's reader had come and gone),
+    and it and its forkserver outlived every test run; now the kill waits for the writer."""
     fifo = tmp_path / "held.mcap"
     os.mkfifo(fifo)
     child = subprocess.Popen([sys.executable, "-c", _STARTING, str(fifo)], stderr=subprocess.PIPE)
+    writer = None
     try:
         deadline = time.monotonic() + 60
-        while not _maps_ring(child.pid):
+        while not _maps_ring(child.pid) or (writer := _writer_of(child.pid)) is None:
             assert child.poll() is None and time.monotonic() < deadline, "never mapped a ring"
             time.sleep(0.005)
         child.send_signal(signal.SIGKILL)
     finally:
         child.wait(10)
     left = [n for n in os.listdir("/dev/shm") if n.startswith(f"psmc-hil-log-{child.pid}-")]
-    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # lets the orphaned writer go on
+    # Read and write: the orphaned writer's open succeeds whenever it comes, and the FIFO
+    # never reads as ended before it does; drained until the writer has exited.
+    reader = os.open(fifo, os.O_RDWR | os.O_NONBLOCK)
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:  # to its end of file: the writer has finished
-            try:
-                if os.read(reader, 65536) == b"":
-                    break
-            except BlockingIOError:
-                time.sleep(0.01)
+        while writer is not None and _alive(writer) and time.monotonic() < deadline:
+            with contextlib.suppress(BlockingIOError):
+                while os.read(reader, 65536):
+                    pass
+            time.sleep(0.01)
+        assert writer is None or not _alive(writer), "the orphaned writer did not finish"
     finally:
         os.close(reader)
         for name in left:
