@@ -315,14 +315,6 @@ def _writer_of(gateway: int) -> int | None:
     return None
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm")
 def test_a_gateway_killed_while_its_writer_starts_leaves_no_ring_file(tmp_path: Path) -> None:
     """The log is a FIFO nobody reads: the writer process's start waits in its open, so the
@@ -348,12 +340,12 @@ def test_a_gateway_killed_while_its_writer_starts_leaves_no_ring_file(tmp_path: 
     reader = os.open(fifo, os.O_RDWR | os.O_NONBLOCK)
     try:
         deadline = time.monotonic() + 30
-        while writer is not None and _alive(writer) and time.monotonic() < deadline:
+        while writer is not None and not _gone(writer) and time.monotonic() < deadline:
             with contextlib.suppress(BlockingIOError):
                 while os.read(reader, 65536):
                     pass
             time.sleep(0.01)
-        assert writer is None or not _alive(writer), "the orphaned writer did not finish"
+        assert writer is None or _gone(writer), "the orphaned writer did not finish"
     finally:
         os.close(reader)
         for name in left:
