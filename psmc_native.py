@@ -143,7 +143,7 @@ def _decide() -> tuple[bool, str]:
     stale = [m for m in NATIVE_MODULES if not _extension_exists(m) or m not in manifest]
     for module, digest in manifest.items():
         path = module_file(module)
-        if path is None or source_digest(path) != digest:
+        if module not in stale and (path is None or source_digest(path) != digest):
             stale.append(module)
     if stale:
         return False, f"changed since compiled: {', '.join(stale)}"
