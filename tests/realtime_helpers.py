@@ -9,9 +9,16 @@ must not end on that, so its watchdogs are lax; the watchdogs' own tests run in 
 
 from __future__ import annotations
 
-#: YAML of watchdogs no stall of this machine trips: missing feedback and overruns up to 100 s,
-#: an encoder step up to the allowed maximum motor speed (10 000 rad/s, 15 times the default).
+#: Watchdogs no stall of this machine trips: missing feedback and overruns up to 100 s, an
+#: encoder step up to the allowed maximum motor speed (10 000 rad/s, 15 times the default).
+LAX_WATCHDOG_SETTINGS = {
+    "watchdogs.feedback_missing_cycles": 100000,
+    "watchdogs.overrun_streak": 100000,
+    "watchdogs.max_motor_speed": 10000,
+}
+#: The same as YAML, for a configuration file.
 LAX_WATCHDOGS = (
-    "watchdogs: {feedback_missing_cycles: 100000, overrun_streak: 100000, "
-    "max_motor_speed: 10000}\n"
+    "watchdogs: {"
+    + ", ".join(f"{key.split('.')[1]}: {value}" for key, value in LAX_WATCHDOG_SETTINGS.items())
+    + "}\n"
 )
