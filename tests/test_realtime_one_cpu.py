@@ -11,12 +11,12 @@ import os
 from pathlib import Path
 
 import numpy as np
+from realtime_helpers import LAX_WATCHDOG_SETTINGS
 
 from psmc_hil.config import load_config
 from psmc_hil.gateway import run_gateway
 from psmc_hil.log.schemas import CycleFlag
 from psmc_hil.options import RunOptions
-from psmc_hil.overrides import parse_assignments
 from psmc_hil.replay.reader import read_log
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,11 +26,9 @@ def test_on_one_cpu_the_loop_waits_without_spinning_and_gets_its_feedback(
     tmp_path: Path,
 ) -> None:
     config = load_config(ROOT / "configs" / "virtual-realtime.yaml", virtual=True)
-    # A patient watchdog: the stalls of a loaded machine do not end the run; the bug did
+    # Lax watchdogs: the stalls of a loaded machine do not end the run; the bug showed anyway
     # (no feedback in any cycle).
-    patient = config.with_overrides(
-        duration=0.5, settings=parse_assignments(["watchdogs.feedback_missing_cycles=200"])
-    )
+    patient = config.with_overrides(duration=0.5, settings=LAX_WATCHDOG_SETTINGS.items())
     out = tmp_path / "one.mcap"
     allowed = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(allowed)})
