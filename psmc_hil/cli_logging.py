@@ -12,7 +12,8 @@ threads and notebooks never inherit it. Where a record goes:
 ``-q``/``-v`` move the level of ``psmc_hil``: ``-v`` DEBUG, none INFO, ``-q`` WARNING (no
 summary), ``-qq`` ERROR; ``psmc_hil.report.products`` (what the user asked for and can reach
 only by it: the live view's address) stays at INFO whatever ``-q``. Events are one step
-quieter (WARNING and up unless ``-v`` or a terminal). The streams are looked up when a record
+quieter (WARNING and up unless ``-v`` or a terminal), but a warning event shows unless ``-qq``
+(``-q`` in CI, piped, still shows "voltage lost"). The streams are looked up when a record
 is written, so a replaced ``sys.stdout`` (pytest, a notebook) gets it.
 """
 
@@ -70,7 +71,8 @@ def console_logging(verbose: int = 0, quiet: int = 0, terminal: bool = False) ->
     saved = root.level, events.level, products.level
     handler = _Console()
     root.setLevel(level_for(verbose, quiet))
-    events.setLevel(level_for(max(verbose, 1 if terminal else 0) - 1, quiet))
+    quieter = level_for(max(verbose, 1 if terminal else 0) - 1, quiet)
+    events.setLevel(min(quieter, max(root.level, logging.WARNING)))
     products.setLevel(min(logging.INFO, root.level))
     root.addHandler(handler)
     try:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from psmc_hil import cli, gateway
-from psmc_hil.cli_logging import LOGGER_NAME, console_logging
+from psmc_hil.cli_logging import EVENTS, LOGGER_NAME, console_logging
 from psmc_hil.config_model import Config
 from psmc_hil.options import RunOptions
 from psmc_hil.replay.analysis import bus_load, summarize
@@ -316,6 +316,26 @@ def test_quiet_and_verbose_set_the_psmc_hil_logger(
     assert captured.out == ("an info line\n" if level <= logging.INFO else "")
     expected = "psmc-hil: warning: a warning line\n" if level <= logging.WARNING else ""
     assert captured.err == expected
+
+
+@pytest.mark.parametrize("terminal", [False, True], ids=["piped", "terminal"])
+@pytest.mark.parametrize(
+    ("flags", "shown"),
+    [([], {"warning", "error"}), (["-q"], {"warning", "error"}), (["-qq"], {"error"}),
+     (["-v"], {"info", "warning", "error"})],
+)
+def test_a_warning_event_shows_unless_qq_and_an_info_event_only_on_a_terminal_or_with_v(
+    flags: list[str], shown: set[str], terminal: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A drive's "voltage lost" is a warning event: ``-q`` in CI (stdout piped) shows it."""
+    shown = shown | ({"info"} if terminal and "-qq" not in flags and "-q" not in flags else set())
+    verbose, quiet = flags.count("-v"), flags.count("-q") + 2 * flags.count("-qq")
+    with console_logging(verbose, quiet, terminal=terminal):
+        events = logging.getLogger(EVENTS)
+        for level in ("info", "warning", "error"):
+            getattr(events, level)(f"psmc-hil: {level}: cia402.node1: an event")
+    lines = capsys.readouterr().err.splitlines()
+    assert {line.split(":")[1].strip() for line in lines} == shown
 
 
 def test_the_console_handler_lasts_one_command(capsys: pytest.CaptureFixture[str]) -> None:
