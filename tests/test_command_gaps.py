@@ -21,29 +21,49 @@ import contextlib
 import gc
 import io
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from realtime_helpers import LAX_WATCHDOG_SETTINGS
+from realtime_helpers import LAX_SETTINGS
 
 from cia402.objects import COB_EMCY, COB_RPDO1, COB_SYNC, Command
+from psmc_hil import gateway
 from psmc_hil.config import load_config
-from psmc_hil.gateway import run_gateway
 from psmc_hil.options import RunOptions
 from psmc_hil.overrides import Override, parse_assignments
 from psmc_hil.replay.reader import LogData, read_log
+from psmc_hil.rig_behind import RunSpan, behind_events
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The virtual drives' SYNC and RPDO watchdogs (``rig.drives[].sync_timeout``), ns.
 DRIVE_WATCHDOG_NS = 20_000_000
 
 
-def run_slow_collector(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, settings: list[Override]
-) -> tuple[LogData, np.ndarray, np.ndarray]:
-    """A 0.3 s real-time run whose collector takes 50 ms more per pass: its log, and its RPDO1
-    frames with their controlwords."""
+@dataclass
+class Run:
+    """A 0.3 s real-time run: its log, its RPDO1 frames with their controlwords, and when the
+    rig's broker fell behind real time (the machine stalled it; wall clock as the log, ns)."""
+
+    log: LogData
+    rpdo: np.ndarray
+    controlword: np.ndarray
+    stalls: list[tuple[int, int]]
+
+    def stall_in(self, start_ns: int, end_ns: int) -> str | None:
+        """The first stall of 2 ms or more within ``[start_ns, end_ns]``, described."""
+        for s, e in self.stalls:
+            if e - s >= 2_000_000 and e > start_ns and s < end_ns:
+                return f"{(e - s) / 1e6:.1f} ms from {(s - start_ns) / 1e6:+.1f} ms of its start"
+        return None
+
+
+@pytest.fixture
+def slow_collector(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The collector takes 50 ms more per pass (a large heap)."""
     collect = gc.collect
 
     def slow_collect(*args: int) -> int:
@@ -51,33 +71,75 @@ def run_slow_collector(
         return collect(*args)
 
     monkeypatch.setattr(gc, "collect", slow_collect)
+
+
+def run_once(out: Path, monkeypatch: pytest.MonkeyPatch, settings: list[Override]) -> Run:
+    seen: list[tuple[list[tuple[int, int]], RunSpan]] = []
+
+    def spy(spans: Sequence[tuple[int, int]], run: RunSpan, *args: Any) -> Any:
+        seen.append((list(spans), run))
+        return behind_events(spans, run, *args)
+
+    monkeypatch.setattr(gateway, "behind_events", spy)
     config = load_config(ROOT / "configs" / "virtual-realtime.yaml", virtual=True)
-    out = tmp_path / "rt.mcap"
-    run = config.with_overrides(duration=0.3, settings=settings)
     with contextlib.redirect_stdout(io.StringIO()):
-        run_gateway(run, RunOptions(virtual=True, realtime=True, out=out))
+        gateway.run_gateway(config.with_overrides(duration=0.3, settings=settings),
+                            RunOptions(virtual=True, realtime=True, out=out))
     log = read_log(out)
     tx = log.frames_tx
     rpdo = tx[(tx["id"] > COB_RPDO1) & (tx["id"] <= COB_RPDO1 + 0x7F)]
     controlword = rpdo["data"][:, 0].astype(int) | (rpdo["data"][:, 1].astype(int) << 8)
-    return log, rpdo, controlword
+    ((spans, span),) = seen
+    states = log.states  # the loop's clock to the log's: cycle k began at t_start + k·T
+    wall = int(states["stamp_ns"][0]) - span.t_start_ns - int(states["cycle"][0]) * span.period_ns
+    stalls = [(s + wall, s + n + wall) for s, n in spans]
+    return Run(log, rpdo, controlword, stalls)
 
 
+def run_unstalled(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, settings: list[Override],
+    window: Callable[[Run], tuple[int, int]],
+) -> Run:
+    """A run in whose measured ``window`` the machine let the rig run (up to three tries): a
+    stall of the whole machine holds the gateway too, and no gateway can answer for it."""
+    stall = None
+    for attempt in range(3):
+        run = run_once(tmp_path / f"rt{attempt}.mcap", monkeypatch, settings)
+        stall = run.stall_in(*window(run))
+        if stall is None:
+            return run
+    pytest.skip(f"the machine stalled the measured window in 3 runs (the last: {stall})")
+
+
+#: A stall of the machine must not end the run early (the stop's own cases are below); the
+#: drives' own watchdogs are kept (the test is about them).
+LAX = [(key, value) for key, value in LAX_SETTINGS.items() if key.startswith("watchdogs.")]
+#: Joint 1's drive falls silent: a ``feedback_missing`` safe stop.
+SILENT = parse_assignments(["scenario.events=[{kind: silent, start: 0.15, end: 10.0, joint: 1}]"])
+
+
+def _enabled(run: Run) -> list[int]:
+    return [t for t, _, _, text in run.log.events if text == "operation enabled"]
+
+
+def _first_command(run: Run) -> int:
+    return int(run.rpdo["t_ns"][run.controlword == Command.ENABLE_OPERATION].min())
+
+
+@pytest.mark.usefixtures("slow_collector")
 def test_the_first_command_follows_the_enabling_before_the_drives_watchdogs_would_fire(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    log, rpdo, controlword = run_slow_collector(tmp_path, monkeypatch, LAX)
-    enabled = [t for t, _, _, text in log.events if text == "operation enabled"]
+    run = run_unstalled(tmp_path, monkeypatch, LAX,
+                        lambda run: (_enabled(run)[0], _first_command(run)))
+    enabled = _enabled(run)
     assert len(enabled) == 2
-    first_command = int(rpdo["t_ns"][controlword == Command.ENABLE_OPERATION].min())
     # from the last drive's enabling (the first drive also waits for the others': ~3 ms)
-    assert first_command - enabled[-1] < DRIVE_WATCHDOG_NS
+    assert _first_command(run) - enabled[-1] < DRIVE_WATCHDOG_NS
 
 
-#: A stall of the machine must not end the run early (the stop's own cases are below).
-LAX = list(LAX_WATCHDOG_SETTINGS.items())
-#: Joint 1's drive falls silent: a ``feedback_missing`` safe stop.
-SILENT = parse_assignments(["scenario.events=[{kind: silent, start: 0.15, end: 10.0, joint: 1}]"])
+def _last_command(run: Run) -> int:
+    return int(run.rpdo["t_ns"][run.controlword == Command.ENABLE_OPERATION].max())
 
 
 @pytest.mark.parametrize(
@@ -85,12 +147,16 @@ SILENT = parse_assignments(["scenario.events=[{kind: silent, start: 0.15, end: 1
     [LAX, SILENT],
     ids=["orderly end", "safe stop after a trip"],
 )
+@pytest.mark.usefixtures("slow_collector")
 def test_the_stop_reaches_the_drives_before_their_watchdogs_fire(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, settings: list[Override]
 ) -> None:
-    log, rpdo, controlword = run_slow_collector(tmp_path, monkeypatch, settings)
+    # from the loop's last command to the stop's last frame (node 1's state is checked below)
+    run = run_unstalled(tmp_path, monkeypatch, settings,
+                        lambda run: (_last_command(run), int(run.log.frames_tx["t_ns"].max())))
+    log, rpdo, controlword = run.log, run.rpdo, run.controlword
     rx, tx = log.frames_rx, log.frames_tx
-    last_command = int(rpdo["t_ns"][controlword == Command.ENABLE_OPERATION].max())
+    last_command = _last_command(run)
     stop = rpdo["t_ns"][(controlword == Command.QUICK_STOP) & (rpdo["t_ns"] > last_command)]
     assert stop.size, "no RPDO quick stop after the loop"
     syncs = tx["t_ns"][(tx["id"] == COB_SYNC) & (tx["t_ns"] < stop.min())]

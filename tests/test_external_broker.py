@@ -16,7 +16,7 @@ from pathlib import Path
 
 import can
 import pytest
-from realtime_helpers import LAX_WATCHDOGS
+from realtime_helpers import LAX_YAML
 
 from psmc_hil.config import load_config
 from psmc_hil.gateway import build_trajectory
@@ -26,18 +26,23 @@ ROOT = Path(__file__).resolve().parent.parent
 VIRTUAL = ROOT / "configs" / "virtual.yaml"
 CLI = [sys.executable, "-c", "import sys; from psmc_hil.cli import main; sys.exit(main())"]
 #: The tests are about the bus, not timing (realtime_helpers).
-RELAXED = f"{LAX_WATCHDOGS}drives: {{heartbeat_timeout: 30.0}}\n"
+RELAXED = f"{LAX_YAML}drives: {{heartbeat_timeout: 30.0}}\n"
 
 
 @pytest.fixture
 def serve(tmp_path: Path) -> Iterator[Path]:
-    """``python -m virtual_bus serve --drives configs/virtual.yaml`` on a socket in tmp_path."""
+    """``python -m virtual_bus serve --drives`` configs/virtual.yaml's drives (with
+    ``RELAXED``'s) on a socket in tmp_path."""
     sock = tmp_path / "drives.sock"
-    config = load_config(VIRTUAL)
+    relaxed = tmp_path / "relaxed.yaml"
+    relaxed.write_text(f"base: {VIRTUAL}\n{RELAXED}", encoding="utf-8")
+    config = load_config(relaxed)
+    drives = tmp_path / "drives.yaml"  # resolved: serve reads no base:
+    drives.write_text(config.resolved_yaml(), encoding="utf-8")
     start = build_trajectory(config).position(config.scenario.t0)
     proc = subprocess.Popen(
         [sys.executable, "-m", "virtual_bus", "serve", "--socket", str(sock),
-         "--drives", str(VIRTUAL), "--start", repr(float(start[0])), repr(float(start[1]))],
+         "--drives", str(drives), "--start", repr(float(start[0])), repr(float(start[1]))],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     try:

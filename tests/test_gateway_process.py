@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from mcap.reader import make_reader
-from realtime_helpers import LAX_WATCHDOGS
+from realtime_helpers import LAX_YAML
 
 from psmc_hil.replay.reader import read_log
 
@@ -55,11 +55,7 @@ def test_kill_9_in_realtime_loses_at_most_half_a_second(tmp_path: Path) -> None:
     config = tmp_path / "rt.yaml"
     # The test is about the log, not timing (realtime_helpers).
     config.write_text(
-        f"base: {VIRTUAL}\n{LAX_WATCHDOGS}"
-        "drives: {heartbeat_timeout: 30.0}\n"
-        "rig:\n  drives:\n"
-        "    - {sync_timeout: 0, command_timeout: 0}\n"
-        "    - {sync_timeout: 0, command_timeout: 0}\n",
+        f"base: {VIRTUAL}\n{LAX_YAML}drives: {{heartbeat_timeout: 30.0}}\n",
         encoding="utf-8",
     )
     out = tmp_path / "rt.mcap"

@@ -21,7 +21,7 @@ from pathlib import Path
 import can
 import canopen
 import pytest
-from realtime_helpers import LAX_WATCHDOGS
+from realtime_helpers import LAX_YAML
 from test_gateway import write_config
 
 from psmc_hil.config import load_config
@@ -45,10 +45,7 @@ sys.exit(main(["run", "--config", sys.argv[2], "--virtual", "--realtime",
 """
 BODY = (  # a slow loop and lax watchdogs: this test is about the drives, not timing
     "loop: {period: 0.004, feedback_deadline: 0.003}\n"
-    f"{LAX_WATCHDOGS}"
-    "rig:\n  drives:\n"
-    "    - {sync_timeout: 0, command_timeout: 0}\n"
-    "    - {sync_timeout: 0, command_timeout: 0}\n"
+    f"{LAX_YAML}"  # the drives' own SYNC and RPDO watchdogs among them
 )
 
 

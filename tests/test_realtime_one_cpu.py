@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from realtime_helpers import LAX_WATCHDOG_SETTINGS
+from realtime_helpers import LAX_SETTINGS
 
 from psmc_hil.config import load_config
 from psmc_hil.gateway import run_gateway
@@ -28,7 +28,7 @@ def test_on_one_cpu_the_loop_waits_without_spinning_and_gets_its_feedback(
     config = load_config(ROOT / "configs" / "virtual-realtime.yaml", virtual=True)
     # Lax watchdogs: the stalls of a loaded machine do not end the run; the bug showed anyway
     # (no feedback in any cycle).
-    patient = config.with_overrides(duration=0.5, settings=LAX_WATCHDOG_SETTINGS.items())
+    patient = config.with_overrides(duration=0.5, settings=LAX_SETTINGS.items())
     out = tmp_path / "one.mcap"
     allowed = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(allowed)})
@@ -45,4 +45,6 @@ def test_on_one_cpu_the_loop_waits_without_spinning_and_gets_its_feedback(
     flags = np.asarray(log.states["flags"])
     missing = np.count_nonzero(flags & int(CycleFlag.FEEDBACK_MISSING))
     assert code == 0, [text for _, level, _, text in log.events if level >= 40]
-    assert len(flags) == 500 and missing < 100
+    # 500 cycles planned; those a stall of the machine skipped are not logged (16-19 of them
+    # under stalls of 15-35 ms injected every 0.5-2 s)
+    assert len(flags) > 400 and missing < 100
