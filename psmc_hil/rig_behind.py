@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from psmc_hil.watchdogs import Trip
+from psmc_hil.watchdogs import OVERRUN_STREAK, Trip
 
 #: Event sources: the run's summary, and the line tying a safe stop to the rig.
 SUMMARY_SOURCE = "virtual_rig.behind"
@@ -42,6 +42,14 @@ class RunSpan:
     def t(self, ns: int) -> float:
         """Experiment time of loop-clock time ``ns``, s."""
         return self.t0 + (ns - self.t_start_ns) / 1e9
+
+
+def _whose_stall(trip: Trip, shared_cpu: bool, who: str) -> str:
+    if shared_cpu:
+        return f"the simulation was not run ({who})"
+    if trip.name == OVERRUN_STREAK:  # the loop itself missed its cycles: the whole machine
+        return "the machine stalled the gateway and the simulation together"
+    return "the machine stalled the simulation, not the gateway"
 
 
 def behind_events(
@@ -81,11 +89,7 @@ def behind_events(
                     f"the safe stop at t={run.t(trip.t_ns):.3f} s ({trip.name}) came as the "
                     f"virtual rig had fallen {n / 1e6:.1f} ms behind real time (from "
                     f"t={run.t(s):.3f} s): "
-                    + (
-                        f"the simulation was not run ({who})"
-                        if shared_cpu
-                        else "the machine stalled the simulation, not the gateway"
-                    ),
+                    + _whose_stall(trip, shared_cpu, who),
                 )
             )
     return events

@@ -9,6 +9,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
+
+#: The trip of a loop whose own commands missed the SYNC too many cycles in a row.
+OVERRUN_STREAK: Final = "overrun_streak"
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,7 +121,7 @@ class Watchdogs:
         """A streak of cycles whose commands missed the next SYNC."""
         self._overruns = self._overruns + 1 if missed else 0
         if self._overruns >= self._limits.overrun_streak:
-            return Trip("overrun_streak", t_ns, f"{self._overruns} cycles in a row missed the SYNC")
+            return Trip(OVERRUN_STREAK, t_ns, f"{self._overruns} cycles in a row missed the SYNC")
         return None
 
     def reset_feedback(self) -> None:

@@ -58,6 +58,15 @@ def test_a_stop_during_or_just_after_a_stall_is_tied_to_it() -> None:
     assert [s for s, _ in behind_events(spans, RUN, after)][-1] == TRIP_SOURCE
 
 
+def test_a_loop_that_missed_its_own_cycles_meanwhile_was_stalled_with_the_rig() -> None:
+    """A 39 ms stall of the whole machine (tools/freeze_tree.py): the loop woke 39 periods
+    late and tripped ``overrun_streak``; the gateway did not go on without its rig."""
+    spans = [(11_500 * MS, 39 * MS)]
+    trip = Trip("overrun_streak", 11_539 * MS, "20 cycles in a row missed the SYNC")
+    _, tied = behind_events(spans, RUN, trip)[1]
+    assert tied.endswith("the machine stalled the gateway and the simulation together")
+
+
 def test_a_rig_on_the_loops_cpu_does_not_blame_the_machine_alone() -> None:
     spans = [(11_500 * MS, 24 * MS)]
     trip = Trip("feedback_missing", 11_503 * MS, "")
