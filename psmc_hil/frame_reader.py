@@ -37,6 +37,13 @@ class FrameReader(Protocol):
         """
         ...
 
+    def waiting(self) -> can.Message | None:
+        """A frame that has already arrived, read without waiting, or None.
+
+        :raises can.CanError: from the bus.
+        """
+        ...
+
     def leftover(self) -> tuple[can.Message, int] | None:
         """The frame still held when the loop ends, with its end time, ns (it is released)."""
         ...
@@ -59,6 +66,9 @@ class BusFrames:
 
     def recv(self, timeout_s: float, limit_ns: int) -> can.Message | None:
         return self._bus.recv(timeout_s)
+
+    def waiting(self) -> can.Message | None:
+        return self._bus.recv(0.0)
 
     def leftover(self) -> tuple[can.Message, int] | None:
         return None
@@ -95,6 +105,11 @@ class LockstepFrames:
             return msg
         self._held = msg
         self._held_ns = end
+        return None
+
+    def waiting(self) -> can.Message | None:
+        """None: reading moves the simulated clock to a frame's end, in the order frames end,
+        so every frame that has arrived by now has been read."""
         return None
 
     def leftover(self) -> tuple[can.Message, int] | None:

@@ -6,8 +6,9 @@ One cycle of period T (DESIGN.md "How data flows"):
 2. drain frames that arrived since the last cycle (heartbeats, EMCY, late TPDOs), then SYNC
    (when the gateway produces it);
 3. read: feedback from every drive until the feedback deadline after the SYNC as sent, never
-   past the next cycle's start (which frames belong to which phase is the frame reader's
-   business, ``psmc_hil.frame_reader``), then the drives' snapshot (``DriveGroup.read``);
+   past the next cycle's start, and what has already arrived behind it (the newest sample
+   wins; which frames belong to which phase is the frame reader's business,
+   ``psmc_hil.frame_reader``), then the drives' snapshot (``DriveGroup.read``);
 4. update: :class:`~psmc_hil.cycle.PsmcCycle` (kinematics, differences, the law: eq. 29 with
    the allowable set of eq. 30/31, τ = Jᵀf), pure;
 5. write: RPDOs sent (``DriveGroup.write_torques``); the cycle's state handed to the logger
@@ -212,6 +213,24 @@ class ControlLoop:
                     continue
                 return None
             trip = self._dispatch(msg, now)
+            if trip is not None:
+                return trip
+        return self._take_newer(clock.now_ns())
+
+    def _take_newer(self, t_ns: int) -> Trip | None:
+        """With the feedback complete, read what has already arrived behind it, so that the
+        newest sample of each drive is this cycle's: after a stall of the drives' side, their
+        answers to earlier SYNCs arrive first, and the first of them would stand for this
+        cycle (CI: an ``encoder_jump`` trip right after a 20.5 ms stall of the virtual rig)."""
+        frames = self._frames
+        for _ in range(_DRAIN_LIMIT):
+            try:
+                msg = frames.waiting()
+            except can.CanError as exc:
+                return Trip("bus_error", t_ns, f"receive failed: {exc}")
+            if msg is None:
+                return None
+            trip = self._dispatch(msg, t_ns)
             if trip is not None:
                 return trip
         return None

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import can
 from test_driver_bringup import PERIOD_NS, SimRig, make_rig
 
+from drivers.cia402.codec import decode_tpdo1
 from psmc_hil.clock import SimulatedClock, SimulatedMedium
 from psmc_hil.control import JointTorqueBox, Psmc, PsmcParams
 from psmc_hil.cycle import PsmcCycle
-from psmc_hil.frame_reader import LockstepFrames
+from psmc_hil.frame_reader import FrameReader, LockstepFrames
 from psmc_hil.kinematics import Serial2Link
 from psmc_hil.log.records import CycleRecord
 from psmc_hil.log.schemas import CycleFlag
@@ -30,10 +32,12 @@ class Collect:
 
     def __init__(self, fail_after: int | None = None) -> None:
         self.rows: list[tuple[int, int, int, tuple[int, ...]]] = []
+        self.positions: list[tuple[int, ...]] = []  #: the raw encoder counts each cycle used
         self.fail_after = fail_after
 
     def state(self, rec: CycleRecord, t_ns: int) -> None:
         self.rows.append((rec.cycle, t_ns, rec.flags, tuple(rec.torque_cmd_raw)))
+        self.positions.append(tuple(rec.position_raw))
 
     @property
     def failed(self) -> bool:
@@ -60,8 +64,10 @@ class LateWake:
 def run(
     rig: SimRig, cycles: int, logger: Collect, stop: Callable[[], bool] = lambda: False,
     built: list[ControlLoop] | None = None, late: dict[int, int] | None = None,
+    frames: Callable[[LockstepFrames], FrameReader] = lambda frames: frames,
 ) -> LoopResult:
-    """``late``: cycle index → how late that cycle wakes, ns."""
+    """``late``: cycle index → how late that cycle wakes, ns; ``frames``: what the loop reads
+    the lockstep reader through."""
     watchdogs = Watchdogs(WatchdogLimits(3, (0.5, 0.5), 5, 0.0))
     law = Psmc(PsmcParams(K=800.0, B=4.0, L=0.05, H=0.04, T=1e-3), JointTorqueBox([5.0] * 2), 2)
     cycle = PsmcCycle(
@@ -73,8 +79,8 @@ def run(
     )
     settings = LoopSettings(PERIOD_NS, 700_000, 0.0, cycles, True, t_start)
     loop = ControlLoop(
-        settings, clock, rig.bus, LockstepFrames(rig.bus, clock), rig.group, cycle, watchdogs,
-        logger, stop,
+        settings, clock, rig.bus, frames(LockstepFrames(rig.bus, clock)), rig.group, cycle,
+        watchdogs, logger, stop,
     )
     if built is not None:
         built.append(loop)
@@ -138,6 +144,82 @@ def test_a_cycle_that_woke_late_waits_the_feedback_deadline_after_its_sync() -> 
         assert [row[1] for row in logger.rows] == [  # and no cycle started late for it
             result.t_start_ns + k * PERIOD_NS for k in range(10)
         ]
+    finally:
+        rig.close()
+
+
+def _tpdo1(msg: can.Message | None) -> bool:
+    return msg is not None and 0x181 <= msg.arbitration_id <= 0x1FF
+
+
+class Burst:
+    """The lockstep frames, with one burst as after a stall of the drives' side: at the
+    ``at``-th cycle's feedback the drives' answers to the SYNC ``behind`` cycles before come
+    first (replayed), and the cycle's own have already arrived behind them."""
+
+    def __init__(self, inner: LockstepFrames, at: int, behind: int) -> None:
+        self.inner, self.at, self.behind = inner, at, behind
+        self.answers: list[list[can.Message]] = []  # each cycle's TPDO1 pair, in order
+        self.queue: list[can.Message] = []
+        self.own: list[can.Message] = []
+
+    @property
+    def blocked(self) -> bool:
+        return not self.queue and self.inner.blocked
+
+    def take_held(self, limit_ns: int) -> can.Message | None:
+        return self.inner.take_held(limit_ns)
+
+    def recv(self, timeout_s: float, limit_ns: int) -> can.Message | None:
+        if self.queue:
+            return self.queue.pop(0)
+        msg = self.inner.recv(timeout_s, limit_ns)
+        if not _tpdo1(msg):
+            return msg
+        assert msg is not None
+        if not self.answers or len(self.answers[-1]) == 2:
+            self.answers.append([])
+        self.answers[-1].append(msg)
+        if len(self.answers) - 1 == self.at and len(self.answers[-1]) == 1:
+            while len(self.answers[-1]) < 2:  # the pair has arrived: read its second half
+                other = self.inner.recv(timeout_s, limit_ns)
+                assert other is not None
+                if _tpdo1(other):
+                    self.answers[-1].append(other)
+            self.own = list(self.answers[-1])
+            stale = self.answers[-1 - self.behind]
+            self.queue = [stale[1], *self.own]
+            return stale[0]
+        return msg
+
+    def waiting(self) -> can.Message | None:
+        return self.queue.pop(0) if self.queue else None
+
+    def leftover(self) -> tuple[can.Message, int] | None:
+        return self.inner.leftover()
+
+
+def test_the_newest_sample_that_has_arrived_is_the_cycles() -> None:
+    """After a stall of the drives' side their answers to earlier SYNCs arrive first (the
+    virtual rig's broker replays them; a CAN adapter can deliver a held-up batch): the first
+    would stand for this cycle, and the step to the next would look like one period's motion
+    (CI: ``encoder_jump`` right after a 20.5 ms stall). What has arrived behind the complete
+    feedback is read too: the newest sample wins."""
+    rig = started()
+    try:
+        logger = Collect()
+        bursts: list[Burst] = []
+
+        def burst(frames: LockstepFrames) -> FrameReader:
+            bursts.append(Burst(frames, 50, 5))  # a 5 ms stall, once the arm moves
+            return bursts[0]
+
+        result = run(rig, 54, logger, frames=burst)
+        assert result.trip is None
+        own = [decode_tpdo1(m.data)[1] for m in bursts[0].own]
+        stale = [decode_tpdo1(m.data)[1] for m in bursts[0].answers[45]]
+        assert own != stale  # the stale sample is another
+        assert list(logger.positions[50]) == own
     finally:
         rig.close()
 
