@@ -8,6 +8,7 @@ from collections.abc import Callable
 import can
 from test_driver_bringup import PERIOD_NS, SimRig, make_rig
 
+from cia402.objects import COB_TPDO1
 from drivers.cia402.codec import decode_tpdo1
 from psmc_hil.clock import SimulatedClock, SimulatedMedium
 from psmc_hil.control import JointTorqueBox, Psmc, PsmcParams
@@ -149,7 +150,7 @@ def test_a_cycle_that_woke_late_waits_the_feedback_deadline_after_its_sync() -> 
 
 
 def _tpdo1(msg: can.Message | None) -> bool:
-    return msg is not None and 0x181 <= msg.arbitration_id <= 0x1FF
+    return msg is not None and COB_TPDO1 < msg.arbitration_id <= COB_TPDO1 + 0x7F
 
 
 class Burst:
