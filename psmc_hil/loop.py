@@ -169,12 +169,19 @@ class ControlLoop:
                 return trip
         if frames.blocked:
             return None
+        return self._read_all(t_ns, False)
+
+    def _read_all(self, t_ns: int, newer: bool) -> Trip | None:
+        """Read and dispatch up to :data:`_DRAIN_LIMIT` frames without waiting: the phase's
+        (``newer`` false; none past ``t_ns``), or those already arrived behind the complete
+        feedback (``newer``, :meth:`_take_newer`)."""
+        frames = self._frames
         for _ in range(_DRAIN_LIMIT):
             try:
-                msg = frames.recv(0.0, t_ns)
+                msg = frames.waiting() if newer else frames.recv(0.0, t_ns)
             except can.CanError as exc:
                 return Trip("bus_error", t_ns, f"receive failed: {exc}")
-            if msg is None:  # none, or one that ends after the wake-up: the feedback wait's
+            if msg is None:  # none, or (a drain) one that ends after the wake-up: held
                 return None
             trip = self._dispatch(msg, t_ns)
             if trip is not None:
@@ -222,18 +229,7 @@ class ControlLoop:
         newest sample of each drive is this cycle's: after a stall of the drives' side, their
         answers to earlier SYNCs arrive first, and the first of them would stand for this
         cycle (CI: an ``encoder_jump`` trip right after a 20.5 ms stall of the virtual rig)."""
-        frames = self._frames
-        for _ in range(_DRAIN_LIMIT):
-            try:
-                msg = frames.waiting()
-            except can.CanError as exc:
-                return Trip("bus_error", t_ns, f"receive failed: {exc}")
-            if msg is None:
-                return None
-            trip = self._dispatch(msg, t_ns)
-            if trip is not None:
-                return trip
-        return None
+        return self._read_all(t_ns, True)
 
     def _send(self, msg: can.Message, t_ns: int) -> Trip | None:
         try:
