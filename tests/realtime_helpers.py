@@ -12,9 +12,13 @@ drives' are off; the watchdogs' own tests run in lockstep.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import yaml
+
+from psmc_hil.config_schema import Where
+from psmc_hil.overrides import apply_overrides
 
 #: The simulated drives (``rig.drives``, one entry per joint of configs/virtual.yaml) without
 #: their SYNC and RPDO watchdogs.
@@ -31,16 +35,11 @@ LAX_SETTINGS: dict[str, Any] = {
 }
 
 
-def _nested(settings: dict[str, Any]) -> dict[str, Any]:
+def _tree(settings: dict[str, Any]) -> dict[str, Any]:
     tree: dict[str, Any] = {}
-    for key, value in settings.items():
-        *parents, leaf = key.split(".")
-        node = tree
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
+    apply_overrides(tree, settings.items(), Where(__file__, None, Path(__file__).parent))
     return tree
 
 
 #: The same as top-level YAML keys, for a configuration file (``watchdogs:``, ``rig:``).
-LAX_YAML = yaml.safe_dump(_nested(LAX_SETTINGS), default_flow_style=None, sort_keys=False)
+LAX_YAML = yaml.safe_dump(_tree(LAX_SETTINGS), default_flow_style=None, sort_keys=False)
